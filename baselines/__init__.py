@@ -1,0 +1,1 @@
+"""Agents of the benchmark (filled by the agents issue)."""

@@ -1,0 +1,439 @@
+"""Scenario files: the YAML schema, ``extends``, defaults and validation errors with field paths.
+
+A scenario is validated once, at the boundary, into typed frozen objects; everything below this
+module trusts them. Every problem found in a file is reported as one line
+``FILE: field.path[index].name: what is wrong (what is allowed)``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from pathlib import Path
+from typing import Any, Literal, Optional, get_args
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "load_scenario",
+    "scenario_from_dict",
+    "shipped_scenarios",
+    "SCENARIO_DIR",
+]
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+"""Folder of the scenarios shipped with lkbench."""
+
+PAPER_M_PER_PX = 5.0 / 235.0
+"""The paper's own pixel-to-metre factor (a 5 m lane spans 235 px), used to convert its thresholds."""
+
+
+class ScenarioError(ValueError):
+    """A scenario could not be loaded; ``problems`` holds one contract-formatted line per problem."""
+
+    def __init__(self, problems: list[str]):
+        super().__init__("\n".join(problems))
+        self.problems = problems
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Straight(_Strict):
+    """A straight piece of road."""
+
+    length_m: float = Field(gt=0, le=5000)
+
+
+class Arc(_Strict):
+    """A circular piece of road; ``radius_m`` is the radius of the road's centre line."""
+
+    radius_m: float = Field(gt=0, le=10000)
+    angle_deg: float = Field(gt=0, le=360)
+    direction: Literal["left", "right"]
+
+
+class Segment(_Strict):
+    """One entry of ``road.segments``: exactly one of ``straight`` or ``arc``."""
+
+    straight: Optional[Straight] = None
+    arc: Optional[Arc] = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> "Segment":
+        if (self.straight is None) == (self.arc is None):
+            raise ValueError("a segment needs exactly one of 'straight' or 'arc'")
+        return self
+
+    @property
+    def length_m(self) -> float:
+        """Length of the road centre line along this segment."""
+        if self.straight is not None:
+            return self.straight.length_m
+        return self.arc.radius_m * math.radians(self.arc.angle_deg)
+
+
+class Road(_Strict):
+    """Road layout: lanes, markings, guardrails and the chain of segments."""
+
+    lanes: int = Field(default=2, ge=1, le=6)
+    lane_width_m: float = Field(default=4.0, ge=2.5, le=6.0)
+    guardrails: bool = False
+    shoulder_m: float = Field(default=1.0, ge=0.0, le=5.0)
+    """Paved strip beyond each outer marking; the kerb or guardrail stands at its outer edge."""
+    speed_limit_kmh: float = Field(default=30.0, gt=0, le=200)
+    segments: list[Segment] = Field(min_length=1)
+
+    @property
+    def half_width_m(self) -> float:
+        """Distance from the road centre line to the kerb or guardrail."""
+        return self.lanes * self.lane_width_m / 2 + self.shoulder_m
+
+    @model_validator(mode="after")
+    def _arcs_fit(self) -> "Road":
+        for i, seg in enumerate(self.segments):
+            if seg.arc is not None and seg.arc.radius_m <= self.half_width_m + 1.0:
+                raise ValueError(
+                    f"segments[{i}].arc.radius_m: {seg.arc.radius_m} is too tight for a road "
+                    f"{2 * self.half_width_m:g} m wide (allowed: > {self.half_width_m + 1.0:g})"
+                )
+        return self
+
+    @property
+    def length_m(self) -> float:
+        """Length of the whole road centre line."""
+        return sum(seg.length_m for seg in self.segments)
+
+
+class Traffic(_Strict):
+    """IDM-driven vehicles sharing the road with the ego car."""
+
+    vehicles: int = Field(default=0, ge=0, le=100)
+    speed_kmh: tuple[float, float] = (15.0, 25.0)
+    behavior: Literal["idm", "aggressive", "defensive"] = "idm"
+    lane_changes: bool = False
+    """Let traffic change lanes (MOBIL); off by default so the ego's lane is only entered from behind."""
+
+    @field_validator("speed_kmh")
+    @classmethod
+    def _ordered(cls, value: tuple[float, float]) -> tuple[float, float]:
+        low, high = value
+        if low < 0 or high > 200:
+            raise ValueError(f"[{low:g}, {high:g}] out of range (allowed: 0 <= min <= max <= 200)")
+        if low > high:
+            raise ValueError(f"min {low:g} is above max {high:g} (allowed: [min, max] with min <= max)")
+        return value
+
+
+class Ego(_Strict):
+    """The controlled car: start poses and the action scaling."""
+
+    speed_kmh: float = Field(default=15.0, ge=0, le=200)
+    start: Literal["cyclic", "random"] = "cyclic"
+    lane: Optional[int] = Field(default=None, ge=0)
+    """Start lane (0 = leftmost); none = every lane."""
+    max_speed_kmh: float = Field(default=30.0, gt=0, le=200)
+    """v_max: action a2 = 1 asks for this target speed."""
+    max_steering_rad: float = Field(default=0.8, gt=0, le=1.2)
+    """Action a1 = 1 steers this far (the authors' 0.8 rad)."""
+
+
+class Episode(_Strict):
+    """Episode length and the policy and simulation rates."""
+
+    duration_s: float = Field(default=60.0, gt=0, le=3600)
+    policy_hz: int = Field(default=10, ge=1, le=100)
+    simulation_hz: int = Field(default=10, ge=1, le=1000)
+
+    @model_validator(mode="after")
+    def _multiple(self) -> "Episode":
+        if self.simulation_hz % self.policy_hz:
+            raise ValueError(
+                f"simulation_hz {self.simulation_hz} is not a multiple of policy_hz {self.policy_hz} "
+                "(allowed: simulation_hz = n * policy_hz)"
+            )
+        return self
+
+
+class Conditions(_Strict):
+    """Lighting, weather and paint wear: they change what the camera sees."""
+
+    lighting: Literal["day", "dusk", "night"] = "day"
+    weather: Literal["clear", "rain", "fog"] = "clear"
+    marking_wear: float = Field(default=0.0, ge=0.0, le=1.0)
+
+
+class Camera(_Strict):
+    """Ego-centred, heading-aligned bird's-eye camera."""
+
+    width_px: int = Field(default=96, ge=16, le=512)
+    height_px: int = Field(default=96, ge=16, le=512)
+    m_per_px: float = Field(default=0.3, gt=0.01, le=2.0)
+    ego_row_fraction: float = Field(default=0.8, ge=0.5, le=1.0)
+    """Row of the ego car's centre as a fraction of the image height from the top."""
+
+
+class Lidar(_Strict):
+    """Front pseudo-LiDAR: beams spread evenly over the field of view, centred on the heading."""
+
+    beams: int = Field(default=180, ge=2, le=2048)
+    fov_deg: float = Field(default=180.0, gt=0, le=360)
+    range_m: float = Field(default=80.0, gt=0, le=500)
+
+
+class LaneDetector(_Strict):
+    """The paper's Hough pipeline on the camera image."""
+
+    ema_alpha: float = Field(default=0.2, gt=0, le=1.0)
+    """Weight of the newest estimate in the smoothing average (1 = no smoothing)."""
+
+
+class Pid(_Strict):
+    """The PID lateral-correction feature (never applied to steering). Gains are per metre."""
+
+    kp: float = 0.4
+    ki: float = 0.05
+    kd: float = 0.1
+    i_max: float = Field(default=1.0, gt=0)
+    u_max: float = Field(default=0.8, gt=0)
+    source: Literal["estimated", "ground_truth"] = "estimated"
+
+
+class Reward(_Strict):
+    """The paper's reward (its table), pixel thresholds converted at 0.02128 m/px."""
+
+    variant: Literal["hybrid", "linear"] = "hybrid"
+    w_lane: float = 0.3
+    w_speed: float = 0.2
+    w_lidar: float = 0.3
+    w_center: float = 0.2
+    d_lane_m: float = Field(default=100 * PAPER_M_PER_PX, gt=0)
+    d_clip_m: float = Field(default=80 * PAPER_M_PER_PX, gt=0)
+    k_center: float = 2.5
+    v_target_kmh: float = Field(default=20.0, gt=0)
+    d_mid_m: float = 8.0
+    d_low_m: float = 4.0
+    d_crit_m: float = 2.8
+    b1: float = 5.0
+    b2: float = 10.0
+    b3: float = 2.0
+    r_bonus: float = 5.0
+    bonus_ranges_m: tuple[tuple[float, float], ...] = ((3.0, 4.0), (8.0, 10.0))
+    lidar_scale: float = Field(default=10.0, gt=0)
+    """The LiDAR term enters the sum divided by this (the authors' code)."""
+    r_clip: float = Field(default=1.0, gt=0)
+    r_fail: float = 3.0
+
+
+class Termination(_Strict):
+    """When an episode ends early."""
+
+    d_reset_m: float = Field(default=85 * PAPER_M_PER_PX, gt=0)
+    """|lateral offset| above this ends the episode."""
+    d_fail_m: float = Field(default=2.0, ge=0)
+    fail_repeats: int = Field(default=3, ge=1)
+    """Consecutive steps with LiDAR minimum under d_fail_m that end the episode."""
+
+
+class Scenario(_Strict):
+    """A validated scenario. Build it with :func:`load_scenario` or :func:`scenario_from_dict`."""
+
+    name: str = Field(pattern=r"^[a-z0-9-]+$")
+    description: str = ""
+    road: Road
+    traffic: Traffic = Traffic()
+    ego: Ego = Ego()
+    episode: Episode = Episode()
+    conditions: Conditions = Conditions()
+    camera: Camera = Camera()
+    lidar: Lidar = Lidar()
+    lane_detector: LaneDetector = LaneDetector()
+    pid: Pid = Pid()
+    reward: Reward = Reward()
+    termination: Termination = Termination()
+    source: str = Field(default="<dict>", exclude=True)
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> "Scenario":
+        if self.ego.lane is not None and self.ego.lane >= self.road.lanes:
+            raise ValueError(
+                f"ego.lane: {self.ego.lane} does not exist (allowed: 0..{self.road.lanes - 1})"
+            )
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fully resolved scenario as plain YAML-ready data (every default filled in)."""
+        return self.model_dump(mode="json")
+
+
+def _model_in(annotation: Any) -> Optional[type[BaseModel]]:
+    """The pydantic model inside an annotation such as ``Optional[Arc]`` or ``list[Segment]``."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in get_args(annotation):
+        found = _model_in(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _field_model(loc: tuple) -> Optional[type[BaseModel]]:
+    """The model reached by following ``loc`` from :class:`Scenario`, for listing allowed keys."""
+    current: Optional[type[BaseModel]] = Scenario
+    for part in loc:
+        if isinstance(part, int) or current is None:
+            continue
+        field = current.model_fields.get(part)
+        current = _model_in(field.annotation) if field else None
+    return current
+
+
+def _format_loc(loc: tuple) -> str:
+    text = ""
+    for part in loc:
+        if isinstance(part, int):
+            text += f"[{part}]"
+        else:
+            text += ("." if text else "") + str(part)
+    return text
+
+
+def _describe(error: dict) -> tuple[tuple, str]:
+    """One validation error as (location, 'what is wrong (what is allowed)')."""
+    loc = tuple(error["loc"])
+    kind = error["type"]
+    value = error.get("input")
+    ctx = error.get("ctx", {})
+    if kind == "extra_forbidden":
+        parent = _field_model(loc[:-1])
+        allowed = [k for k in (parent.model_fields if parent else {}) if k != "source"]
+        hint = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+        did_you_mean = f"; did you mean '{hint[0]}'?" if hint else ""
+        return loc, f"unknown key (allowed: {', '.join(allowed)}){did_you_mean}"
+    if kind == "missing":
+        return loc, "required field is missing"
+    if kind == "literal_error":
+        return loc, f"{value!r} is not allowed (allowed: {ctx.get('expected', '')})"
+    bounds = {
+        "greater_than": "> {gt}",
+        "greater_than_equal": ">= {ge}",
+        "less_than": "< {lt}",
+        "less_than_equal": "<= {le}",
+    }
+    if kind in bounds:
+        return loc, f"{value!r} is out of range (allowed: {bounds[kind].format(**ctx)})"
+    if kind == "string_pattern_mismatch":
+        return loc, f"{value!r} does not match (allowed: {ctx.get('pattern')})"
+    if kind == "too_short":
+        return loc, f"needs at least {ctx.get('min_length')} item(s)"
+    if kind == "value_error":
+        message = str(ctx.get("error", error["msg"]))
+        # Cross-field validators name their own sub-path as "path: message".
+        head, sep, rest = message.partition(": ")
+        if sep and " " not in head:
+            sub = tuple(int(p) if p.isdigit() else p for p in head.replace("[", ".").replace("]", "").split("."))
+            return loc + sub, rest
+        return loc, message
+    expected = {
+        "int_type": "an integer", "int_parsing": "an integer", "int_from_float": "an integer",
+        "float_type": "a number", "float_parsing": "a number", "bool_type": "true or false",
+        "bool_parsing": "true or false", "string_type": "text", "list_type": "a list",
+        "tuple_type": "a list", "model_type": "a mapping", "dict_type": "a mapping",
+        "model_attributes_type": "a mapping",
+    }.get(kind)
+    if expected:
+        return loc, f"{value!r} has the wrong type (allowed: {expected})"
+    return loc, f"{error['msg']} (got {value!r})"
+
+
+def scenario_from_dict(data: Any, source: str = "<dict>") -> Scenario:
+    """Validate already-merged scenario data; raises :class:`ScenarioError` listing every problem."""
+    if not isinstance(data, dict):
+        raise ScenarioError([f"{source}: the file must be a mapping of sections (got {type(data).__name__})"])
+    try:
+        return Scenario.model_validate({**data, "source": source})
+    except ValidationError as exc:
+        lines = []
+        for error in exc.errors():
+            loc, text = _describe(error)
+            where = _format_loc(loc)
+            lines.append(f"{source}: {where}: {text}" if where else f"{source}: {text}")
+        raise ScenarioError(lines) from None
+
+
+def _deep_merge(base: dict, override: dict) -> dict:
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _read_yaml(path: Path, shown: str) -> dict:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError([f"{shown}: file not found"]) from None
+    except IsADirectoryError:
+        raise ScenarioError([f"{shown}: is a folder, not a scenario file"]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError([f"{shown}: cannot be read ({exc})"]) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ScenarioError([f"{shown}: YAML syntax error at {where}{problem}"]) from None
+    if data is None:
+        raise ScenarioError([f"{shown}: the file is empty (a scenario needs at least 'name' and 'road')"])
+    if not isinstance(data, dict):
+        raise ScenarioError([f"{shown}: the file must be a mapping of sections (got {type(data).__name__})"])
+    return data
+
+
+def _resolve(path: Path, shown: str, chain: tuple[Path, ...]) -> dict:
+    data = _read_yaml(path, shown)
+    parent_ref = data.pop("extends", None)
+    if parent_ref is None:
+        return data
+    if not isinstance(parent_ref, str) or not parent_ref:
+        raise ScenarioError([f"{shown}: extends: {parent_ref!r} has the wrong type (allowed: a relative file path)"])
+    parent = (path.parent / parent_ref).resolve()
+    if parent in chain or parent == path:
+        cycle = " -> ".join(p.name for p in chain + (path, parent))
+        raise ScenarioError([f"{shown}: extends: cycle {cycle} (allowed: a chain without repeats)"])
+    if not parent.is_file():
+        raise ScenarioError([f"{shown}: extends: {parent_ref!r} not found (looked for {parent})"])
+    base = _resolve(parent, str(parent), chain + (path,))
+    return _deep_merge(base, data)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load a scenario file, resolve its ``extends`` chain and validate it.
+
+    A bare name such as ``curved-traffic`` is looked up among the shipped scenarios.
+    Raises :class:`ScenarioError` with one contract-formatted line per problem.
+    """
+    path = Path(path)
+    if not path.exists() and path.suffix == "" and (SCENARIO_DIR / f"{path}.yaml").is_file():
+        path = SCENARIO_DIR / f"{path}.yaml"
+    shown = str(path)
+    data = _resolve(path.resolve(), shown, ())
+    return scenario_from_dict(data, source=shown)
+
+
+def shipped_scenarios() -> dict[str, Scenario]:
+    """The scenarios that ship with lkbench, by name (files starting with '_' are bases, not listed)."""
+    found = {}
+    for file in sorted(SCENARIO_DIR.glob("*.yaml")):
+        if not file.name.startswith("_"):
+            scenario = load_scenario(file)
+            found[scenario.name] = scenario
+    return found
