@@ -15,7 +15,7 @@ from highway_env.road.lane import AbstractLane, CircularLane, LineType, Straight
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 
-from lkbench.scenario import Scenario
+from lkbench.scenario import Scenario, ScenarioError
 
 __all__ = [
     "RoadGeometry",
@@ -27,6 +27,10 @@ __all__ = [
     "random_start",
     "add_traffic",
     "segment_nodes",
+    "cumulative_lengths_m",
+    "locate",
+    "lane_of",
+    "lane_lateral_m",
 ]
 
 MAX_ARC_PIECE_DEG = 90.0
@@ -245,10 +249,14 @@ def start_poses(scenario: Scenario) -> list[StartPose]:
     return [StartPose(lane, s, lat, head) for lane in lanes for s in positions for lat, head in offsets]
 
 
-def cyclic_start(scenario: Scenario, episode: int, rng: np.random.Generator) -> StartPose:
-    """The paper's semi-random cyclic choice: the pose set is visited in a fresh shuffled order per pass."""
+def cyclic_start(scenario: Scenario, episode: int, seed: int) -> StartPose:
+    """The paper's semi-random cyclic choice: every pass visits the whole pose set in a shuffled order.
+
+    The order of pass ``episode // len(poses)`` depends only on ``seed`` and the pass number, so an
+    episode's start is reproducible from the seed of the first reset.
+    """
     poses = start_poses(scenario)
-    order = rng.permutation(len(poses))
+    order = np.random.default_rng([seed, episode // len(poses)]).permutation(len(poses))
     return poses[int(order[episode % len(poses)])]
 
 
@@ -300,7 +308,7 @@ def add_traffic(
     lanes = scenario.road.lanes
     route_m = scenario.road.length_m
     acc, dec, headway, gap = TRAFFIC_BEHAVIOUR[traffic.behavior]
-    ego_route_s = _route_s(road.network, ego_lane, ego_s_m)
+    ego_route_s = cumulative_lengths_m(road.network, lanes)[ego_lane[2], int(ego_lane[0])] + ego_s_m
     taken: dict[int, list[float]] = {lane: [] for lane in range(lanes)}
     taken[ego_lane[2]].append(ego_route_s)
     vehicles = []
@@ -312,10 +320,10 @@ def add_traffic(
             if all(abs(s - o) >= c for o, c in zip(taken[lane], clearance)):
                 break
         else:
-            raise ValueError(
-                f"traffic.vehicles: {traffic.vehicles} vehicles do not fit on {route_m:.0f} m of road "
+            raise ScenarioError([
+                f"{scenario.source}: traffic.vehicles: {traffic.vehicles} vehicles do not fit on {route_m:.0f} m of road "
                 f"with {lanes} lane(s) (allowed: fewer vehicles or a longer road)"
-            )
+            ])
         taken[lane].append(s)
         lane_index, local_s = locate(road.network, s, lane)
         lane_obj = road.network.get_lane(lane_index)
@@ -336,11 +344,14 @@ def add_traffic(
     return vehicles
 
 
-def _route_s(network: RoadNetwork, lane_index: tuple[str, str, int], local_s: float) -> float:
-    """Arc length along the route of a lane-local position (pieces are lengths of that lane)."""
-    index = int(lane_index[0])
-    before = sum(network.get_lane(segment_nodes(i) + (lane_index[2],)).length for i in range(index))
-    return before + local_s
+def cumulative_lengths_m(network: RoadNetwork, lanes: int) -> np.ndarray:
+    """(lanes, pieces + 1): where each piece starts along each lane, the last column the lane's length.
+
+    Lanes differ in length on curves (the inner one is shorter), so route positions are per lane.
+    """
+    pieces = len(network.graph)
+    lengths = np.array([[network.get_lane(segment_nodes(i) + (lane,)).length for i in range(pieces)] for lane in range(lanes)])
+    return np.concatenate([np.zeros((lanes, 1)), np.cumsum(lengths, axis=1)], axis=1)
 
 
 def lane_of(network: RoadNetwork, position: np.ndarray, heading: float, lane: int) -> tuple[AbstractLane, tuple]:

@@ -98,7 +98,7 @@ class Road(_Strict):
         for i, seg in enumerate(self.segments):
             if seg.arc is not None and seg.arc.radius_m <= self.half_width_m + 1.0:
                 raise ValueError(
-                    f"segments[{i}].arc.radius_m: {seg.arc.radius_m} is too tight for a road "
+                    f"segments[{i}].arc.radius_m: {seg.arc.radius_m:g} is too tight for a road "
                     f"{2 * self.half_width_m:g} m wide (allowed: > {self.half_width_m + 1.0:g})"
                 )
         return self
@@ -325,7 +325,8 @@ def _describe(error: dict) -> tuple[tuple, str]:
         "less_than_equal": "<= {le}",
     }
     if kind in bounds:
-        return loc, f"{value!r} is out of range (allowed: {bounds[kind].format(**ctx)})"
+        limits = {k: f"{v:g}" if isinstance(v, (int, float)) else v for k, v in ctx.items()}
+        return loc, f"{value!r} is out of range (allowed: {bounds[kind].format(**limits)})"
     if kind == "string_pattern_mismatch":
         return loc, f"{value!r} does not match (allowed: {ctx.get('pattern')})"
     if kind == "too_short":

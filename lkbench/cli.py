@@ -1,0 +1,162 @@
+"""The ``lkbench`` command line: parse arguments, call one function, print. No logic lives here.
+
+Exit codes: 0 success, 2 bad input (a message, never a traceback), 1 an internal failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+from lkbench.scenario import ScenarioError, load_scenario, shipped_scenarios
+
+__all__ = ["main"]
+
+
+class UsageError(Exception):
+    """Bad input found after parsing: printed as one line, exit 2."""
+
+
+def _print_metrics(title: str, metrics: dict) -> None:
+    print(title)
+    for key, value in metrics.items():
+        shown = f"{value:.4f}" if isinstance(value, float) else str(value)
+        print(f"  {key:<20} {shown}")
+
+
+def _cmd_validate(args) -> int:
+    problems = []
+    for file in args.files:
+        try:
+            scenario = load_scenario(file)
+            print(f"{file}: ok ({scenario.name}, {scenario.road.length_m:.0f} m, {scenario.road.lanes} lanes, "
+                  f"{scenario.traffic.vehicles} vehicles)")
+        except ScenarioError as exc:
+            problems.extend(exc.problems)
+    for line in problems:
+        print(line, file=sys.stderr)
+    return 2 if problems else 0
+
+
+def _cmd_preview(args) -> int:
+    from lkbench.preview import draw_preview
+
+    scenario = load_scenario(args.file)
+    out = draw_preview(scenario, Path(args.output), seed=args.seed)
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_scenarios(args) -> int:
+    for name, scenario in shipped_scenarios().items():
+        print(f"{name:<20} {scenario.description}")
+    return 0
+
+
+def _controller(name: str, seed: int) -> Callable:
+    from baselines.classical import LaneKeepingAssistant, random_controller
+
+    return LaneKeepingAssistant() if name == "pid" else random_controller(seed)
+
+
+def _cmd_drive(args) -> int:
+    from lkbench.env import LaneKeepingEnv
+    from lkbench.evaluation import run_episodes
+
+    scenario = load_scenario(args.scenario)
+    if args.episodes < 1:
+        raise UsageError(f"--episodes: {args.episodes} (allowed: >= 1)")
+    env = LaneKeepingEnv(scenario, render_mode="rgb_array" if args.video else None)
+    recorder = None
+    if args.video:
+        from lkbench.video import EpisodeRecorder
+
+        recorder = EpisodeRecorder(Path(args.video), fps=scenario.episode.policy_hz)
+    rollout = run_episodes(env, _controller(args.controller, args.seed), args.episodes, args.seed,
+                           on_step=recorder.on_step if recorder else None)
+    metrics = rollout.metrics()
+    if recorder:
+        recorder.close()
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        _print_metrics(f"{args.controller} on {scenario.name}: {args.episodes} episode(s), seed {args.seed}", metrics)
+        reasons = rollout.episodes["end_reason"].value_counts().to_dict()
+        print(f"  episode ends: {reasons}")
+        if recorder:
+            print(f"wrote {recorder.path} ({recorder.frames} frames of episode 0)")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from lkbench import bench
+
+    result = bench.run(args.what, scenario=load_scenario(args.scenario), seconds=args.seconds)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key:<28} {value:.4g}" if isinstance(value, float) else f"{key:<28} {value}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every ``lkbench`` command."""
+    parser = argparse.ArgumentParser(prog="lkbench", description="Lane-keeping benchmark on highway-env.")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    scenario = commands.add_parser("scenario", help="validate or preview scenario files")
+    scenario_cmds = scenario.add_subparsers(dest="scenario_command", required=True, metavar="ACTION")
+    validate = scenario_cmds.add_parser("validate", help="check scenario files; exit 2 on any problem")
+    validate.add_argument("files", nargs="+", metavar="FILE")
+    validate.set_defaults(func=_cmd_validate)
+    preview = scenario_cmds.add_parser("preview", help="draw the road, traffic and start poses to a PNG")
+    preview.add_argument("file", metavar="FILE")
+    preview.add_argument("-o", "--output", required=True, metavar="OUT.png")
+    preview.add_argument("--seed", type=int, default=0, help="seed of the traffic drawn")
+    preview.set_defaults(func=_cmd_preview)
+
+    listing = commands.add_parser("scenarios", help="list the shipped scenarios")
+    listing.set_defaults(func=_cmd_scenarios)
+
+    drive = commands.add_parser("drive", help="drive with a non-learning controller and report the metrics")
+    drive.add_argument("--controller", choices=["pid", "random"], default="pid")
+    drive.add_argument("--scenario", default="curved-traffic", metavar="FILE",
+                       help="scenario file or shipped name (default curved-traffic)")
+    drive.add_argument("--episodes", type=int, default=5)
+    drive.add_argument("--seed", type=int, default=0)
+    drive.add_argument("--json", action="store_true", help="print one JSON object of metrics")
+    drive.add_argument("--video", metavar="OUT.mp4", help="write an MP4 of the camera during the first episode")
+    drive.set_defaults(func=_cmd_drive)
+
+    bench = commands.add_parser("bench", help="measure speeds, side by side in one run")
+    bench.add_argument("what", choices=["env", "lane-detector"])
+    bench.add_argument("--scenario", default="curved-traffic", metavar="FILE")
+    bench.add_argument("--seconds", type=float, default=5.0, help="time spent on each measured side")
+    bench.add_argument("--json", action="store_true")
+    bench.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of the ``lkbench`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ScenarioError as exc:
+        for line in exc.problems:
+            print(line, file=sys.stderr)
+        return 2
+    except UsageError as exc:
+        print(f"lkbench {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,367 @@
+"""The lane-keeping environment: highway-env's ``AbstractEnv`` driven by a scenario.
+
+One step: the action sets a steering angle and a target speed (tracked by a proportional speed
+controller every simulation substep), highway-env moves the traffic, the sensors measure once, and
+the paper's reward and termination rules are applied to the readings. The reward uses the
+ground-truth lateral offset; the Hough estimate feeds the PID feature and ``info``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import cv2
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from highway_env import utils
+from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.envs.common.action import ActionType
+from highway_env.envs.common.observation import ObservationType
+from highway_env.road.lane import CircularLane
+from highway_env.road.road import Road
+from highway_env.vehicle.kinematics import Vehicle
+
+from lkbench import road as roads
+from lkbench.reward import compute_reward
+from lkbench.scenario import Scenario, load_scenario
+from lkbench.sensors.camera import CameraRenderer
+from lkbench.sensors.lane_detector import LaneDetector
+from lkbench.sensors.lidar import LidarScanner
+from lkbench.sensors.pid import PIDFeature
+from lkbench.sensors.suite import EgoState, Measurements, Sensor, default_sensors, observation_space, observe
+
+__all__ = ["LaneKeepingEnv", "LaneKeepingVehicle", "END_REASONS", "make_env"]
+
+ENV_ID = "lkbench/LaneKeeping-v0"
+SPEED_GAIN_PER_S = 1 / 0.6
+"""Proportional gain of the speed controller (highway-env's ControlledVehicle uses the same)."""
+MAX_ACCELERATION_MS2 = 5.0
+END_REASONS = ("collision", "off_road", "lane_departure", "lidar_proximity", "duration", "end_of_road")
+"""Values of ``info['end_reason']`` (None while the episode goes on). The first four are failures."""
+FAILURES = frozenset(END_REASONS[:4])
+
+
+class LaneKeepingVehicle(Vehicle):
+    """The ego car: a kinematic bicycle holding a steering angle and tracking a target speed."""
+
+    def __init__(self, road: Road, position, heading: float = 0.0, speed: float = 0.0):
+        super().__init__(road, position, heading, speed)
+        self.steering_rad = 0.0
+        self.target_speed_ms = speed
+
+    def act(self, action: Optional[dict] = None) -> None:
+        """Called by highway-env every substep: hold the steering, servo the speed."""
+        acceleration = SPEED_GAIN_PER_S * (self.target_speed_ms - self.speed)
+        self.action = {
+            "steering": self.steering_rad,
+            "acceleration": float(np.clip(acceleration, -MAX_ACCELERATION_MS2, MAX_ACCELERATION_MS2)),
+        }
+
+
+class SteeringSpeedAction(ActionType):
+    """Box(-1, 1, (2,)): a1 * max steering angle, target speed (a2 + 1) / 2 * v_max."""
+
+    def __init__(self, env: "LaneKeepingEnv", max_steering_rad: float, max_speed_kmh: float):
+        super().__init__(env)
+        self.max_steering_rad = max_steering_rad
+        self.max_speed_ms = max_speed_kmh / 3.6
+
+    def space(self) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+
+    @property
+    def vehicle_class(self):
+        return LaneKeepingVehicle
+
+    def act(self, action: np.ndarray) -> None:
+        steer, speed = np.clip(np.asarray(action, dtype=float).reshape(2), -1.0, 1.0)
+        self.controlled_vehicle.steering_rad = float(steer) * self.max_steering_rad
+        self.controlled_vehicle.target_speed_ms = float(speed + 1.0) / 2.0 * self.max_speed_ms
+
+    def to_action(self, steering_rad: float, target_speed_kmh: float) -> np.ndarray:
+        """The normalised action that asks for this steering angle and target speed (clipped)."""
+        return np.clip(
+            np.array([steering_rad / self.max_steering_rad, 2.0 * target_speed_kmh / 3.6 / self.max_speed_ms - 1.0]),
+            -1.0,
+            1.0,
+        ).astype(np.float32)
+
+
+class SensorObservation(ObservationType):
+    """Measures once per step and builds the observation dict from the env's sensor list."""
+
+    def __init__(self, env: "LaneKeepingEnv"):
+        super().__init__(env)
+
+    def space(self) -> spaces.Dict:
+        return observation_space(self.env.sensors)
+
+    def observe(self) -> dict[str, np.ndarray]:
+        return self.env._measure_and_observe()
+
+
+class LaneKeepingEnv(AbstractEnv):
+    """Lane keeping with traffic on a road built from a :class:`~lkbench.scenario.Scenario`.
+
+    :param scenario: a loaded scenario, or a path / shipped scenario name to load.
+    :param render_mode: ``None`` or ``"rgb_array"`` (the camera drawn at 4 times its resolution).
+    :param sensors: the observation's sensors; default image, LiDAR and PID. Any object with the
+        :class:`~lkbench.sensors.suite.Sensor` methods can be added.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        scenario: Scenario | str | Path = "curved-traffic",
+        render_mode: Optional[str] = None,
+        sensors: Optional[Sequence[Sensor]] = None,
+    ):
+        # OpenCV's thread pool costs more than it saves on images this small (measured: detect 0.45 -> 0.35 ms).
+        cv2.setNumThreads(1)
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        sc = self.scenario
+        self.sensors = list(sensors) if sensors is not None else default_sensors(sc)
+        self.network = roads.build_network(sc)
+        self.geometry = roads.build_geometry(sc)
+        self.pieces = len(self.network.graph)
+        self.lane_starts_m = roads.cumulative_lengths_m(self.network, sc.road.lanes)
+        self.camera = CameraRenderer(self.geometry, sc.camera, sc.conditions)
+        self.lidar = LidarScanner(sc.lidar)
+        self.lane_detector = LaneDetector(sc.camera, sc.road.lane_width_m, sc.lane_detector.ema_alpha)
+        self.pid = PIDFeature(sc.pid, 1.0 / sc.episode.policy_hz)
+        self._episode = -1
+        self._start_seed: Optional[int] = None
+        self._last_reset_seeded = False
+        self._forced_start = None
+        self._render_camera: Optional[CameraRenderer] = None
+        super().__init__(
+            config={
+                "simulation_frequency": sc.episode.simulation_hz,
+                "policy_frequency": sc.episode.policy_hz,
+                "neighbour_vehicles_connected_lanes": True,
+            },
+            render_mode=render_mode,
+        )
+        self.metadata = {**self.metadata, "render_fps": sc.episode.policy_hz}
+
+    def define_spaces(self) -> None:
+        """Our own action and observation types (highway-env's factories know only built-in names)."""
+        self.action_type = SteeringSpeedAction(self, self.scenario.ego.max_steering_rad, self.scenario.ego.max_speed_kmh)
+        self.observation_type = SensorObservation(self)
+        self.action_space = self.action_type.space()
+        self.observation_space = self.observation_type.space()
+
+    # --- episode set-up -------------------------------------------------------------------
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        """Reset to a start pose; ``options={'start': StartPose}`` forces one (used by evaluation)."""
+        self._forced_start = (options or {}).get("start")
+        self._last_reset_seeded = seed is not None
+        return super().reset(seed=seed, options=None)
+
+    def _reset(self) -> None:
+        sc = self.scenario
+        if self._start_seed is None or self._last_reset_seeded:
+            self._start_seed = int(self.np_random.integers(2**31))
+            self._episode = -1
+        self._episode += 1
+        self.road = Road(network=self.network, np_random=self.np_random, record_history=False,
+                         neighbour_vehicles_connected_lanes=True)
+        if self._forced_start is not None:
+            start = self._forced_start
+        elif sc.ego.start == "cyclic":
+            start = roads.cyclic_start(sc, self._episode, self._start_seed)
+        else:
+            start = roads.random_start(sc, self.np_random)
+        self.start_pose = start
+        lane_index, local_s = roads.locate(self.network, start.s_m, start.lane)
+        lane = self.network.get_lane(lane_index)
+        ego = LaneKeepingVehicle(
+            self.road,
+            lane.position(local_s, start.lateral_m),
+            heading=lane.heading_at(local_s) + start.heading_rad,
+            speed=sc.ego.speed_kmh / 3.6,
+        )
+        ego.target_speed_ms = sc.ego.speed_kmh / 3.6
+        self.road.vehicles.append(ego)
+        self.vehicle = ego
+        self.ego_lane = start.lane
+        self.road.vehicles.extend(roads.add_traffic(self.road, sc, lane_index, local_s, self.np_random))
+        self.route_start_m = self._route_progress_m()
+        self.route_end_m = float(self.lane_starts_m[start.lane, -1])
+        self._lidar_violations = 0
+        self.end_reason: Optional[str] = None
+        self.lane_detector.reset()
+        self.pid.reset()
+
+    def route_position_m(self, position: np.ndarray, heading: float) -> float:
+        """Arc length along the ego's assigned lane from the start of the road to ``position``."""
+        lane, index = roads.lane_of(self.network, position, heading, self.ego_lane)
+        s, _ = lane.local_coordinates(position)
+        return float(self.lane_starts_m[self.ego_lane, int(index[0])] + s)
+
+    def _route_progress_m(self) -> float:
+        return self.route_position_m(self.vehicle.position, self.vehicle.heading)
+
+    # --- one step ---------------------------------------------------------------------------
+    def _ego_state(self) -> EgoState:
+        ego = self.vehicle
+        lane, self._ego_lane_index = roads.lane_of(self.network, ego.position, ego.heading, self.ego_lane)
+        s, offset = lane.local_coordinates(ego.position)
+        self._ego_lane_s = s
+        curvature = lane.direction / lane.radius if isinstance(lane, CircularLane) else 0.0
+        return EgoState(
+            xy=ego.position.copy(),
+            heading_rad=float(ego.heading),
+            speed_kmh=float(ego.speed * 3.6),
+            offset_m=float(offset),
+            heading_error_rad=float(utils.wrap_to_pi(ego.heading - lane.heading_at(s))),
+            lane_width_m=self.scenario.road.lane_width_m,
+            curvature_1pm=float(curvature),
+        )
+
+    def traffic_boxes(self) -> np.ndarray:
+        """(K, 5) rows [x, y, heading, length_m, width_m] of every vehicle but the ego."""
+        others = [v for v in self.road.vehicles if v is not self.vehicle]
+        if not others:
+            return np.zeros((0, 5))
+        return np.array([[v.position[0], v.position[1], v.heading, v.LENGTH, v.WIDTH] for v in others])
+
+    def lidar_origin(self) -> np.ndarray:
+        """The LiDAR sits at the centre of the front bumper."""
+        ego = self.vehicle
+        return ego.position + ego.LENGTH / 2 * np.array([math.cos(ego.heading), math.sin(ego.heading)])
+
+    def _measure_and_observe(self) -> dict[str, np.ndarray]:
+        sc = self.scenario
+        self._drop_finished_traffic()
+        ego = self.vehicle
+        state = self._ego_state()
+        boxes = self.traffic_boxes()
+        image = self.camera.render(ego.position, ego.heading, (ego.LENGTH, ego.WIDTH), boxes, self.np_random)
+        lidar_m = self.lidar.scan(self.lidar_origin(), ego.heading, self.geometry.boundary_segments, boxes)
+        estimate = self.lane_detector.detect(image)
+        if sc.pid.source == "ground_truth" or not math.isfinite(estimate.offset_m):
+            pid_error = -state.offset_m
+        else:
+            pid_error = -estimate.offset_m
+        self.ego_state = state
+        self.measurements = Measurements(
+            image=image,
+            lidar_m=lidar_m,
+            lidar_range_m=sc.lidar.range_m,
+            lane=estimate,
+            pid_u=self.pid.step(pid_error),
+            pid_u_max=sc.pid.u_max,
+        )
+        return observe(self.sensors, state, self.measurements)
+
+    def _drop_finished_traffic(self) -> None:
+        """Traffic that has driven off the end of the road leaves the simulation (it cannot come back)."""
+        last = roads.segment_nodes(self.pieces - 1)
+        keep = []
+        for v in self.road.vehicles:
+            if v is not self.vehicle and v.lane_index[:2] == last:
+                s, _ = v.lane.local_coordinates(v.position)
+                if s > v.lane.length + 10.0:
+                    continue
+            keep.append(v)
+        self.road.vehicles = keep
+
+    def _end_reason(self) -> Optional[str]:
+        sc = self.scenario
+        state = self.ego_state
+        lidar_min = float(self.measurements.lidar_m.min())
+        self._lidar_violations = self._lidar_violations + 1 if lidar_min < sc.termination.d_fail_m else 0
+        lateral_from_centre = roads.lane_lateral_m(sc, self.ego_lane) + state.offset_m
+        if self.vehicle.crashed:
+            return "collision"
+        if abs(lateral_from_centre) > sc.road.half_width_m:
+            return "off_road"
+        if abs(state.offset_m) > sc.termination.d_reset_m:
+            return "lane_departure"
+        if self._lidar_violations >= sc.termination.fail_repeats:
+            return "lidar_proximity"
+        last_piece = int(self._ego_lane_index[0]) == self.pieces - 1
+        if last_piece and self._ego_lane_s >= self.network.get_lane(self._ego_lane_index).length - self.vehicle.LENGTH / 2:
+            return "end_of_road"
+        if self.time >= sc.episode.duration_s - 1e-9:
+            return "duration"
+        return None
+
+    def _reward(self, action) -> float:
+        # Called first after observing: settle why (and whether) the episode ends here.
+        self.end_reason = self._end_reason()
+        total, self._reward_terms = compute_reward(
+            self.ego_state.offset_m,
+            self.ego_state.speed_kmh,
+            float(self.measurements.lidar_m.min()),
+            self.end_reason in FAILURES,
+            self.scenario.reward,
+        )
+        return float(total)
+
+    def _rewards(self, action) -> dict[str, float]:
+        return dict(getattr(self, "_reward_terms", {}))
+
+    def _is_terminated(self) -> bool:
+        return self.end_reason in FAILURES
+
+    def _is_truncated(self) -> bool:
+        return self.end_reason in ("duration", "end_of_road")
+
+    def completion(self) -> float:
+        """Fraction of the episode achieved: of its duration or of the road left at the start, whichever is more."""
+        sc = self.scenario
+        if self.end_reason in ("duration", "end_of_road"):
+            return 1.0
+        road_left = max(self.route_end_m - self.route_start_m, 1e-6)
+        driven = self._route_progress_m() - self.route_start_m
+        return float(np.clip(max(self.time / sc.episode.duration_s, driven / road_left), 0.0, 1.0))
+
+    def _info(self, obs, action=None) -> dict[str, Any]:
+        state, measured = self.ego_state, self.measurements
+        return {
+            "offset_m": state.offset_m,
+            "speed_kmh": state.speed_kmh,
+            "steering_rad": float(self.vehicle.steering_rad),
+            "heading_error_rad": state.heading_error_rad,
+            "lidar_min_m": float(measured.lidar_m.min()),
+            "estimated_offset_m": float(measured.lane.offset_m),
+            "lane_found": bool(measured.lane.found),
+            "pid_u": float(measured.pid_u),
+            "crashed": bool(self.vehicle.crashed),
+            "end_reason": getattr(self, "end_reason", None),
+            "completion": self.completion() if self.time > 0 else 0.0,
+            "time_s": float(self.time),
+            "rewards": self._rewards(action),
+        }
+
+    # --- rendering --------------------------------------------------------------------------
+    def render(self) -> Optional[np.ndarray]:
+        """The camera drawn at 4x resolution and half the metres per pixel (for videos)."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._render_camera is None:
+            cam = self.scenario.camera
+            big = cam.model_copy(update={"width_px": cam.width_px * 4, "height_px": cam.height_px * 4,
+                                         "m_per_px": cam.m_per_px / 2})
+            self._render_camera = CameraRenderer(self.geometry, big, self.scenario.conditions)
+        ego = self.vehicle
+        return self._render_camera.render(ego.position, ego.heading, (ego.LENGTH, ego.WIDTH), self.traffic_boxes(),
+                                          np.random.default_rng(self.steps))
+
+    def close(self) -> None:
+        self._render_camera = None
+
+
+def make_env(scenario: Scenario | str | Path = "curved-traffic", **kwargs) -> LaneKeepingEnv:
+    """Build the environment (same as ``gym.make(ENV_ID, scenario=...)`` without the wrappers)."""
+    return LaneKeepingEnv(scenario, **kwargs)
+
+
+if ENV_ID not in gym.registry:
+    gym.register(id=ENV_ID, entry_point="lkbench.env:LaneKeepingEnv")

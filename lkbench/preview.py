@@ -1,0 +1,112 @@
+"""A top-down picture of a scenario: road, lane markings, guardrails, traffic and ego start poses."""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from lkbench import road as roads
+from lkbench.scenario import Scenario
+
+__all__ = ["draw_preview", "write_png_atomic"]
+
+
+def write_png_atomic(figure, path: Path, dpi: int = 120) -> Path:
+    """Save a matplotlib figure through a temporary file in the same folder, then rename it into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(suffix=".png", dir=path.parent)
+    os.close(handle)
+    try:
+        figure.savefig(temporary, dpi=dpi, bbox_inches="tight")
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+    return path
+
+
+def _scale_bar_m(span_m: float) -> float:
+    """A round scale-bar length of about a fifth of the picture."""
+    raw = span_m / 5
+    magnitude = 10 ** math.floor(math.log10(raw))
+    return min((step * magnitude for step in (1, 2, 5, 10)), key=lambda x: abs(x - raw))
+
+
+def draw_preview(scenario: Scenario, out: Path, seed: int = 0) -> Path:
+    """Draw ``scenario`` to the PNG ``out`` (traffic placed as at a reset with ``seed``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+    from matplotlib.patches import FancyArrow, Polygon
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    from lkbench.env import LaneKeepingEnv
+
+    env = LaneKeepingEnv(scenario)
+    env.reset(seed=seed)
+    geometry = env.geometry
+    xy, heading = geometry.centerline_xy, geometry.centerline_heading
+    right = np.stack([-np.sin(heading), np.cos(heading)], axis=1)
+    half = geometry.road_half_width_m
+
+    fig, ax = plt.subplots(figsize=(9, 7))
+    ax.set_facecolor("#6b8f4e")
+    # Quads between consecutive samples: a self-crossing road (a loop) still fills correctly.
+    left_edge, right_edge = xy - half * right, xy + half * right
+    for i in range(len(xy) - 1):
+        quad = np.array([left_edge[i], left_edge[i + 1], right_edge[i + 1], right_edge[i]])
+        ax.add_patch(Polygon(quad, closed=True, facecolor="#4a4a4f", edgecolor="#4a4a4f", linewidth=0.6))
+    segments = geometry.marking_segments.reshape(-1, 2, 2)
+    ax.add_collection(LineCollection(segments[geometry.marking_continuous], colors="white", linewidths=1.2))
+    ax.add_collection(LineCollection(segments[~geometry.marking_continuous], colors="white", linewidths=0.9))
+    boundary = geometry.boundary_segments.reshape(-1, 2, 2)
+    if geometry.guardrails:
+        ax.add_collection(LineCollection(boundary, colors="#c9ccd1", linewidths=2.5, label="guardrail"))
+    else:
+        ax.add_collection(LineCollection(boundary, colors="#9a8f7a", linewidths=1.0, label="kerb"))
+
+    def box(x, y, h, length, width, colour, label=None):
+        corners = np.array([[length, width], [length, -width], [-length, -width], [-length, width]]) / 2
+        rot = np.array([[math.cos(h), -math.sin(h)], [math.sin(h), math.cos(h)]])
+        ax.add_patch(Polygon(corners @ rot.T + [x, y], closed=True, facecolor=colour, edgecolor="black",
+                             linewidth=0.5, label=label))
+
+    for i, row in enumerate(env.traffic_boxes()):
+        box(*row, colour="#3c7dd9", label="IDM traffic" if i == 0 else None)
+    poses = roads.start_poses(scenario) if scenario.ego.start == "cyclic" else [
+        roads.random_start(scenario, np.random.default_rng(seed + k)) for k in range(12)
+    ]
+    for i, pose in enumerate(poses):
+        lane_index, s = roads.locate(env.network, pose.s_m, pose.lane)
+        lane = env.network.get_lane(lane_index)
+        px, py = lane.position(s, pose.lateral_m)
+        h = lane.heading_at(s) + pose.heading_rad
+        ax.add_patch(FancyArrow(px, py, 3.5 * math.cos(h), 3.5 * math.sin(h), width=0.35, head_width=1.2,
+                                head_length=1.2, color="#e02020", label=f"ego start ({scenario.ego.start})" if i == 0 else None))
+
+    xmin, ymin, xmax, ymax = geometry.bounds(margin_m=8.0)
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymax, ymin)  # highway-env's y axis points down on screen
+    ax.set_aspect("equal")
+    bar = _scale_bar_m(xmax - xmin)
+    ax.add_artist(AnchoredSizeBar(ax.transData, bar, f"{bar:g} m", "lower left", pad=0.4, borderpad=0.6,
+                                  size_vertical=0.012 * (ymax - ymin), frameon=True, fontproperties={"size": 10}))
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    c = scenario.conditions
+    ax.set_title(
+        f"{scenario.name}: {scenario.road.lanes} x {scenario.road.lane_width_m:g} m lanes, {scenario.road.length_m:.0f} m, "
+        f"{scenario.traffic.vehicles} vehicles, {c.lighting}/{c.weather}, wear {c.marking_wear:g}",
+        fontsize=10,
+    )
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    write_png_atomic(fig, out)
+    plt.close(fig)
+    env.close()
+    return out

@@ -1,0 +1,340 @@
+"""The ego-centred, heading-aligned bird's-eye RGB camera, drawn with numpy and OpenCV.
+
+Image conventions: ``(height_px, width_px, 3)`` uint8 RGB. Continuous pixel coordinates are
+``(col, row)`` with the *centre* of pixel ``[r, c]`` at ``(c, r)`` (OpenCV's drawing convention), so
+pixel ``[r, c]`` covers ``[c - 0.5, c + 0.5] x [r - 0.5, r + 0.5]``. The ego centre sits at
+``((W - 1) / 2, ego_row_fraction * H - 0.5)``: exactly the point ``W / 2`` across and
+``ego_row_fraction * H`` down from the image's top-left corner. The ego faces up (row decreasing)
+and its right is image right, so with highway-env's y-down world a right curve bends right in the
+image. In the ego frame, forward is ``(cos h, sin h)`` and right is ``(-sin h, cos h)``.
+
+Everything that does not change per frame (colours, the lighting, fog and rain layers, the road
+edge polylines) is computed once in :class:`CameraRenderer`; a frame is a few culled OpenCV calls
+plus one affine colour pass ``image * gain + bias`` that carries lighting and weather.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from lkbench.road import RoadGeometry
+from lkbench.scenario import Camera, Conditions
+
+__all__ = [
+    "EGO_RGB",
+    "EGO_COLOUR_NAME",
+    "TRAFFIC_RGB",
+    "MARKING_WIDTH_M",
+    "CameraRenderer",
+    "ego_pixel",
+    "marking_thickness_px",
+    "world_to_pixel",
+]
+
+EGO_RGB: tuple[int, int, int] = (220, 30, 30)
+"""Colour of the ego car: red, and no other object is red (the VLM prompts name it)."""
+EGO_COLOUR_NAME = "red"
+"""The ego colour in words, for prompts."""
+TRAFFIC_RGB: tuple[tuple[int, int, int], ...] = (
+    (40, 90, 210),  # blue
+    (235, 195, 40),  # yellow
+    (40, 175, 185),  # teal
+    (140, 70, 180),  # purple
+    (185, 188, 196),  # silver
+)
+"""Colours of the other vehicles, assigned by row index of the ``vehicles`` array (none is red)."""
+ASPHALT_RGB = (70, 72, 76)
+VERGE_RGB = (78, 112, 52)  # grass: greener and brighter than asphalt, a step, never a thin bright ridge
+MARKING_RGB = (235, 235, 228)
+GUARDRAIL_RGB = (176, 182, 190)
+POST_RGB = (92, 92, 98)
+WINDSCREEN_RGB = (38, 44, 56)
+
+MARKING_WIDTH_M = 0.15
+"""Painted width of a lane marking; drawn at least 1 px wide (anti-aliased) at coarse scales."""
+GUARDRAIL_WIDTH_M = 0.5
+"""Width of a guardrail seen from above (beam and post heads): 2 px at the default 0.3 m/px."""
+POST_SIZE_M = 0.25
+POST_SPACING_SAMPLES = 2
+"""A guardrail post on every second boundary sample (the samples are ~1 m apart)."""
+SHIFT_BITS = 4
+"""Fixed-point fractional bits for OpenCV drawing: positions are kept to 1/16 px."""
+_SCALE = float(1 << SHIFT_BITS)
+
+NIGHT_AMBIENT = 0.12
+NIGHT_TINT = (0.85, 0.95, 1.25)  # moonlight: bluish
+HEADLIGHT_TINT = (1.0, 0.96, 0.85)  # halogen: warm white
+HEADLIGHT_HALF_ANGLE_DEG = 32.0
+HEADLIGHT_RANGE_M = 30.0
+HEADLIGHT_SPREAD_M = 1.5
+"""Distance between the two headlamps: the beam leaves the car this wide."""
+HEADLIGHT_ORIGIN_M = 2.0
+"""Headlights sit this far ahead of the ego centre (half a default 5 m car length)."""
+NEAR_GLOW_M = 6.0
+"""Radius of the dim light pool around the car, so markings beside it stay visible at night."""
+DUSK_GAIN = (0.70, 0.56, 0.42)  # dimmer and warm
+RAIN_CONTRAST = 0.72
+RAIN_WET_RGB = (78, 82, 90)
+RAIN_GAIN = 0.85
+FOG_RGB = (196, 200, 206)
+FOG_MAX = 0.9
+FOG_SCALE_M = 10.0
+"""Fog weight ``FOG_MAX * (1 - exp(-distance / FOG_SCALE_M))``: thin at the car, thick far away."""
+RAIN_TEXTURE_SEED = 7
+"""Seed of the fixed rain texture; per-frame variety comes from the caller's rng (random offsets)."""
+
+
+def ego_pixel(camera: Camera) -> tuple[float, float]:
+    """Continuous ``(col, row)`` of the ego centre (pixel centres at integers, see the module doc)."""
+    return (camera.width_px - 1) / 2.0, camera.ego_row_fraction * camera.height_px - 0.5
+
+
+def marking_thickness_px(camera: Camera) -> int:
+    """Drawn thickness of a lane marking in whole pixels (OpenCV thickness, at least 1)."""
+    return max(1, round(MARKING_WIDTH_M / camera.m_per_px))
+
+
+def _affine(ego_xy: np.ndarray, ego_heading: float, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """``(M, t)`` such that pixel ``(col, row) = (xy - ego_xy) @ M.T + t``."""
+    cos_h, sin_h = math.cos(ego_heading), math.sin(ego_heading)
+    inv_m = 1.0 / camera.m_per_px
+    # col grows with the ego's right (-sin, cos); row shrinks with its forward (cos, sin).
+    matrix = np.array([[-sin_h, cos_h], [-cos_h, -sin_h]]) * inv_m
+    col0, row0 = ego_pixel(camera)
+    return matrix, np.array([col0, row0]) - matrix @ np.asarray(ego_xy, dtype=float)
+
+
+def world_to_pixel(points_xy: np.ndarray, ego_xy: np.ndarray, ego_heading: float, camera: Camera) -> np.ndarray:
+    """World points ``(n, 2)`` in metres to continuous ``(col, row)`` pixels ``(n, 2)`` of ``camera``.
+
+    A point ``d`` metres ahead of the ego lands ``d / m_per_px`` rows above the ego centre; a
+    point to the ego's right lands to the right of the centre column.
+    """
+    matrix, offset = _affine(ego_xy, ego_heading, camera)
+    return np.asarray(points_xy, dtype=float).reshape(-1, 2) @ matrix.T + offset
+
+
+def _fixed(pixels: np.ndarray) -> np.ndarray:
+    """Continuous pixels to OpenCV fixed-point int32 coordinates (``SHIFT_BITS`` fraction bits)."""
+    return np.rint(pixels * _SCALE).astype(np.int32)
+
+
+def _box_corners(xy: np.ndarray, heading: np.ndarray, length_m: np.ndarray, width_m: np.ndarray) -> np.ndarray:
+    """Corners ``(K, 8, 2)`` of K cars: body (4) then windscreen (4).
+
+    Each quadrilateral runs rear-left, front-left, front-right, rear-right.
+    """
+    forward = np.stack([np.cos(heading), np.sin(heading)], axis=1)[:, None, :]
+    right = np.stack([-np.sin(heading), np.cos(heading)], axis=1)[:, None, :]
+    # (along, across) as fractions of (length, width): the windscreen is a dark band ahead of centre.
+    along = np.array([-0.5, 0.5, 0.5, -0.5, 0.12, 0.3, 0.3, 0.12])[None, :, None]
+    across = np.array([-0.5, -0.5, 0.5, 0.5, -0.5, -0.5, 0.5, 0.5])[None, :, None]
+    return (
+        xy[:, None, :]
+        + along * length_m[:, None, None] * forward
+        + across * width_m[:, None, None] * right
+    )
+
+
+class CameraRenderer:
+    """Draws the bird's-eye camera image of one road under fixed conditions.
+
+    :param geometry: the road to draw (from :func:`lkbench.road.build_geometry`; wear already applied).
+    :param camera: image size, metres per pixel and the ego's row.
+    :param conditions: lighting and weather (precomputed here into per-pixel gain and bias layers).
+    """
+
+    def __init__(self, geometry: RoadGeometry, camera: Camera, conditions: Conditions):
+        self.geometry = geometry
+        self.camera = camera
+        self.conditions = conditions
+        height, width = camera.height_px, camera.width_px
+        m = camera.m_per_px
+        col0, row0 = ego_pixel(camera)
+        # Farthest image corner from the ego, in metres: anything farther cannot be seen.
+        reach_m = m * math.hypot(max(col0, width - 1 - col0) + 0.5, max(row0, height - 1 - row0) + 0.5)
+        self._reach_m = reach_m
+
+        centre = geometry.centerline_xy
+        heading = geometry.centerline_heading
+        right = np.stack([-np.sin(heading), np.cos(heading)], axis=1)
+        half = geometry.road_half_width_m
+        self._left_edge = centre - half * right
+        self._right_edge = centre + half * right
+        self._centre_x, self._centre_y = centre[:, 0].copy(), centre[:, 1].copy()
+        self._centre_r2 = (reach_m + half + 2.0) ** 2
+
+        marks = geometry.marking_segments
+        self._mark_ends = marks.reshape(-1, 2, 2)
+        self._mark_mid = 0.5 * (marks[:, :2] + marks[:, 2:])
+        self._mark_r2 = (reach_m + 2.0) ** 2
+        self._mark_px = marking_thickness_px(camera)
+
+        rails = geometry.boundary_segments if geometry.guardrails else np.zeros((0, 4))
+        self._rail_ends = rails.reshape(-1, 2, 2)
+        self._rail_mid = 0.5 * (rails[:, :2] + rails[:, 2:])
+        self._rail_r2 = (reach_m + 1.5) ** 2
+        self._rail_px = max(1, round(GUARDRAIL_WIDTH_M / m))
+        self._posts = rails[::POST_SPACING_SAMPLES, :2].copy()
+        self._post_px = max(1, round(POST_SIZE_M / m))
+
+        self._background = np.empty((height, width, 3), np.uint8)
+        self._background[:] = VERGE_RGB
+        self._gain, self._bias = self._condition_layers()
+        self._rain = self._rain_texture() if conditions.weather == "rain" else None
+
+    # ----- precomputed condition layers -------------------------------------------------------
+
+    def _pixel_grid_m(self) -> tuple[np.ndarray, np.ndarray]:
+        """Forward and rightward metres from the ego centre of every pixel centre, each (H, W)."""
+        cam = self.camera
+        col0, row0 = ego_pixel(cam)
+        rows, cols = np.mgrid[0 : cam.height_px, 0 : cam.width_px].astype(float)
+        return (row0 - rows) * cam.m_per_px, (cols - col0) * cam.m_per_px
+
+    def _lighting(self) -> np.ndarray:
+        """Per-pixel RGB light gain (H, W, 3): 1 by day, warm and dim at dusk, headlights at night."""
+        cam = self.camera
+        shape = (cam.height_px, cam.width_px, 3)
+        lighting = self.conditions.lighting
+        if lighting == "day":
+            return np.ones(shape)
+        if lighting == "dusk":
+            return np.broadcast_to(np.array(DUSK_GAIN), shape).copy()
+        forward, lateral = self._pixel_grid_m()
+        ahead = forward - HEADLIGHT_ORIGIN_M
+        # Angle seen from the nearer lamp: a beam from a point would draw a thin bright wedge tip.
+        beside = np.maximum(np.abs(lateral) - HEADLIGHT_SPREAD_M / 2.0, 0.0)
+        angle = np.degrees(np.arctan2(beside, np.maximum(ahead, 1e-6)))
+        # Soft-edged cone that fades with distance, plus a dim pool of light around the car.
+        cone = np.clip((HEADLIGHT_HALF_ANGLE_DEG - angle) / 8.0, 0.0, 1.0) * (ahead > 0)
+        cone *= np.exp(-((np.maximum(ahead, 0.0) / HEADLIGHT_RANGE_M) ** 2))
+        glow = 0.55 * np.exp(-((forward**2 + lateral**2) / NEAR_GLOW_M**2))
+        beam = np.maximum(cone, glow)[..., None]
+        return NIGHT_AMBIENT * np.array(NIGHT_TINT) * (1.0 - beam) + beam * np.array(HEADLIGHT_TINT)
+
+    def _condition_layers(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """uint8 ``gain`` (x/255) and ``bias`` layers with ``out = image * gain + bias``; None for day/clear."""
+        cond = self.conditions
+        if cond.lighting == "day" and cond.weather == "clear":
+            return None, None
+        light = self._lighting()
+        gain = light.copy()
+        bias = np.zeros_like(light)
+        if cond.weather == "rain":
+            # Darker, washed-out wet scene: blend towards a wet grey.
+            gain *= RAIN_GAIN * RAIN_CONTRAST
+            bias += light * RAIN_GAIN * (1.0 - RAIN_CONTRAST) * np.array(RAIN_WET_RGB)
+        elif cond.weather == "fog":
+            forward, lateral = self._pixel_grid_m()
+            fog = (FOG_MAX * (1.0 - np.exp(-np.hypot(forward, lateral) / FOG_SCALE_M)))[..., None]
+            gain *= 1.0 - fog
+            # The fog itself is lit by the same light (dark at night except in the headlight beams).
+            bias += light * fog * np.array(FOG_RGB)
+        gain_u8 = np.clip(np.rint(gain * 255.0), 0, 255).astype(np.uint8)
+        bias_u8 = np.clip(np.rint(bias), 0, 255).astype(np.uint8)
+        return gain_u8, bias_u8
+
+    def _rain_texture(self) -> np.ndarray:
+        """A fixed (2H, 2W, 3) layer of raindrop speckles and slanted streaks, added before lighting."""
+        cam = self.camera
+        height, width = 2 * cam.height_px, 2 * cam.width_px
+        rng = np.random.default_rng(RAIN_TEXTURE_SEED)
+        texture = np.zeros((height, width), np.uint8)
+        drops = rng.random((height, width)) < 0.012
+        texture[drops] = rng.integers(25, 60, int(drops.sum()), dtype=np.uint8)
+        streaks = max(1, int(0.004 * height * width))
+        start = rng.uniform((0, 0), (width, height), (streaks, 2))
+        length_px = rng.uniform(3.0, 7.0, streaks)
+        # Slanted well away from the road direction so they never pass for lane markings.
+        angle = np.radians(rng.uniform(55.0, 70.0, streaks))
+        end = start + length_px[:, None] * np.stack([np.sin(angle), -np.cos(angle)], axis=1)
+        lines = _fixed(np.stack([start, end], axis=1))
+        cv2.polylines(texture, list(lines), False, 45, 1, cv2.LINE_AA, SHIFT_BITS)
+        return np.repeat(texture[..., None], 3, axis=2)
+
+    # ----- per frame ---------------------------------------------------------------------------
+
+    def render(
+        self,
+        ego_xy: np.ndarray,
+        ego_heading: float,
+        ego_size_m: tuple[float, float],
+        vehicles: np.ndarray,
+        rng: np.random.Generator,
+    ) -> np.ndarray:
+        """One camera frame ``(height_px, width_px, 3)`` uint8 RGB centred on the ego.
+
+        :param ego_xy: ego centre, world metres (2,).
+        :param ego_heading: ego heading, radians (highway-env convention).
+        :param ego_size_m: ego ``(length, width)`` in metres.
+        :param vehicles: other vehicles ``(K, 5)``: ``x, y, heading, length_m, width_m``; row ``i``
+            gets ``TRAFFIC_RGB[i % 5]``, so a fixed order keeps each car's colour.
+        :param rng: draws the rain noise offsets (used only in rain).
+
+        Positions are drawn to 1/16 px (anti-aliased), so sub-pixel motion shows in the image.
+        """
+        ego_xy = np.asarray(ego_xy, dtype=float)
+        matrix, offset = _affine(ego_xy, ego_heading, self.camera)
+        image = self._background.copy()
+        ex, ey = ego_xy
+
+        # Paved surface: one polygon (left edge, then right edge backwards) per visible run.
+        near = np.flatnonzero((self._centre_x - ex) ** 2 + (self._centre_y - ey) ** 2 < self._centre_r2)
+        if near.size > 1:
+            runs = np.split(near, np.flatnonzero(np.diff(near) != 1) + 1)
+            polygons = [
+                _fixed(np.concatenate([self._left_edge[run], self._right_edge[run[::-1]]]) @ matrix.T + offset)
+                for run in runs
+                if run.size > 1
+            ]
+            cv2.fillPoly(image, polygons, ASPHALT_RGB, cv2.LINE_AA, SHIFT_BITS)
+
+        if len(self._rail_mid):
+            self._draw_guardrails(image, ego_xy, matrix, offset)
+
+        near = np.flatnonzero(((self._mark_mid - ego_xy) ** 2).sum(axis=1) < self._mark_r2)
+        if near.size:
+            ends = self._mark_ends[near].reshape(-1, 2)
+            lines = _fixed(ends @ matrix.T + offset).reshape(-1, 2, 2)
+            cv2.polylines(image, lines, False, MARKING_RGB, self._mark_px, cv2.LINE_AA, SHIFT_BITS)
+
+        vehicles = np.asarray(vehicles, dtype=float).reshape(-1, 5)
+        seen = ((vehicles[:, :2] - ego_xy) ** 2).sum(axis=1) < (self._reach_m + vehicles[:, 3]) ** 2
+        boxes = np.concatenate(
+            [vehicles[seen], np.array([[ex, ey, ego_heading, ego_size_m[0], ego_size_m[1]]])]
+        )
+        colours = [TRAFFIC_RGB[i % len(TRAFFIC_RGB)] for i in np.flatnonzero(seen)] + [EGO_RGB]
+        corners = _box_corners(boxes[:, :2], boxes[:, 2], boxes[:, 3], boxes[:, 4])
+        corners_px = _fixed(corners.reshape(-1, 2) @ matrix.T + offset).reshape(-1, 2, 4, 2)
+        for (body, screen), colour in zip(corners_px, colours):
+            cv2.fillConvexPoly(image, body, colour, cv2.LINE_AA, SHIFT_BITS)
+            cv2.fillConvexPoly(image, screen, WINDSCREEN_RGB, cv2.LINE_AA, SHIFT_BITS)
+
+        if self._rain is not None:
+            dy, dx = rng.integers(0, (self.camera.height_px + 1, self.camera.width_px + 1))
+            cv2.add(image, self._rain[dy : dy + self.camera.height_px, dx : dx + self.camera.width_px], dst=image)
+        if self._gain is not None:
+            cv2.multiply(image, self._gain, dst=image, scale=1.0 / 255.0)
+            cv2.add(image, self._bias, dst=image)
+        return image
+
+    def _draw_guardrails(self, image: np.ndarray, ego_xy: np.ndarray, matrix: np.ndarray, offset: np.ndarray) -> None:
+        """Metallic rails along the kerbs with dark posts every ~2 m."""
+        near = np.flatnonzero(((self._rail_mid - ego_xy) ** 2).sum(axis=1) < self._rail_r2)
+        if not near.size:
+            return
+        ends = self._rail_ends[near].reshape(-1, 2)
+        lines = _fixed(ends @ matrix.T + offset).reshape(-1, 2, 2)
+        cv2.polylines(image, lines, False, GUARDRAIL_RGB, self._rail_px, cv2.LINE_AA, SHIFT_BITS)
+        posts = np.rint(self._posts[near[near % POST_SPACING_SAMPLES == 0] // POST_SPACING_SAMPLES] @ matrix.T + offset)
+        posts = posts.astype(np.intp) - self._post_px // 2
+        height, width = image.shape[:2]
+        for dc in range(self._post_px):
+            for dr in range(self._post_px):
+                cols, rows = posts[:, 0] + dc, posts[:, 1] + dr
+                inside = (cols >= 0) & (cols < width) & (rows >= 0) & (rows < height)
+                image[rows[inside], cols[inside]] = POST_RGB
