@@ -114,7 +114,7 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
 
 
 def bench_lane_detector(samples: int = 400, seed: int = 0) -> dict:
-    """Mean |estimated - true offset| of the lane detector on day/clear straight and curved roads.
+    """Mean |estimated - true offset| of the lane detector: day/clear straight and curved roads, night rain, fog.
 
     Static: single frames at random lanes, positions and offsets in [-0.8, 0.8] m (no smoothing).
     Driving: every step of ``pid`` drives with the scenario's smoothing, as the PID feature sees it.
@@ -125,7 +125,7 @@ def bench_lane_detector(samples: int = 400, seed: int = 0) -> dict:
     from lkbench.sensors.lane_detector import measure_accuracy
 
     result: dict = {}
-    for name in ("straight-clear", "curved-clear"):
+    for name in ("straight-clear", "curved-clear", "night-rain", "fog-worn-markings"):
         scenario = load_scenario(name)
         static = measure_accuracy(scenario, samples, np.random.default_rng(seed))
         rollout = run_episodes(LaneKeepingEnv(scenario), LaneKeepingAssistant(), episodes=2, seed=seed)

@@ -91,6 +91,41 @@ def _cmd_drive(args) -> int:
     return 0
 
 
+def _cmd_methods(args) -> int:
+    from baselines.registry import METHODS
+
+    for name, method in METHODS.items():
+        print(f"{name:<22} {method.summary}")
+    return 0
+
+
+def _cmd_run(args) -> int:
+    import time
+
+    from baselines.registry import UnknownMethod
+    from lkbench.runner import RunInputError, execute_run, plan_run
+
+    scenario = load_scenario(args.scenario)
+    try:
+        plan = plan_run(args.method, scenario, steps=args.steps, seed=args.seed, budget=args.budget,
+                        device=args.device, n_envs=args.n_envs, overrides=args.set, command=tuple(sys.argv))
+    except (RunInputError, UnknownMethod) as exc:
+        raise UsageError(str(exc)) from None
+    out = Path(args.out or f"runs/{plan.scenario.name}__{plan.method.name}__{plan.seed}__{time.strftime('%Y%m%d-%H%M%S')}")
+    try:
+        result = execute_run(plan, out, show_progress=not args.json)
+    except RunInputError as exc:
+        raise UsageError(str(exc)) from None
+    metrics = {k: v for k, v in result.items() if k != "ci95"}
+    if args.json:
+        print(json.dumps(result))
+    else:
+        _print_metrics(f"{plan.method.name} on {plan.scenario.name}: {plan.steps if plan.method.trains else 0} "
+                       f"training steps, seed {plan.seed}, {plan.eval_trials} evaluation trials", metrics)
+        print(f"wrote {out}")
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from lkbench import bench
 
@@ -131,6 +166,24 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     drive.add_argument("--video", metavar="OUT.mp4", help="write an MP4 of the camera during the first episode")
     drive.set_defaults(func=_cmd_drive)
+
+    methods = commands.add_parser("methods", help="list the methods `run` accepts")
+    methods.set_defaults(func=_cmd_methods)
+
+    run = commands.add_parser("run", help="train a method, save it, evaluate it: writes a run folder")
+    run.add_argument("--method", required=True, metavar="M", help="see `lkbench methods`")
+    run.add_argument("--scenario", default="curved-traffic", metavar="FILE")
+    run.add_argument("--budget", default="smoke", metavar="smoke|quick|paper",
+                     help="preset of steps, camera size and evaluation trials (default smoke)")
+    run.add_argument("--steps", type=int, help="training steps (default: the budget's)")
+    run.add_argument("--seed", type=int, help="training seed (default: drawn and printed)")
+    run.add_argument("--out", metavar="DIR", help="run folder (default runs/SCENARIO__METHOD__SEED__TIME)")
+    run.add_argument("--device", default="auto", metavar="auto|cpu|cuda")
+    run.add_argument("--n-envs", type=int, default=1, dest="n_envs", help="parallel environments")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a method setting (learning_rate=1e-4) or a scenario field (scenario.traffic.vehicles=4)")
+    run.add_argument("--json", action="store_true", help="print one JSON object (eval.json) and no progress bar")
+    run.set_defaults(func=_cmd_run)
 
     bench = commands.add_parser("bench", help="measure speeds, side by side in one run")
     bench.add_argument("what", choices=["env", "lane-detector"])

@@ -3,30 +3,15 @@
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from lkbench import road as roads
+from lkbench.atomic import write_with
 from lkbench.scenario import Scenario
 
-__all__ = ["draw_preview", "write_png_atomic"]
-
-
-def write_png_atomic(figure, path: Path, dpi: int = 120) -> Path:
-    """Save a matplotlib figure through a temporary file in the same folder, then rename it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(suffix=".png", dir=path.parent)
-    os.close(handle)
-    try:
-        figure.savefig(temporary, dpi=dpi, bbox_inches="tight")
-        os.replace(temporary, path)
-    finally:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-    return path
+__all__ = ["draw_preview"]
 
 
 def _scale_bar_m(span_m: float) -> float:
@@ -106,7 +91,7 @@ def draw_preview(scenario: Scenario, out: Path, seed: int = 0) -> Path:
         fontsize=10,
     )
     ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
-    write_png_atomic(fig, out)
+    write_with(out, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png"))
     plt.close(fig)
     env.close()
     return out

@@ -21,6 +21,7 @@ __all__ = [
     "load_scenario",
     "scenario_from_dict",
     "shipped_scenarios",
+    "format_errors",
     "SCENARIO_DIR",
 ]
 
@@ -281,9 +282,9 @@ def _model_in(annotation: Any) -> Optional[type[BaseModel]]:
     return None
 
 
-def _field_model(loc: tuple) -> Optional[type[BaseModel]]:
-    """The model reached by following ``loc`` from :class:`Scenario`, for listing allowed keys."""
-    current: Optional[type[BaseModel]] = Scenario
+def _field_model(root: type[BaseModel], loc: tuple) -> Optional[type[BaseModel]]:
+    """The model reached by following ``loc`` from ``root``, for listing allowed keys."""
+    current: Optional[type[BaseModel]] = root
     for part in loc:
         if isinstance(part, int) or current is None:
             continue
@@ -302,14 +303,14 @@ def _format_loc(loc: tuple) -> str:
     return text
 
 
-def _describe(error: dict) -> tuple[tuple, str]:
+def _describe(error: dict, root: type[BaseModel]) -> tuple[tuple, str]:
     """One validation error as (location, 'what is wrong (what is allowed)')."""
     loc = tuple(error["loc"])
     kind = error["type"]
     value = error.get("input")
     ctx = error.get("ctx", {})
     if kind == "extra_forbidden":
-        parent = _field_model(loc[:-1])
+        parent = _field_model(root, loc[:-1])
         allowed = [k for k in (parent.model_fields if parent else {}) if k != "source"]
         hint = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
         did_you_mean = f"; did you mean '{hint[0]}'?" if hint else ""
@@ -358,12 +359,20 @@ def scenario_from_dict(data: Any, source: str = "<dict>") -> Scenario:
     try:
         return Scenario.model_validate({**data, "source": source})
     except ValidationError as exc:
-        lines = []
-        for error in exc.errors():
-            loc, text = _describe(error)
-            where = _format_loc(loc)
-            lines.append(f"{source}: {where}: {text}" if where else f"{source}: {text}")
-        raise ScenarioError(lines) from None
+        raise ScenarioError(format_errors(exc, source, Scenario)) from None
+
+
+def format_errors(exc: ValidationError, source: str, root: type[BaseModel]) -> list[str]:
+    """One ``SOURCE: field.path: what is wrong (what is allowed)`` line per problem of ``exc``.
+
+    ``root`` is the model that was validated (its fields list the allowed keys).
+    """
+    lines = []
+    for error in exc.errors():
+        loc, text = _describe(error, root)
+        where = _format_loc(loc)
+        lines.append(f"{source}: {where}: {text}" if where else f"{source}: {text}")
+    return lines
 
 
 def _deep_merge(base: dict, override: dict) -> dict:

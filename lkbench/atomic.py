@@ -1,0 +1,51 @@
+"""Atomic writes: a result file either is complete or is not there.
+
+Everything is written to a temporary file in the destination folder and renamed into place
+(``os.replace`` is atomic on one file system), so an interrupted run never leaves half a file
+under a final name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import yaml
+
+__all__ = ["atomic_path", "write_json", "write_yaml", "write_with"]
+
+
+@contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path``; on a clean exit it is renamed to ``path``, else removed."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial" + path.suffix, dir=path.parent)
+    os.close(handle)
+    try:
+        yield Path(temporary)
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+
+
+def write_with(path: Path, writer: Callable[[Path], Any]) -> Path:
+    """Call ``writer(temporary_path)`` and move the result to ``path`` atomically."""
+    with atomic_path(path) as temporary:
+        writer(temporary)
+    return Path(path)
+
+
+def write_json(path: Path, data: Any) -> Path:
+    """Write ``data`` as indented JSON, atomically."""
+    return write_with(path, lambda tmp: tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8"))
+
+
+def write_yaml(path: Path, data: Any) -> Path:
+    """Write ``data`` as YAML in the given key order, atomically."""
+    return write_with(path, lambda tmp: tmp.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8"))

@@ -1,0 +1,365 @@
+"""One run: resolve the configuration, build env and agent, train, checkpoint, evaluate, write the run folder.
+
+The run folder (the contract's): ``config.yaml``, ``model.zip``, ``train.csv``, ``tb/``,
+``eval.json``, ``eval_steps.parquet``, plus ``status.json`` whose ``state`` is ``running`` until
+the last file is in place, then ``complete`` (or ``failed`` / ``interrupted``). Every file is
+written atomically, so a folder whose status is not ``complete`` is never a finished run.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import platform
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from baselines.registry import METHODS, Method, get_method
+from lkbench.atomic import write_json, write_with, write_yaml
+from lkbench.scenario import Scenario, ScenarioError, format_errors, scenario_from_dict
+
+__all__ = ["Budget", "BUDGETS", "RunPlan", "RunInputError", "plan_run", "execute_run", "EVAL_SEED_BASE",
+           "method_env", "load_policy"]
+
+EVAL_SEED_BASE = 1_000_000
+"""Evaluation trial i resets with seed EVAL_SEED_BASE + i; training seeds must stay below it."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """A named preset of training steps, camera size and evaluation trials."""
+
+    name: str
+    steps: int
+    camera_px: int
+    eval_trials: int
+    ppo_n_steps: Optional[int] = None
+    """Rollout length forced on PPO-family methods (None: the method's own, the paper's 2048)."""
+    checkpoints: int = 5
+
+
+BUDGETS = {
+    b.name: b
+    for b in [
+        Budget("smoke", steps=256, camera_px=32, eval_trials=2, ppo_n_steps=128),
+        Budget("quick", steps=12_288, camera_px=64, eval_trials=20, ppo_n_steps=1024),
+        Budget("paper", steps=100_000, camera_px=224, eval_trials=100),
+    ]
+}
+CAMERA_VIEW_M = 96 * 0.3
+"""Every budget's camera sees the same ground width as the default 96 px at 0.3 m/px."""
+
+
+class RunInputError(ValueError):
+    """Bad input to ``lkbench run``: the message names the value and what is allowed (exit 2)."""
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """Everything a run needs, resolved and validated before anything is written."""
+
+    method: Method
+    scenario: Scenario
+    settings: BaseModel
+    seed: int
+    steps: int
+    budget: Budget
+    eval_trials: int
+    device: str
+    n_envs: int
+    command: tuple[str, ...] = field(default_factory=tuple)
+
+
+def _parse_value(text: str) -> Any:
+    # YAML reads "3e-4" as a string: numbers get a second chance as floats.
+    value = yaml.safe_load(text) if text.strip() else ""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
+def parse_overrides(pairs: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Split ``--set key=value`` pairs into method settings and ``scenario.``-prefixed scenario fields."""
+    method: dict[str, Any] = {}
+    scenario: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or not key:
+            raise RunInputError(f"--set: {pair!r} is not key=value (allowed: name=value or scenario.section.field=value)")
+        if key.startswith("scenario."):
+            target = scenario
+            parts = key.split(".")[1:]
+            for part in parts[:-1]:
+                target = target.setdefault(part, {})
+            target[parts[-1]] = _parse_value(text)
+        else:
+            method[key] = _parse_value(text)
+    return method, scenario
+
+
+def _deep_update(base: dict, update: dict) -> dict:
+    merged = dict(base)
+    for key, value in update.items():
+        merged[key] = _deep_update(merged[key], value) if isinstance(value, dict) and isinstance(merged.get(key), dict) else value
+    return merged
+
+
+def _resolve_device(device: str) -> str:
+    import torch
+
+    if device not in ("auto", "cpu", "cuda"):
+        raise RunInputError(f"--device: {device!r} (allowed: auto, cpu, cuda)")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise RunInputError("--device: cuda was asked for but no CUDA device is available (allowed here: auto, cpu)")
+    return "cuda" if device == "auto" and torch.cuda.is_available() else ("cpu" if device == "auto" else device)
+
+
+def plan_run(
+    method: str,
+    scenario: Scenario,
+    steps: Optional[int] = None,
+    seed: Optional[int] = None,
+    budget: str = "smoke",
+    device: str = "auto",
+    n_envs: int = 1,
+    overrides: Optional[list[str]] = None,
+    command: tuple[str, ...] = (),
+) -> RunPlan:
+    """Validate and resolve a run; raises :class:`RunInputError` (or ScenarioError) on bad input."""
+    chosen = get_method(method)
+    if budget not in BUDGETS:
+        raise RunInputError(f"--budget: {budget!r} (allowed: {', '.join(BUDGETS)})")
+    preset = BUDGETS[budget]
+    steps = preset.steps if steps is None else steps
+    if steps < 1:
+        raise RunInputError(f"--steps: {steps} (allowed: >= 1)")
+    if n_envs < 1 or n_envs > 64:
+        raise RunInputError(f"--n-envs: {n_envs} (allowed: 1..64)")
+    if seed is None:
+        seed = int(np.random.default_rng().integers(EVAL_SEED_BASE))
+        print(f"seed: {seed} (drawn at random; pass --seed {seed} to repeat this run)", file=sys.stderr)
+    if not 0 <= seed < EVAL_SEED_BASE:
+        raise RunInputError(f"--seed: {seed} (allowed: 0..{EVAL_SEED_BASE - 1}; higher seeds are kept for evaluation)")
+    method_overrides, scenario_overrides = parse_overrides(overrides or [])
+
+    view_px = preset.camera_px
+    data = scenario.to_dict()
+    data["camera"] = {**data["camera"], "width_px": view_px, "height_px": view_px, "m_per_px": CAMERA_VIEW_M / view_px}
+    data["reward"] = {**data["reward"], "variant": chosen.reward_variant}
+    data = _deep_update(data, scenario_overrides)
+    resolved = scenario_from_dict(data, source=scenario.source)
+
+    if chosen.family in ("ppo", "vl-safe") and preset.ppo_n_steps and "n_steps" not in method_overrides:
+        method_overrides["n_steps"] = preset.ppo_n_steps
+    try:
+        settings = chosen.resolve_settings(method_overrides)
+    except ValidationError as exc:
+        lines = format_errors(exc, "--set", chosen.settings)
+        raise RunInputError("\n".join(line.replace("--set: ", "--set ", 1) for line in lines)) from None
+    except ValueError as exc:
+        raise RunInputError(f"--set: {exc}") from None
+    if chosen.family in ("ppo", "vl-safe"):
+        rollout = settings.n_steps * n_envs
+        if steps < rollout:
+            raise RunInputError(
+                f"--steps: {steps} is less than one PPO rollout of n_steps x n_envs = {rollout} "
+                f"(allowed: --steps >= {rollout}, or --set n_steps=N with N <= {steps // n_envs})"
+            )
+        if settings.batch_size > rollout:
+            raise RunInputError(f"--set batch_size: {settings.batch_size} exceeds the rollout of {rollout} steps "
+                                f"(allowed: <= {rollout})")
+    return RunPlan(chosen, resolved, settings, seed, steps, preset, preset.eval_trials, _resolve_device(device),
+                   n_envs, command)
+
+
+def method_env(method: Method, scenario: Scenario, **kwargs):
+    """The environment a method is trained and evaluated in: its observation keys, its reward variant."""
+    from baselines.agents import sensors_for
+    from lkbench.env import LaneKeepingEnv
+
+    return LaneKeepingEnv(scenario, sensors=sensors_for(scenario, method.observation), **kwargs)
+
+
+def _versions() -> dict[str, str]:
+    names = ["lkbench", "torch", "stable-baselines3", "highway-env", "gymnasium", "numpy", "transformers", "opencv-python-headless"]
+    found = {"python": platform.python_version()}
+    for name in names:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = "not installed"
+    return found
+
+
+def _config(plan: RunPlan) -> dict[str, Any]:
+    return {
+        "method": plan.method.name,
+        "family": plan.method.family,
+        "observation": list(plan.method.observation),
+        "method_settings": plan.settings.model_dump(mode="json"),
+        "seed": plan.seed,
+        "steps": plan.steps,
+        "budget": plan.budget.name,
+        "n_envs": plan.n_envs,
+        "device": plan.device,
+        "evaluation": {"trials": plan.eval_trials, "seed_base": EVAL_SEED_BASE, "start": "random", "deterministic": True},
+        "scenario_source": plan.scenario.source,
+        "scenario": plan.scenario.to_dict(),
+        "command": list(plan.command),
+        "versions": _versions(),
+    }
+
+
+def _check_out_dir(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise RunInputError(f"--out: {out} is a file (allowed: a new or empty folder)")
+    if out.is_dir() and any(out.iterdir()):
+        status = out / "status.json"
+        state = yaml.safe_load(status.read_text()).get("state") if status.is_file() else "unknown"
+        raise RunInputError(f"--out: {out} already holds a run (state: {state}) (allowed: a new or empty folder)")
+
+
+class _TrainLog:
+    """Callback pieces: per-episode rows of train.csv, a progress bar, TensorBoard charts."""
+
+    COLUMNS = ("timestep", "return", "length", "mean_abs_offset_m", "mean_speed_kmh")
+
+    def __init__(self, path: Path, total_steps: int, n_envs: int, show_progress: bool):
+        self.path = path
+        self.file = path.open("w", newline="", encoding="utf-8")
+        self.writer = csv.writer(self.file)
+        self.writer.writerow(self.COLUMNS)
+        self.offsets = [[] for _ in range(n_envs)]
+        self.speeds = [[] for _ in range(n_envs)]
+        self.returns = [0.0] * n_envs
+        self.episodes = 0
+        self.last_return = math.nan
+        self.started = time.perf_counter()
+        self.bar = None
+        if show_progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total_steps, unit="step", dynamic_ncols=True, file=sys.stderr)
+
+    def step(self, timestep: int, rewards, dones, infos, logger) -> None:
+        for i, info in enumerate(infos):
+            self.offsets[i].append(abs(info["offset_m"]))
+            self.speeds[i].append(info["speed_kmh"])
+            self.returns[i] += float(rewards[i])
+            if dones[i]:
+                row = (timestep, self.returns[i], len(self.offsets[i]), float(np.mean(self.offsets[i])),
+                       float(np.mean(self.speeds[i])))
+                self.writer.writerow(row)
+                self.file.flush()
+                logger.record("charts/episode_return", row[1])
+                logger.record("charts/mean_abs_offset_m", row[3])
+                logger.record("charts/mean_speed_kmh", row[4])
+                self.last_return = row[1]
+                self.episodes += 1
+                self.offsets[i], self.speeds[i], self.returns[i] = [], [], 0.0
+        if self.bar is not None:
+            self.bar.update(len(infos))
+            rate = self.bar.n / max(time.perf_counter() - self.started, 1e-9)
+            self.bar.set_postfix_str(f"{rate:.0f} steps/s, episodes {self.episodes}, last return {self.last_return:.1f}",
+                                     refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+        self.file.close()
+
+
+def _callback(log: _TrainLog, checkpoint_dir: Path, every_steps: int):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class RunCallback(BaseCallback):
+        """Feeds the train log and saves a checkpoint every ``every_steps`` steps."""
+
+        def _on_step(self) -> bool:
+            log.step(self.num_timesteps, self.locals["rewards"], self.locals["dones"], self.locals["infos"], self.logger)
+            if self.num_timesteps // every_steps > (self.num_timesteps - self.training_env.num_envs) // every_steps:
+                path = checkpoint_dir / f"model_{self.num_timesteps}_steps.zip"
+                write_with(path, lambda tmp: self.model.save(tmp))
+            return True
+
+    return RunCallback()
+
+
+def load_policy(method: Method, model_path: Path, device: str = "cpu"):
+    """Load a saved model of ``method`` (the registry knows its class)."""
+    from baselines.agents import model_class
+
+    return model_class(method).load(model_path, device=device)
+
+
+def execute_run(plan: RunPlan, out: Path, show_progress: bool = True) -> dict[str, Any]:
+    """Train (unless classical), evaluate and write the run folder; returns eval metrics (with ``ci95``)."""
+    import torch
+
+    from baselines.agents import build_model, policy_controller
+    from baselines.classical import LaneKeepingAssistant
+    from lkbench.evaluation import run_episodes
+    from lkbench.metrics import bootstrap_ci
+
+    out = Path(out)
+    _check_out_dir(out)
+    out.mkdir(parents=True, exist_ok=True)
+    status = out / "status.json"
+    started = time.time()
+    write_json(status, {"state": "running", "started_unix": started})
+    write_yaml(out / "config.yaml", _config(plan))
+    torch.manual_seed(plan.seed)
+    np.random.seed(plan.seed % 2**32)
+    log = None
+    try:
+        if plan.method.trains:
+            from stable_baselines3.common.env_util import make_vec_env
+
+            vec_env = make_vec_env(lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs, seed=plan.seed)
+            model = build_model(plan.method, vec_env, plan.settings, plan.seed, plan.device, str(out / "tb"), plan.steps)
+            log = _TrainLog(out / "train.csv", plan.steps, plan.n_envs, show_progress)
+            every = max(plan.steps // plan.budget.checkpoints, 1)
+            model.learn(plan.steps, callback=_callback(log, out / "checkpoints", every), tb_log_name="run")
+            log.close()
+            write_with(out / "model.zip", lambda tmp: model.save(tmp))
+            controller = policy_controller(model)
+            vec_env.close()
+        else:
+            write_with(out / "train.csv", lambda tmp: tmp.write_text(",".join(_TrainLog.COLUMNS) + "\n"))
+            controller = LaneKeepingAssistant()
+        eval_scenario = plan.scenario.model_copy(update={"ego": plan.scenario.ego.model_copy(update={"start": "random"})})
+        rollout = run_episodes(method_env(plan.method, eval_scenario), controller, plan.eval_trials, EVAL_SEED_BASE)
+        metrics = rollout.metrics()
+        ci = bootstrap_ci(rollout.steps, rollout.episodes, rollout.lane_width_m, rollout.target_speed_kmh, seed=plan.seed)
+        result = {**metrics, "ci95": {k: list(v) for k, v in ci.items()},
+                  "method": plan.method.name, "scenario": plan.scenario.name, "seed": plan.seed,
+                  "budget": plan.budget.name, "steps_trained": plan.steps if plan.method.trains else 0,
+                  "trials": plan.eval_trials, "eval_seed_base": EVAL_SEED_BASE}
+        write_with(out / "eval_steps.parquet", lambda tmp: rollout.steps.to_parquet(tmp, index=False))
+        write_json(out / "eval.json", result)
+        write_json(status, {"state": "complete", "started_unix": started, "finished_unix": time.time(),
+                            "wall_s": time.time() - started})
+        return result
+    except KeyboardInterrupt:
+        write_json(status, {"state": "interrupted", "started_unix": started, "stopped_unix": time.time()})
+        raise
+    except Exception as exc:
+        write_json(status, {"state": "failed", "started_unix": started, "error": f"{type(exc).__name__}: {exc}",
+                            "traceback": traceback.format_exc()})
+        raise
+    finally:
+        if log is not None:
+            log.close()
