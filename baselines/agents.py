@@ -56,7 +56,8 @@ def model_class(method: Method):
 
 
 def _ppo_kwargs(settings: PPOSettings) -> dict[str, Any]:
-    return settings.model_dump(exclude={"mirror", "cost_gamma", "lagrangian", "cost_limit", "lagrange_lr"})
+    """SB3 PPO keyword arguments: the PPO table's fields only (VL-SAFE's own go to its constructor)."""
+    return settings.model_dump(include=set(PPOSettings.model_fields) - {"mirror"})
 
 
 def build_model(method: Method, env, settings, seed: int, device: str, tensorboard_log: str, steps: int):

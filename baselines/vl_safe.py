@@ -138,7 +138,6 @@ class VLSafePPO(PPO):
 
     def __init__(self, *args, d_crit_m: float = 2.8, cost_gamma: float = 0.99, lagrangian: bool = False,
                  cost_limit: float = 1.0, lagrange_lr: float = 0.05, **kwargs):
-        kwargs.setdefault("policy", CostCriticPolicy)
         kwargs["rollout_buffer_class"] = SafetyRolloutBuffer
         self.d_crit_m = d_crit_m
         self.cost_gamma = cost_gamma

@@ -240,6 +240,39 @@ class Termination(_Strict):
     """Consecutive steps with LiDAR minimum under d_fail_m that end the episode."""
 
 
+class Semantic(_Strict):
+    """The semantic channel: a captioner's words as a vector, and the VLM safety scorer.
+
+    These settings say *how* the channel works; *whether* an agent observes it is the method's
+    choice (``ppo-pid`` and ``ppo`` leave the semantic sensor out, ``vl-safe`` adds the scorer).
+    """
+
+    captioner: Literal["template", "blip"] = "template"
+    """``template``: offline captions from the simulator's ground truth (an idealised VLM); ``blip``: BLIP."""
+    model: str = "Salesforce/blip-image-captioning-base"
+    """BLIP captioning checkpoint: a local folder, or a model id already in the Hugging Face cache."""
+    prompt: str = ""
+    """Conditional prompt for ``blip`` ('' = unconditional); it is never part of the caption."""
+    max_new_tokens: int = Field(default=20, ge=1, le=300)
+    """Most tokens ``blip`` generates (greedy decoding)."""
+    encoding: Literal["tokens", "embedding"] = "tokens"
+    """``tokens``: ``length`` int token ids (the paper's); ``embedding``: an all-MiniLM-L6-v2 vector."""
+    length: int = Field(default=32, ge=1, le=512)
+    """Token ids per caption, padded or truncated (``tokens`` only)."""
+    every_k_steps: int = Field(default=10, ge=1, le=100000)
+    """Caption at reset and every K-th policy step; the last vector is reused in between."""
+    cache_size: int = Field(default=256, ge=0, le=1000000)
+    """Entries of the LRU cache keyed by frame content (0 = no cache)."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where the models run; ``auto`` = cuda when present."""
+    safety_scorer: Literal["template", "blip-itm"] = "template"
+    """p(s) in [0, 1]: ``template`` from ground-truth risk, ``blip-itm`` from BLIP image-text matching."""
+    safety_model: str = "Salesforce/blip-itm-base-coco"
+    """BLIP image-text matching checkpoint for ``blip-itm`` (a local folder or a cached model id)."""
+    mirror: bool = True
+    """Also observe ``semantic_mirror``: the same channel on the left-right mirrored frame."""
+
+
 class Scenario(_Strict):
     """A validated scenario. Build it with :func:`load_scenario` or :func:`scenario_from_dict`."""
 
@@ -256,6 +289,7 @@ class Scenario(_Strict):
     pid: Pid = Pid()
     reward: Reward = Reward()
     termination: Termination = Termination()
+    semantic: Semantic = Semantic()
     source: str = Field(default="<dict>", exclude=True)
 
     @model_validator(mode="after")

@@ -5,13 +5,15 @@ estimate, PID correction), because the reward, the termination rules and ``info`
 readings whatever the policy observes. A :class:`Sensor` then turns the ego state and the
 measurements into one entry of the observation ``Dict``. The built-in sensors are ``image``,
 ``lidar`` and ``pid``; to add one of your own, pass any object with the :class:`Sensor` methods in
-``LaneKeepingEnv(..., sensors=[...])``; to drop one, leave it out of that list.
+``LaneKeepingEnv(..., sensors=[...])``; to drop one, leave it out of that list. The semantic
+channel's sensors (:mod:`lkbench.semantic`) also read :class:`SceneFacts`, the scene's ground truth.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol, Sequence, runtime_checkable
+import math
+from dataclasses import dataclass, replace
+from typing import Any, Optional, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 from gymnasium import spaces
@@ -22,6 +24,7 @@ from lkbench.sensors.lidar import normalise
 
 __all__ = [
     "EgoState",
+    "SceneFacts",
     "Measurements",
     "Sensor",
     "ImageSensor",
@@ -30,6 +33,8 @@ __all__ = [
     "default_sensors",
     "observation_space",
     "observe",
+    "reset_sensors",
+    "sensor_info",
 ]
 
 
@@ -47,8 +52,52 @@ class EgoState:
 
 
 @dataclass(frozen=True)
+class SceneFacts:
+    """Ground truth of the scene around the ego this step, as an ideal observer of the camera would state it.
+
+    The ``template`` captioner writes its words from these (never from ``offset_m``, which belongs
+    to the PID channel); the ``template`` safety scorer reads the risk terms. Left and right are
+    the ego's, in its direction of travel.
+    """
+
+    step: int  # policy steps since the reset
+    lanes: int
+    lane_width_m: float
+    ego_lane: int  # the ego's assigned lane, 0 = leftmost
+    curvature_ahead_1pm: float  # mean of the road's curvature over the next stretch, right turns +
+    leader_gap_m: float  # bumper to bumper to the nearest car ahead in the ego's lane; inf when none
+    leader_closing_ms: float  # ego speed minus the leader's (> 0: closing in); 0 when none
+    cars_left: int  # vehicles in lanes left of the ego's lane, around the ego
+    cars_right: int
+    guardrails: bool
+    lighting: str  # day | dusk | night
+    weather: str  # clear | rain | fog
+    marking_wear: float  # fraction of the paint missing
+    offset_m: float  # signed distance to the lane centre, right + (safety template only)
+    lidar_min_m: float  # shortest LiDAR range this step
+
+    @property
+    def time_to_collision_s(self) -> float:
+        """Gap over closing speed to the leader; inf when there is none or it is not closing in."""
+        if self.leader_closing_ms <= 0.0 or not math.isfinite(self.leader_gap_m):
+            return math.inf
+        return max(self.leader_gap_m, 0.0) / self.leader_closing_ms
+
+    def mirrored(self) -> "SceneFacts":
+        """The facts of the left-right mirrored scene (what the mirrored camera frame shows)."""
+        return replace(
+            self,
+            ego_lane=self.lanes - 1 - self.ego_lane,
+            curvature_ahead_1pm=-self.curvature_ahead_1pm,
+            cars_left=self.cars_right,
+            cars_right=self.cars_left,
+            offset_m=-self.offset_m,
+        )
+
+
+@dataclass(frozen=True)
 class Measurements:
-    """What the ego car's sensors read this step."""
+    """What the ego car's sensors read this step, and the scene's ground truth beside it."""
 
     image: np.ndarray  # (H, W, 3) uint8 RGB, heading-up bird's-eye view
     lidar_m: np.ndarray  # (beams,) float32 ranges in metres, beam 0 on the car's left
@@ -56,19 +105,26 @@ class Measurements:
     lane: LaneEstimate  # Hough estimate of the offset from the camera image
     pid_u: float  # PID lateral correction (an observation feature, never applied)
     pid_u_max: float
+    scene: SceneFacts
 
 
 @runtime_checkable
 class Sensor(Protocol):
-    """One entry of the observation: a key, its space, and how to read it from a step."""
+    """One entry of the observation: a key, its space, and how to read it from a step.
 
-    key: str
+    ``key`` None makes a sensor that adds no observation entry and reports only through ``info()``
+    (the safety scorer). Two optional hooks are called when present: ``reset()`` at every reset,
+    before the first observation of the episode, and ``info() -> dict`` after every observation,
+    whose entries are merged into the step's ``info``.
+    """
 
-    def space(self) -> spaces.Space:
-        """The gymnasium space every value returned by :meth:`observe` lies in."""
+    key: Optional[str]
 
-    def observe(self, ego: EgoState, measured: Measurements) -> np.ndarray:
-        """The observation value for this step."""
+    def space(self) -> Optional[spaces.Space]:
+        """The gymnasium space every value returned by :meth:`observe` lies in (None when ``key`` is None)."""
+
+    def observe(self, ego: EgoState, measured: Measurements) -> Optional[np.ndarray]:
+        """The observation value for this step (None when ``key`` is None)."""
 
 
 class ImageSensor:
@@ -124,14 +180,33 @@ def default_sensors(scenario: Scenario) -> list[Sensor]:
 
 
 def observation_space(sensors: Sequence[Sensor]) -> spaces.Dict:
-    """The ``Dict`` space of a sensor list; keys must be unique."""
-    keys = [sensor.key for sensor in sensors]
+    """The ``Dict`` space of a sensor list; keys must be unique (sensors without a key add none)."""
+    keys = [sensor.key for sensor in sensors if sensor.key is not None]
     duplicated = sorted({k for k in keys if keys.count(k) > 1})
     if duplicated:
         raise ValueError(f"sensors: duplicate observation keys {duplicated} (allowed: one sensor per key)")
-    return spaces.Dict({sensor.key: sensor.space() for sensor in sensors})
+    return spaces.Dict({sensor.key: sensor.space() for sensor in sensors if sensor.key is not None})
 
 
 def observe(sensors: Sequence[Sensor], ego: EgoState, measured: Measurements) -> dict[str, np.ndarray]:
-    """The observation dict of one step."""
-    return {sensor.key: sensor.observe(ego, measured) for sensor in sensors}
+    """The observation dict of one step; every sensor observes, those without a key for ``info`` only."""
+    values = [(sensor.key, sensor.observe(ego, measured)) for sensor in sensors]
+    return {key: value for key, value in values if key is not None}
+
+
+def reset_sensors(sensors: Sequence[Sensor]) -> None:
+    """Call the optional ``reset()`` hook of every sensor (at each episode start)."""
+    for sensor in sensors:
+        hook = getattr(sensor, "reset", None)
+        if hook is not None:
+            hook()
+
+
+def sensor_info(sensors: Sequence[Sensor]) -> dict[str, Any]:
+    """The entries the sensors' optional ``info()`` hooks add to the step's ``info``."""
+    merged: dict[str, Any] = {}
+    for sensor in sensors:
+        hook = getattr(sensor, "info", None)
+        if hook is not None:
+            merged.update(hook())
+    return merged

@@ -1,0 +1,115 @@
+"""`lkbench run`: every method trains briefly, writes the contract's run folder, reloads and predicts the same."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+import yaml
+
+from baselines.agents import policy_controller
+from baselines.registry import METHODS
+from lkbench.runner import EVAL_SEED_BASE, RunInputError, execute_run, load_policy, method_env, plan_run
+from lkbench.scenario import scenario_from_dict
+
+TINY = scenario_from_dict({
+    "name": "tiny",
+    "road": {"segments": [{"straight": {"length_m": 60}}, {"arc": {"radius_m": 40, "angle_deg": 60, "direction": "left"}}]},
+    "traffic": {"vehicles": 1},
+    "episode": {"duration_s": 6.0},
+    "lidar": {"beams": 30},
+})
+RUN_FILES = {"config.yaml", "model.zip", "train.csv", "tb", "eval.json", "eval_steps.parquet", "status.json"}
+METRICS = {"episodes", "steps", "rmse_m", "std_m", "nrmse", "mean_abs_offset_m", "max_abs_offset_m", "departure_rate",
+           "collision_rate", "mean_speed_kmh", "speed_rmse_kmh", "steering_std", "completion"}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    torch.set_num_threads(1)
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_every_method_runs_and_writes_the_run_folder(name, tmp_path):
+    family = METHODS[name].family
+    overrides = {"ppo": ["n_steps=32", "batch_size=32", "n_epochs=2"], "ddpg": ["learning_starts=50"]}
+    overrides["vl-safe"] = overrides["ppo"]
+    plan = plan_run(name, TINY, steps=160, seed=3, device="cpu", overrides=overrides.get(family, []))
+    out = tmp_path / name
+    result = execute_run(plan, out, show_progress=False)
+    files = {p.name for p in out.iterdir()}
+    expected = RUN_FILES if METHODS[name].trains else RUN_FILES - {"model.zip", "tb"}
+    assert expected <= files
+    assert json.loads((out / "status.json").read_text())["state"] == "complete"
+    stored = json.loads((out / "eval.json").read_text())
+    assert METRICS <= set(stored) and set(stored["ci95"]) <= METRICS
+    assert stored["episodes"] == plan.eval_trials == 2
+    config = yaml.safe_load((out / "config.yaml").read_text())
+    assert config["seed"] == 3 and config["method"] == name and config["scenario"]["name"] == "tiny"
+    assert "torch" in config["versions"]
+    steps = pd.read_parquet(out / "eval_steps.parquet")
+    assert {"trial", "t", "offset_m", "speed_kmh", "steering", "reward", "lidar_min_m", "caption"} <= set(steps.columns)
+    if METHODS[name].trains:
+        train = pd.read_csv(out / "train.csv")
+        assert list(train.columns) == ["timestep", "return", "length", "mean_abs_offset_m", "mean_speed_kmh"]
+        model = load_policy(METHODS[name], out / "model.zip")
+        env = method_env(METHODS[name], plan.scenario)
+        obs, _ = env.reset(seed=EVAL_SEED_BASE)
+        first = policy_controller(model)(obs, env)
+        again = policy_controller(load_policy(METHODS[name], out / "model.zip"))(obs, env)
+        assert np.array_equal(first, again) and env.action_space.contains(first.astype(np.float32))
+    assert result["rmse_m"] == stored["rmse_m"]
+
+
+def test_same_seed_same_first_actions(tmp_path):
+    actions = []
+    for k in range(2):
+        plan = plan_run("ppo", TINY, steps=64, seed=11, device="cpu", overrides=["n_steps=32", "batch_size=32", "n_epochs=1"])
+        execute_run(plan, tmp_path / f"r{k}", show_progress=False)
+        model = load_policy(METHODS["ppo"], tmp_path / f"r{k}" / "model.zip")
+        env = method_env(METHODS["ppo"], plan.scenario)
+        obs, _ = env.reset(seed=0)
+        actions.append(model.predict(obs, deterministic=True)[0])
+    assert np.array_equal(actions[0], actions[1])
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"method": "ppoo"}, r"'ppoo' is not a method \(allowed: .*\); did you mean 'ppo'"),
+    ({"method": "ppo", "overrides": ["learnin_rate=1"]}, r"learnin_rate: unknown key .* did you mean 'learning_rate'"),
+    ({"method": "ppo", "overrides": ["n_steps=many"]}, r"n_steps: 'many' has the wrong type"),
+    ({"method": "ppo", "overrides": ["novalue"]}, r"--set: 'novalue' is not key=value"),
+    ({"method": "ppo", "budget": "huge"}, r"--budget: 'huge' \(allowed: smoke, quick, paper\)"),
+    ({"method": "ppo", "steps": 100, "overrides": ["n_steps=256"]}, r"less than one PPO rollout"),
+    ({"method": "ppo", "steps": 0}, r"--steps: 0 \(allowed: >= 1\)"),
+    ({"method": "ppo", "seed": EVAL_SEED_BASE}, r"--seed: .* kept for evaluation"),
+    ({"method": "ppo", "device": "tpu"}, r"--device: 'tpu' \(allowed: auto, cpu, cuda\)"),
+])
+def test_bad_run_input_is_refused_before_anything_is_written(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        plan_run(scenario=TINY, **{"seed": 0, **kwargs})
+
+
+def test_scenario_overrides_are_validated_and_applied():
+    plan = plan_run("pid", TINY, seed=0, overrides=["scenario.traffic.vehicles=2"])
+    assert plan.scenario.traffic.vehicles == 2 and plan.scenario.camera.width_px == 32
+    with pytest.raises(ValueError, match=r"traffic\.vehicles: -1 is out of range"):
+        plan_run("pid", TINY, seed=0, overrides=["scenario.traffic.vehicles=-1"])
+
+
+def test_cli_run_exit_codes_and_json(tmp_path):
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "lkbench.cli", *args], capture_output=True, text=True)
+
+    bad = cli("run", "--method", "nope", "--out", str(tmp_path / "x"))
+    assert bad.returncode == 2 and "is not a method" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "x").exists()
+    ok = cli("run", "--method", "pid", "--scenario", "straight-clear", "--seed", "1", "--out", str(tmp_path / "pid"), "--json")
+    assert ok.returncode == 0, ok.stderr
+    assert METRICS <= set(json.loads(ok.stdout))
+    again = cli("run", "--method", "pid", "--scenario", "straight-clear", "--seed", "1", "--out", str(tmp_path / "pid"))
+    assert again.returncode == 2 and "already holds a run (state: complete)" in again.stderr
+    listing = cli("methods")
+    assert listing.returncode == 0 and all(name in listing.stdout for name in METHODS)
