@@ -12,6 +12,7 @@ import torch
 
 from baselines.registry import Method, PPOSettings
 from lkbench.scenario import Scenario
+from lkbench.semantic import semantic_sensors
 from lkbench.sensors.suite import ImageSensor, LidarSensor, PidSensor, Sensor
 
 __all__ = ["build_model", "model_class", "policy_controller", "sensors_for"]
@@ -23,19 +24,12 @@ def sensors_for(scenario: Scenario, keys: Sequence[str]) -> list[Sensor]:
         "image": lambda: [ImageSensor(scenario.camera.height_px, scenario.camera.width_px)],
         "lidar": lambda: [LidarSensor(scenario.lidar.beams)],
         "pid": lambda: [PidSensor()],
-        "semantic": lambda: semantic_sensors(scenario),
+        "semantic": lambda: semantic_sensors(scenario),  # semantic and, with mirroring, semantic_mirror
     }
     unknown = [k for k in keys if k not in makers]
     if unknown:
         raise ValueError(f"observation keys {unknown} (allowed: {', '.join(makers)})")
     return [sensor for key in keys for sensor in makers[key]()]
-
-
-def semantic_sensors(scenario: Scenario) -> list[Sensor]:
-    """The semantic channel's sensors (``semantic`` and, with mirroring, ``semantic_mirror``)."""
-    from lkbench.semantic.channel import semantic_sensors as build
-
-    return build(scenario)
 
 
 def model_class(method: Method):

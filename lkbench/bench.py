@@ -9,11 +9,12 @@ from __future__ import annotations
 import time
 from typing import Callable
 
+import gymnasium as gym
 import numpy as np
 
 from lkbench.scenario import Scenario, load_scenario
 
-__all__ = ["run", "bench_env", "bench_lane_detector"]
+__all__ = ["run", "bench_env", "bench_lane_detector", "bench_semantic"]
 
 BLOCK_STEPS = 50
 """Calls per block before switching side."""
@@ -140,10 +141,193 @@ def bench_lane_detector(samples: int = 400, seed: int = 0) -> dict:
     return result
 
 
-def run(what: str, scenario: Scenario, seconds: float = 5.0) -> dict:
+class _StandInEnv(gym.Env):
+    """A zero-cost environment with given spaces: a fixed observation, reward 0, fixed-length episodes."""
+
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space, episode_steps: int):
+        self.observation_space, self.action_space = observation_space, action_space
+        self.observation = observation_space.sample()
+        self.episode_steps = episode_steps
+        self.steps = 0
+        self.info = {"offset_m": 0.0, "speed_kmh": 0.0}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.steps = 0
+        return self.observation, dict(self.info)
+
+    def step(self, action):
+        self.steps += 1
+        return self.observation, 0.0, False, self.steps >= self.episode_steps, dict(self.info)
+
+
+def bench_train(scenario: Scenario, method: str = "blip-fuseppo", budget: str = "quick", rollouts: int = 2) -> dict:
+    """Training steps/s of ``method`` on the real env and on a zero-cost stand-in with identical spaces.
+
+    Both sides build the same model with the budget's settings and learn ``rollouts`` rollouts,
+    alternating stand-in, real, stand-in, real; the ratio real / stand-in says how much of the
+    training time the environment takes (1 = none).
+    """
+    import torch
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from baselines.agents import build_model
+    from lkbench.runner import method_env, plan_run
+
+    torch.set_num_threads(1)
+    plan = plan_run(method, scenario, seed=0, budget=budget, device="cpu")
+    settings = plan.settings
+    steps = rollouts * getattr(settings, "n_steps", 1024)
+    real = method_env(plan.method, plan.scenario)
+    episode_steps = int(plan.scenario.episode.duration_s * plan.scenario.episode.policy_hz)
+    makers = {
+        "floor": lambda: _StandInEnv(real.observation_space, real.action_space, episode_steps),
+        "env": lambda: method_env(plan.method, plan.scenario),
+    }
+    elapsed = {"floor": 0.0, "env": 0.0}
+    for _ in range(2):
+        for side, make in makers.items():
+            model = build_model(plan.method, make_vec_env(make, n_envs=1, seed=0), settings, 0, "cpu", None, steps)
+            start = time.perf_counter()
+            model.learn(steps)
+            elapsed[side] += time.perf_counter() - start
+    env_rate, floor_rate = 2 * steps / elapsed["env"], 2 * steps / elapsed["floor"]
+    return {"method": method, "budget": budget, "camera_px": plan.scenario.camera.width_px,
+            "steps_per_side": 2 * steps, "env_steps_per_s": env_rate, "floor_steps_per_s": floor_rate,
+            "ratio": env_rate / floor_rate}
+
+
+class _TimedSensor:
+    """A sensor whose observe / reset / info calls add their time to ``seconds`` (for shares of a step)."""
+
+    def __init__(self, sensor):
+        self.sensor, self.key, self.seconds = sensor, sensor.key, 0.0
+
+    def space(self):
+        return self.sensor.space()
+
+    def _timed_call(self, fn, *args):
+        start = time.perf_counter()
+        value = fn(*args)
+        self.seconds += time.perf_counter() - start
+        return value
+
+    def observe(self, ego, measured):
+        return self._timed_call(self.sensor.observe, ego, measured)
+
+    def reset(self) -> None:
+        self._timed_call(self.sensor.reset)
+
+    def info(self) -> dict:
+        return self._timed_call(self.sensor.info)
+
+
+def _ms_per_caption(captioner, encoding, frames: list, scenes: list, calls: int) -> float:
+    """Mean ms of a cache miss (caption + encoding) over the recorded frames and facts, in turn."""
+    start = time.perf_counter()
+    for i in range(calls):
+        encoding.encode(captioner.caption(frames[i % len(frames)], scenes[i % len(scenes)]))
+    return 1e3 * (time.perf_counter() - start) / calls
+
+
+def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) -> dict:
+    """The semantic channel's cost: per caption, per 1,000 env steps, and as a share of the step.
+
+    ``steps`` env steps of the ``pid`` driver with BLIP-FusePPO's observation (image, LiDAR, PID,
+    ``semantic`` and ``semantic_mirror``) and the ``template`` captioner; the time inside the
+    semantic sensors plus the scene facts they read, over the step's time (the driver's own time
+    outside), is ``semantic_share_of_step``. Per caption (a cache miss: caption + encoding):
+    ``template`` on the facts of that drive; a tiny random BLIP (``lkbench.semantic.tiny``) on its
+    frames, for ``seconds / 5``. With ``semantic.captioner: blip`` in the scenario, its own
+    checkpoint is timed too (``blip_ms_per_caption``). BLIP runs on one torch thread, as in
+    training: on 2 shared cores, two threads made the tiny BLIP 20 times slower.
+    """
+    import tempfile
+    from dataclasses import replace
+    from pathlib import Path
+
+    import torch
+
+    from baselines.classical import LaneKeepingAssistant
+    from lkbench.env import LaneKeepingEnv
+    from lkbench.semantic.captioners import BlipCaptioner, build_captioner, with_captioner
+    from lkbench.semantic.channel import TokenEncoding, semantic_sensors
+    from lkbench.semantic.tiny import write_tiny_blip
+    from lkbench.sensors.suite import default_sensors
+
+    configured = build_captioner(scenario.semantic, scenario.source) if scenario.semantic.captioner == "blip" else None
+    template_scenario = with_captioner(scenario, "template")
+    semantic = [_TimedSensor(sensor) for sensor in semantic_sensors(template_scenario)]
+    env = LaneKeepingEnv(template_scenario, sensors=default_sensors(template_scenario) + semantic)
+    facts_s = [0.0]
+    build_facts = env._scene_facts
+
+    def timed_facts(*args):
+        start = time.perf_counter()
+        facts = build_facts(*args)
+        facts_s[0] += time.perf_counter() - start
+        return facts
+
+    env._scene_facts = timed_facts
+    driver = LaneKeepingAssistant()
+    counted = replace(semantic[0].sensor.counts)  # from our reset on, not the constructor's
+    obs, _ = env.reset(seed=0)
+    for sensor in semantic:
+        sensor.seconds = 0.0  # times from the first timed step on
+    facts_s[0] = 0.0
+    frames, scenes, resets, step_s = [], [], 1, 0.0
+    for _ in range(steps):
+        action = driver(obs, env)
+        start = time.perf_counter()
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            obs, _ = env.reset()
+            resets += 1
+        step_s += time.perf_counter() - start
+        frames.append(env.measurements.image)
+        scenes.append(env.measurements.scene)
+    primary = semantic[0].sensor
+    requests = primary.counts.requests - counted.requests
+    hits, misses = primary.counts.hits - counted.hits, primary.counts.misses - counted.misses
+    length = scenario.semantic.length
+    with tempfile.TemporaryDirectory() as folder:
+        tiny = BlipCaptioner(str(write_tiny_blip(Path(folder), "captioning")))
+    blip_calls = max(3, int(seconds / 5 / 0.05))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        tiny_ms = _ms_per_caption(tiny, TokenEncoding(tiny.vocabulary, length), frames, scenes, blip_calls)
+        configured_ms = None if configured is None else _ms_per_caption(
+            configured, TokenEncoding(configured.vocabulary, length), frames, scenes, blip_calls)
+    finally:
+        torch.set_num_threads(threads)
+    result = {
+        "scenario": scenario.name,
+        "steps": steps,
+        "resets": resets,
+        "every_k_steps": scenario.semantic.every_k_steps,
+        "template_ms_per_caption": _ms_per_caption(primary.captioner, primary.encoding, frames, scenes, 2000),
+        "blip_tiny_ms_per_caption": tiny_ms,
+        "captions_per_1000_steps": 1000.0 * requests / steps,
+        "captioner_calls_per_1000_steps": 1000.0 * misses / steps,
+        "cache_hit_rate": hits / requests,
+        "semantic_share_of_step": (sum(s.seconds for s in semantic) + facts_s[0]) / step_s,
+        "scene_facts_share_of_step": facts_s[0] / step_s,
+        "step_ms": 1e3 * step_s / steps,
+    }
+    if configured is not None:
+        result["blip_ms_per_caption"] = configured_ms
+    return result
+
+
+def run(what: str, scenario: Scenario, seconds: float = 5.0, method: str = "blip-fuseppo") -> dict:
     """Dispatch ``lkbench bench WHAT``."""
     if what == "env":
         return bench_env(scenario, seconds)
+    if what == "train":
+        return bench_train(scenario, method)
     if what == "lane-detector":
         return bench_lane_detector()
-    raise ValueError(f"bench: unknown measurement {what!r} (allowed: env, lane-detector)")
+    if what == "semantic":
+        return bench_semantic(scenario, seconds)
+    raise ValueError(f"bench: unknown measurement {what!r} (allowed: env, lane-detector, train, semantic)")

@@ -108,7 +108,7 @@ def _cmd_run(args) -> int:
     scenario = load_scenario(args.scenario)
     try:
         plan = plan_run(args.method, scenario, steps=args.steps, seed=args.seed, budget=args.budget,
-                        device=args.device, n_envs=args.n_envs, overrides=args.set, command=tuple(sys.argv))
+                        captioner=args.captioner, device=args.device, n_envs=args.n_envs, overrides=args.set, command=tuple(sys.argv))
     except (RunInputError, UnknownMethod) as exc:
         raise UsageError(str(exc)) from None
     out = Path(args.out or f"runs/{plan.scenario.name}__{plan.method.name}__{plan.seed}__{time.strftime('%Y%m%d-%H%M%S')}")
@@ -126,10 +126,20 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_show(args) -> int:
+    from lkbench.compare import metrics_table
+
+    try:
+        print(metrics_table([Path(d) for d in args.runs]))
+    except (ValueError, FileNotFoundError) as exc:
+        raise UsageError(str(exc)) from None
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from lkbench import bench
 
-    result = bench.run(args.what, scenario=load_scenario(args.scenario), seconds=args.seconds)
+    result = bench.run(args.what, scenario=load_scenario(args.scenario), seconds=args.seconds, method=args.method)
     if args.json:
         print(json.dumps(result))
     else:
@@ -178,6 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--steps", type=int, help="training steps (default: the budget's)")
     run.add_argument("--seed", type=int, help="training seed (default: drawn and printed)")
     run.add_argument("--out", metavar="DIR", help="run folder (default runs/SCENARIO__METHOD__SEED__TIME)")
+    run.add_argument("--captioner", metavar="template|blip", help="override the scenario's semantic.captioner")
     run.add_argument("--device", default="auto", metavar="auto|cpu|cuda")
     run.add_argument("--n-envs", type=int, default=1, dest="n_envs", help="parallel environments")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -185,8 +196,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print one JSON object (eval.json) and no progress bar")
     run.set_defaults(func=_cmd_run)
 
+    show = commands.add_parser("show", help="the metrics of finished run folders side by side (95% intervals)")
+    show.add_argument("runs", nargs="+", metavar="DIR")
+    show.set_defaults(func=_cmd_show)
+
     bench = commands.add_parser("bench", help="measure speeds, side by side in one run")
-    bench.add_argument("what", choices=["env", "lane-detector"])
+    bench.add_argument("what", choices=["env", "lane-detector", "train", "semantic"])
+    bench.add_argument("--method", default="blip-fuseppo", help="the method `bench train` trains")
     bench.add_argument("--scenario", default="curved-traffic", metavar="FILE")
     bench.add_argument("--seconds", type=float, default=5.0, help="time spent on each measured side")
     bench.add_argument("--json", action="store_true")

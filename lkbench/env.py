@@ -31,7 +31,17 @@ from lkbench.sensors.camera import CameraRenderer
 from lkbench.sensors.lane_detector import LaneDetector
 from lkbench.sensors.lidar import LidarScanner
 from lkbench.sensors.pid import PIDFeature
-from lkbench.sensors.suite import EgoState, Measurements, Sensor, default_sensors, observation_space, observe
+from lkbench.sensors.suite import (
+    EgoState,
+    Measurements,
+    SceneFacts,
+    Sensor,
+    default_sensors,
+    observation_space,
+    observe,
+    reset_sensors,
+    sensor_info,
+)
 
 __all__ = ["LaneKeepingEnv", "LaneKeepingVehicle", "END_REASONS", "make_env"]
 
@@ -42,6 +52,12 @@ MAX_ACCELERATION_MS2 = 5.0
 END_REASONS = ("collision", "off_road", "lane_departure", "lidar_proximity", "duration", "end_of_road")
 """Values of ``info['end_reason']`` (None while the episode goes on). The first four are failures."""
 FAILURES = frozenset(END_REASONS[:4])
+LOOKAHEAD_M = 30.0
+"""Stretch of road ahead of the ego over which ``SceneFacts.curvature_ahead_1pm`` is averaged."""
+LEADER_RANGE_M = 60.0
+"""A car in the ego's lane counts as its leader within this straight-line distance."""
+NEARBY_AHEAD_M, NEARBY_BEHIND_M = 30.0, 6.0
+"""Cars in other lanes count as ``cars_left`` / ``cars_right`` between these distances along the heading."""
 
 
 class LaneKeepingVehicle(Vehicle):
@@ -133,6 +149,10 @@ class LaneKeepingEnv(AbstractEnv):
         self.lidar = LidarScanner(sc.lidar)
         self.lane_detector = LaneDetector(sc.camera, sc.road.lane_width_m, sc.lane_detector.ema_alpha)
         self.pid = PIDFeature(sc.pid, 1.0 / sc.episode.policy_hz)
+        # Centre-line arc length where each piece starts (lanes sit symmetrically about it) and its
+        # unwrapped heading, for the curvature of the road ahead.
+        self._centre_starts_m = self.lane_starts_m.mean(axis=0)
+        self._centre_heading = np.unwrap(self.geometry.centerline_heading)
         self._episode = -1
         self._start_seed: Optional[int] = None
         self._last_reset_seeded = False
@@ -196,6 +216,7 @@ class LaneKeepingEnv(AbstractEnv):
         self.end_reason: Optional[str] = None
         self.lane_detector.reset()
         self.pid.reset()
+        reset_sensors(self.sensors)
 
     def route_position_m(self, position: np.ndarray, heading: float) -> float:
         """Arc length along the ego's assigned lane from the start of the road to ``position``."""
@@ -256,8 +277,58 @@ class LaneKeepingEnv(AbstractEnv):
             lane=estimate,
             pid_u=self.pid.step(pid_error),
             pid_u_max=sc.pid.u_max,
+            scene=self._scene_facts(state, boxes, float(lidar_m.min())),
         )
         return observe(self.sensors, state, self.measurements)
+
+    def _curvature_ahead_1pm(self) -> float:
+        """Mean curvature of the road centre line over the next LOOKAHEAD_M (heading change / distance)."""
+        piece = int(self._ego_lane_index[0])
+        lane_length = self.lane_starts_m[self.ego_lane, piece + 1] - self.lane_starts_m[self.ego_lane, piece]
+        centre_length = self._centre_starts_m[piece + 1] - self._centre_starts_m[piece]
+        s_m = self._centre_starts_m[piece] + self._ego_lane_s * centre_length / max(lane_length, 1e-9)
+        end_m = min(s_m + LOOKAHEAD_M, self.geometry.length_m)
+        if end_m - s_m < 1.0:
+            return 0.0
+        centre_s = self.geometry.centerline_s
+        turn = np.interp(end_m, centre_s, self._centre_heading) - np.interp(s_m, centre_s, self._centre_heading)
+        return float(turn / (end_m - s_m))
+
+    def _scene_facts(self, state: EgoState, boxes: np.ndarray, lidar_min_m: float) -> SceneFacts:
+        """Ground truth for the semantic channel. Distances are straight lines from the ego's centre."""
+        sc, ego = self.scenario, self.vehicle
+        others = [v for v in self.road.vehicles if v is not ego]  # the rows of ``boxes``
+        gap_m, closing_ms, left, right = math.inf, 0.0, 0, 0
+        if others:
+            lanes = np.array([v.lane_index[2] for v in others])
+            delta = boxes[:, :2] - ego.position
+            along = delta @ np.array([math.cos(ego.heading), math.sin(ego.heading)])
+            distance = np.hypot(delta[:, 0], delta[:, 1])
+            ahead = (lanes == self.ego_lane) & (along > 0) & (distance < LEADER_RANGE_M)
+            if ahead.any():
+                nearest = int(np.flatnonzero(ahead)[np.argmin(distance[ahead])])
+                gap_m = float(distance[nearest] - (ego.LENGTH + boxes[nearest, 3]) / 2)
+                closing_ms = float(ego.speed - others[nearest].speed)
+            nearby = (along < NEARBY_AHEAD_M) & (along > -NEARBY_BEHIND_M)
+            left = int(np.count_nonzero(nearby & (lanes < self.ego_lane)))
+            right = int(np.count_nonzero(nearby & (lanes > self.ego_lane)))
+        return SceneFacts(
+            step=int(round(self.time * sc.episode.policy_hz)),
+            lanes=sc.road.lanes,
+            lane_width_m=sc.road.lane_width_m,
+            ego_lane=self.ego_lane,
+            curvature_ahead_1pm=self._curvature_ahead_1pm(),
+            leader_gap_m=gap_m,
+            leader_closing_ms=closing_ms,
+            cars_left=left,
+            cars_right=right,
+            guardrails=sc.road.guardrails,
+            lighting=sc.conditions.lighting,
+            weather=sc.conditions.weather,
+            marking_wear=sc.conditions.marking_wear,
+            offset_m=state.offset_m,
+            lidar_min_m=lidar_min_m,
+        )
 
     def _drop_finished_traffic(self) -> None:
         """Traffic that has driven off the end of the road leaves the simulation (it cannot come back)."""
@@ -338,6 +409,8 @@ class LaneKeepingEnv(AbstractEnv):
             "completion": self.completion() if self.time > 0 else 0.0,
             "time_s": float(self.time),
             "rewards": self._rewards(action),
+            "caption": "",  # replaced by the semantic sensor's caption when there is one
+            **sensor_info(self.sensors),
         }
 
     # --- rendering --------------------------------------------------------------------------

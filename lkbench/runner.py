@@ -51,7 +51,7 @@ BUDGETS = {
     b.name: b
     for b in [
         Budget("smoke", steps=256, camera_px=32, eval_trials=2, ppo_n_steps=128),
-        Budget("quick", steps=12_288, camera_px=64, eval_trials=20, ppo_n_steps=1024),
+        Budget("quick", steps=8_192, camera_px=64, eval_trials=20, ppo_n_steps=1024),
         Budget("paper", steps=100_000, camera_px=224, eval_trials=100),
     ]
 }
@@ -132,12 +132,19 @@ def plan_run(
     steps: Optional[int] = None,
     seed: Optional[int] = None,
     budget: str = "smoke",
+    captioner: Optional[str] = None,
     device: str = "auto",
     n_envs: int = 1,
     overrides: Optional[list[str]] = None,
     command: tuple[str, ...] = (),
 ) -> RunPlan:
-    """Validate and resolve a run; raises :class:`RunInputError` (or ScenarioError) on bad input."""
+    """Validate and resolve a run; raises :class:`RunInputError` (or ScenarioError) on bad input.
+
+    Models the run needs (a BLIP folder, the embedding package) are checked here, before anything
+    is written; ``captioner`` overrides the scenario's ``semantic.captioner``.
+    """
+    from lkbench.semantic import check_semantic, with_captioner
+
     chosen = get_method(method)
     if budget not in BUDGETS:
         raise RunInputError(f"--budget: {budget!r} (allowed: {', '.join(BUDGETS)})")
@@ -160,6 +167,9 @@ def plan_run(
     data["reward"] = {**data["reward"], "variant": chosen.reward_variant}
     data = _deep_update(data, scenario_overrides)
     resolved = scenario_from_dict(data, source=scenario.source)
+    if captioner is not None:
+        resolved = with_captioner(resolved, captioner)
+    check_semantic(resolved, captions=chosen.uses_semantic, safety=chosen.family == "vl-safe")
 
     if chosen.family in ("ppo", "vl-safe") and preset.ppo_n_steps and "n_steps" not in method_overrides:
         method_overrides["n_steps"] = preset.ppo_n_steps
@@ -185,11 +195,18 @@ def plan_run(
 
 
 def method_env(method: Method, scenario: Scenario, **kwargs):
-    """The environment a method is trained and evaluated in: its observation keys, its reward variant."""
+    """The environment a method is trained and evaluated in: its observation keys, its reward variant.
+
+    ``vl-safe`` also gets the safety scorer, which adds ``info['safety_p']`` and no observation.
+    """
     from baselines.agents import sensors_for
     from lkbench.env import LaneKeepingEnv
+    from lkbench.semantic import safety_sensor
 
-    return LaneKeepingEnv(scenario, sensors=sensors_for(scenario, method.observation), **kwargs)
+    sensors = sensors_for(scenario, method.observation)
+    if method.family == "vl-safe":
+        sensors.append(safety_sensor(scenario))
+    return LaneKeepingEnv(scenario, sensors=sensors, **kwargs)
 
 
 def _versions() -> dict[str, str]:
@@ -212,6 +229,7 @@ def _config(plan: RunPlan) -> dict[str, Any]:
         "seed": plan.seed,
         "steps": plan.steps,
         "budget": plan.budget.name,
+        "captioner": plan.scenario.semantic.captioner if plan.method.uses_semantic else None,
         "n_envs": plan.n_envs,
         "device": plan.device,
         "evaluation": {"trials": plan.eval_trials, "seed_base": EVAL_SEED_BASE, "start": "random", "deterministic": True},
@@ -321,6 +339,8 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True) -> dict[st
     started = time.time()
     write_json(status, {"state": "running", "started_unix": started})
     write_yaml(out / "config.yaml", _config(plan))
+    # One thread per run: on 2 cores a second torch thread slows small networks and BLIP down.
+    torch.set_num_threads(1)
     torch.manual_seed(plan.seed)
     np.random.seed(plan.seed % 2**32)
     log = None

@@ -111,5 +111,11 @@ def test_cli_run_exit_codes_and_json(tmp_path):
     assert METRICS <= set(json.loads(ok.stdout))
     again = cli("run", "--method", "pid", "--scenario", "straight-clear", "--seed", "1", "--out", str(tmp_path / "pid"))
     assert again.returncode == 2 and "already holds a run (state: complete)" in again.stderr
+    shown = cli("show", str(tmp_path / "pid"))
+    assert shown.returncode == 0 and "| rmse_m |" in shown.stdout and "pid (seed 1" in shown.stdout
+    (tmp_path / "half").mkdir()
+    (tmp_path / "half" / "status.json").write_text('{"state": "running"}')
+    refused = cli("show", str(tmp_path / "half"))
+    assert refused.returncode == 2 and "not a finished run (state: running)" in refused.stderr
     listing = cli("methods")
     assert listing.returncode == 0 and all(name in listing.stdout for name in METHODS)

@@ -1,0 +1,207 @@
+"""Captioners: one interface, a camera frame and the scene's facts in, one caption out.
+
+- ``template`` (the offline default) is an idealised VLM: it writes what a good captioner would
+  say of the frame, from the simulator's ground truth (:class:`~lkbench.sensors.suite.SceneFacts`),
+  in a small fixed grammar. It never states the ego's offset in its lane (the PID channel's job).
+- ``blip`` runs transformers' ``BlipForConditionalGeneration`` on the RGB frame: greedy, short,
+  and the conditional prompt (if any) is cut from the caption.
+
+Each captioner names a cache key for its input (:meth:`Captioner.key`): the frame's content for
+``blip``, the template's phrase choices for ``template`` (two scenes that read the same share a key).
+"""
+
+from __future__ import annotations
+
+from typing import Hashable, Protocol
+
+import numpy as np
+
+from pydantic import ValidationError
+
+from lkbench.scenario import Scenario, ScenarioError, Semantic, format_errors
+from lkbench.semantic.frames import image_key
+from lkbench.semantic.models import load_blip, resolve_device
+from lkbench.semantic.vocabulary import ClosedVocabulary, TokenizerVocabulary, Vocabulary
+from lkbench.sensors.suite import SceneFacts
+
+__all__ = [
+    "Captioner",
+    "TemplateCaptioner",
+    "BlipCaptioner",
+    "build_captioner",
+    "with_captioner",
+    "template_phrases",
+    "TEMPLATE_VOCABULARY",
+    "STRAIGHT_BELOW_1PM",
+    "CURVE_GRADES",
+    "LEADER_NEARNESS",
+    "MARKING_WEAR_WORDS",
+]
+
+
+class Captioner(Protocol):
+    """Writes one caption of a frame; ``vocabulary`` turns its captions into token ids."""
+
+    name: str
+    vocabulary: Vocabulary
+
+    def key(self, image: np.ndarray, scene: SceneFacts) -> Hashable:
+        """What the caption depends on, as a cache key: equal keys give equal captions."""
+
+    def caption(self, image: np.ndarray, scene: SceneFacts) -> str:
+        """The caption of this frame (``image`` is ``(H, W, 3)`` uint8 RGB)."""
+
+
+# --- the template grammar -----------------------------------------------------------------------
+STRAIGHT_BELOW_1PM = 1.0 / 500.0
+"""A road whose curvature ahead is below this (radius above 500 m) reads as straight."""
+CURVE_GRADES: tuple[tuple[float, str], ...] = ((1.0 / 60.0, "sharply"), (1.0 / 150.0, "moderately"), (0.0, "gently"))
+"""(curvature from which it applies [1/m], word): radius under 60 m sharply, under 150 m moderately."""
+LEADER_NEARNESS: tuple[tuple[float, str], ...] = ((10.0, "very close"), (25.0, "close"), (50.0, "far"))
+"""(bumper gap under which it applies [m], word); no leader within 50 m reads 'no car ahead'."""
+MARKING_WEAR_WORDS: tuple[tuple[float, str], ...] = ((0.5, "badly worn markings"), (0.15, "worn markings"))
+"""(paint fraction missing from which it applies, phrase); less wear is not mentioned."""
+_COUNTS = ("one", "two", "three", "four", "five", "six")
+_LIGHTING = ("day", "dusk", "night")
+_WEATHER = ("clear", "rain", "fog")
+_SIDES = ("left", "right")
+_LANE_POSITIONS = ("left", "middle", "right")
+_TRAFFIC = ("traffic on the left", "traffic on the right", "traffic on both sides")
+
+
+def _road_phrase(scene: SceneFacts) -> str:
+    count = _COUNTS[scene.lanes - 1]
+    curvature = scene.curvature_ahead_1pm
+    if abs(curvature) < STRAIGHT_BELOW_1PM:
+        return f"straight {count} lane road"
+    grade = next(word for limit, word in CURVE_GRADES if abs(curvature) >= limit)
+    return f"{count} lane road curving {grade} {_SIDES[curvature > 0]}"
+
+
+def _lane_phrase(scene: SceneFacts) -> str:
+    position = 0 if scene.ego_lane == 0 else 2 if scene.ego_lane == scene.lanes - 1 else 1
+    return f"{_LANE_POSITIONS[position]} lane"
+
+
+def _leader_phrase(scene: SceneFacts) -> str:
+    for limit, word in LEADER_NEARNESS:
+        if scene.leader_gap_m < limit:
+            return f"car {word} ahead"
+    return "no car ahead"
+
+
+def template_phrases(scene: SceneFacts) -> tuple[str, ...]:
+    """The template caption's phrases, in order; the caption is them joined by ', ' plus '.'."""
+    phrases = [_road_phrase(scene)]
+    if scene.lanes > 1:
+        phrases.append(_lane_phrase(scene))
+    phrases.append(_leader_phrase(scene))
+    if scene.cars_left or scene.cars_right:
+        phrases.append(_TRAFFIC[2 if scene.cars_left and scene.cars_right else 1 if scene.cars_right else 0])
+    if scene.guardrails:
+        phrases.append("guardrails")
+    phrases += [scene.lighting, scene.weather]
+    wear = next((words for limit, words in MARKING_WEAR_WORDS if scene.marking_wear >= limit), None)
+    if wear:
+        phrases.append(wear)
+    return tuple(phrases)
+
+
+def _grammar_words() -> set[str]:
+    """Every word and mark the template can write (the closed vocabulary)."""
+    text = " ".join([
+        *_COUNTS, *_LIGHTING, *_WEATHER, *_SIDES, *_LANE_POSITIONS, *_TRAFFIC,
+        *(word for _, word in CURVE_GRADES + LEADER_NEARNESS + MARKING_WEAR_WORDS),
+        "straight lane road curving no car ahead guardrails , .",
+    ])
+    return set(text.split())
+
+
+TEMPLATE_VOCABULARY = ClosedVocabulary(_grammar_words())
+"""The template's closed vocabulary (shipped in lkbench: no download, no optional package)."""
+
+
+class TemplateCaptioner:
+    """The offline captioner: ground truth in a fixed grammar, e.g.
+
+    ``two lane road curving sharply left, left lane, car close ahead, guardrails, night, rain.``
+
+    Road: lane count, straight (curvature ahead under :data:`STRAIGHT_BELOW_1PM`) or curving
+    left/right gently, moderately or sharply (:data:`CURVE_GRADES`, on the mean curvature over the
+    next 30 m); the ego's lane (left, middle, right); the leader in its lane (:data:`LEADER_NEARNESS`);
+    traffic in the other lanes around it; guardrails; lighting; weather; worn markings
+    (:data:`MARKING_WEAR_WORDS`). At most 30 tokens, so the default 32 ids hold every caption.
+    """
+
+    name = "template"
+    vocabulary: Vocabulary = TEMPLATE_VOCABULARY
+
+    def key(self, image: np.ndarray, scene: SceneFacts) -> Hashable:
+        return template_phrases(scene)
+
+    def caption(self, image: np.ndarray, scene: SceneFacts) -> str:
+        return ", ".join(template_phrases(scene)) + "."
+
+
+# --- BLIP -----------------------------------------------------------------------------------------
+class BlipCaptioner:
+    """BLIP captions of the RGB frame (transformers' ``BlipForConditionalGeneration`` + ``BlipProcessor``).
+
+    :param model: a local folder or a model id in the Hugging Face cache (never downloaded).
+    :param prompt: conditional prompt ('' = unconditional); BLIP's output starts with it, so it is cut.
+    :param max_new_tokens: most tokens generated; greedy decoding (one beam, no sampling), the fast choice.
+    :param device: ``cpu`` or ``cuda`` (resolved already, see :func:`~lkbench.semantic.models.resolve_device`).
+    :param source: scenario file, for error lines.
+    :raises ModelUnavailableError: when the weights are not available offline.
+    """
+
+    name = "blip"
+
+    def __init__(self, model: str, prompt: str = "", max_new_tokens: int = 20, device: str = "cpu",
+                 source: str = "<dict>"):
+        import torch
+        from transformers import BlipForConditionalGeneration
+
+        self._processor, self._model = load_blip(BlipForConditionalGeneration, model, device, "semantic.model", source)
+        self._torch = torch
+        self.device = device
+        self.max_new_tokens = max_new_tokens
+        self.vocabulary = TokenizerVocabulary(self._processor.tokenizer)
+        # BLIP's generate() starts the decoder with [DEC] + the prompt's ids without the final [SEP]
+        # ([DEC] alone when there is no prompt): that many leading ids of the output are not caption.
+        self._prompt_ids = self._processor.tokenizer(prompt, return_tensors="pt").input_ids.to(device) if prompt else None
+        self._skip = self._prompt_ids.shape[1] - 1 if prompt else 1
+
+    def key(self, image: np.ndarray, scene: SceneFacts) -> Hashable:
+        return image_key(image)
+
+    def caption(self, image: np.ndarray, scene: SceneFacts) -> str:
+        pixels = self._processor(images=image, return_tensors="pt").pixel_values
+        pixels = pixels.to(self.device, dtype=self._model.dtype)
+        prompt = None if self._prompt_ids is None else self._prompt_ids.clone()  # generate() writes into it
+        with self._torch.inference_mode():
+            out = self._model.generate(pixel_values=pixels, input_ids=prompt, max_new_tokens=self.max_new_tokens,
+                                       num_beams=1, do_sample=False)
+        return self._processor.tokenizer.decode(out[0, self._skip:], skip_special_tokens=True).strip()
+
+
+def build_captioner(settings: Semantic, source: str = "<dict>") -> Captioner:
+    """The captioner a scenario's ``semantic`` section asks for (BLIP weights load here, failing early)."""
+    if settings.captioner == "template":
+        return TemplateCaptioner()
+    device = resolve_device(settings.device, source)
+    return BlipCaptioner(settings.model, settings.prompt, settings.max_new_tokens, device, source)
+
+
+def with_captioner(scenario: Scenario, captioner: str, model: str | None = None) -> Scenario:
+    """``scenario`` with ``semantic.captioner`` (and, if given, ``semantic.model``) replaced, validated.
+
+    For command-line overrides such as ``lkbench run --captioner blip``; nothing is loaded here.
+    :raises ScenarioError: on a captioner name that does not exist (one ``--captioner: ...`` line).
+    """
+    update = {"captioner": captioner, **({"model": model} if model is not None else {})}
+    try:
+        semantic = Semantic.model_validate({**scenario.semantic.model_dump(), **update})
+    except ValidationError as exc:
+        raise ScenarioError(format_errors(exc, "--captioner", Semantic)) from None
+    return scenario.model_copy(update={"semantic": semantic})
