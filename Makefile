@@ -1,5 +1,5 @@
 # Two commands do everything, each setting up the virtual environment on first use:
-#   make demo   drive the default scenario with the classical controller and print its metrics
+#   make demo   train and evaluate blip-fuseppo on the reference scenario (a few minutes), beside pid
 #   make test   run the test suite
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV ?= .venv
@@ -14,7 +14,11 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/lkbench drive --controller pid --scenario scenarios/curved-traffic.yaml --episodes 5 --seed 0 --video out/demo.mp4
+	rm -rf out/demo
+	$(BIN)/lkbench run --method blip-fuseppo --scenario scenarios/curved-traffic.yaml --budget quick --steps 4096 --seed 0 --out out/demo/blip-fuseppo
+	$(BIN)/lkbench run --method pid --scenario scenarios/curved-traffic.yaml --budget quick --seed 0 --out out/demo/pid
+	$(BIN)/lkbench show out/demo/blip-fuseppo out/demo/pid
+	$(BIN)/lkbench drive --controller pid --scenario scenarios/curved-traffic.yaml --episodes 1 --seed 0 --video out/demo/pid.mp4
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -119,3 +119,14 @@ def test_cli_run_exit_codes_and_json(tmp_path):
     assert refused.returncode == 2 and "not a finished run (state: running)" in refused.stderr
     listing = cli("methods")
     assert listing.returncode == 0 and all(name in listing.stdout for name in METHODS)
+
+
+def test_missing_blip_weights_fail_before_anything_is_written(tmp_path):
+    from lkbench.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match=r"semantic\.model: .* not available offline.*'template' captioner"):
+        plan_run("blip-fuseppo", TINY, seed=0, captioner="blip",
+                 overrides=[f"scenario.semantic.model={tmp_path / 'no-such-model'}"])
+    assert list(tmp_path.iterdir()) == []
+    # Methods that do not observe captions do not need the weights.
+    assert plan_run("ppo", TINY, seed=0, captioner="blip").scenario.semantic.captioner == "blip"
