@@ -44,10 +44,11 @@ class DDPGSettings(_Settings):
     """None: as many transitions as fit in ``buffer_memory_gb`` (observations are stored twice)."""
     buffer_memory_gb: float = Field(default=4.0, gt=0)
     learning_starts: int = Field(default=500, ge=0)
-    batch_size: int = Field(default=128, ge=2)
+    batch_size: int = Field(default=64, ge=2)
     tau: float = Field(default=0.005, gt=0, le=1)
     gamma: float = Field(default=0.99, gt=0, le=1)
-    train_freq: int = Field(default=1, ge=1)
+    train_freq: int = Field(default=4, ge=1)
+    """Environment steps per gradient step: 4 keeps DDPG's CNN updates inside the CPU budgets."""
     gradient_steps: int = Field(default=1, ge=1)
     action_noise_std: float = Field(default=0.1, ge=0)
 

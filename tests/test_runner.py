@@ -56,6 +56,8 @@ def test_every_method_runs_and_writes_the_run_folder(name, tmp_path):
         train = pd.read_csv(out / "train.csv")
         assert list(train.columns) == ["timestep", "return", "length", "mean_abs_offset_m", "mean_speed_kmh"]
         model = load_policy(METHODS[name], out / "model.zip")
+        extractor = model.actor.features_extractor if name == "ddpg" else model.policy.features_extractor
+        assert extractor.branches == METHODS[name].observation and extractor.features_dim == 128
         env = method_env(METHODS[name], plan.scenario)
         obs, _ = env.reset(seed=EVAL_SEED_BASE)
         first = policy_controller(model)(obs, env)
