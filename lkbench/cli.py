@@ -126,6 +126,23 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_eval(args) -> int:
+    from lkbench.runner import RunInputError, evaluate_run
+
+    other = load_scenario(args.scenario) if args.scenario else None
+    try:
+        result = evaluate_run(Path(args.run), trials=args.trials, other=other)
+    except RunInputError as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        print(json.dumps(result))
+    else:
+        metrics = {k: v for k, v in result.items() if k != "ci95"}
+        _print_metrics(f"{result['method']} (trained on {result['trained_on']}) on {result['scenario']}: "
+                       f"{result['trials']} trials", metrics)
+    return 0
+
+
 def _cmd_show(args) -> int:
     from lkbench.compare import metrics_table
 
@@ -195,6 +212,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="override a method setting (learning_rate=1e-4) or a scenario field (scenario.traffic.vehicles=4)")
     run.add_argument("--json", action="store_true", help="print one JSON object (eval.json) and no progress bar")
     run.set_defaults(func=_cmd_run)
+
+    evaluate = commands.add_parser("eval", help="re-evaluate a finished run (on its scenario or another)")
+    evaluate.add_argument("run", metavar="DIR")
+    evaluate.add_argument("--trials", type=int, default=100)
+    evaluate.add_argument("--scenario", metavar="OTHER", help="drive the trained model on another scenario; "
+                          "results go beside the run's own as eval-NAME.json")
+    evaluate.add_argument("--json", action="store_true")
+    evaluate.set_defaults(func=_cmd_eval)
 
     show = commands.add_parser("show", help="the metrics of finished run folders side by side (95% intervals)")
     show.add_argument("runs", nargs="+", metavar="DIR")

@@ -9,6 +9,7 @@ written atomically, so a folder whose status is not ``complete`` is never a fini
 from __future__ import annotations
 
 import csv
+import json
 import math
 import platform
 import sys
@@ -27,7 +28,7 @@ from baselines.registry import METHODS, Method, get_method
 from lkbench.atomic import write_json, write_with, write_yaml
 from lkbench.scenario import Scenario, ScenarioError, format_errors, scenario_from_dict
 
-__all__ = ["Budget", "BUDGETS", "RunPlan", "RunInputError", "plan_run", "execute_run", "EVAL_SEED_BASE",
+__all__ = ["Budget", "BUDGETS", "RunPlan", "RunInputError", "plan_run", "execute_run", "evaluate_run", "EVAL_SEED_BASE",
            "method_env", "load_policy"]
 
 EVAL_SEED_BASE = 1_000_000
@@ -323,14 +324,67 @@ def load_policy(method: Method, model_path: Path, device: str = "cpu"):
     return model_class(method).load(model_path, device=device)
 
 
+def _evaluate(method: Method, scenario: Scenario, controller, trials: int, out: Path, suffix: str,
+              identity: dict[str, Any]) -> dict[str, Any]:
+    """The evaluation protocol: ``trials`` deterministic drives from ``random`` starts, trial i reset with
+    seed EVAL_SEED_BASE + i (the same drives for every method); writes ``eval{suffix}.json`` and
+    ``eval_steps{suffix}.parquet`` into ``out``."""
+    from lkbench.evaluation import run_episodes
+    from lkbench.metrics import bootstrap_ci
+
+    eval_scenario = scenario.model_copy(update={"ego": scenario.ego.model_copy(update={"start": "random"})})
+    rollout = run_episodes(method_env(method, eval_scenario), controller, trials, EVAL_SEED_BASE)
+    ci = bootstrap_ci(rollout.steps, rollout.episodes, rollout.lane_width_m, rollout.target_speed_kmh, seed=0)
+    result = {**rollout.metrics(), "ci95": {k: list(v) for k, v in ci.items()}, **identity,
+              "scenario": scenario.name, "trials": trials, "eval_seed_base": EVAL_SEED_BASE}
+    write_with(out / f"eval_steps{suffix}.parquet", lambda tmp: rollout.steps.to_parquet(tmp, index=False))
+    write_json(out / f"eval{suffix}.json", result)
+    return result
+
+
+SENSING_SECTIONS = ("camera", "lidar", "lane_detector", "pid", "semantic", "reward", "termination")
+"""Scenario sections a trained model depends on: kept from the run when it is driven on another scenario."""
+
+
+def evaluate_run(folder: Path, trials: int = 100, other: Optional[Scenario] = None) -> dict[str, Any]:
+    """Re-evaluate the finished run in ``folder`` with ``trials`` trials, on its scenario or on ``other``.
+
+    On its own scenario the run's ``eval.json`` and ``eval_steps.parquet`` are rewritten; on another
+    one the results go beside them as ``eval-NAME.json`` and ``eval_steps-NAME.parquet``. ``other``
+    supplies the road, traffic, ego, episode and conditions; the run keeps its sensing, reward and
+    termination settings (:data:`SENSING_SECTIONS`) because its model was trained on them.
+    """
+    from baselines.agents import policy_controller
+    from baselines.classical import LaneKeepingAssistant
+
+    folder = Path(folder)
+    if trials < 1:
+        raise RunInputError(f"--trials: {trials} (allowed: >= 1)")
+    status = folder / "status.json"
+    state = json.loads(status.read_text()).get("state") if status.is_file() else None
+    if state != "complete":
+        raise RunInputError(f"{folder}: not a finished run (state: {state or 'no status.json'}) (allowed: a complete run folder)")
+    config = yaml.safe_load((folder / "config.yaml").read_text())
+    method = get_method(config["method"])
+    scenario = scenario_from_dict(config["scenario"], source=str(folder / "config.yaml"))
+    suffix = ""
+    if other is not None:
+        data = other.to_dict()
+        data.update({key: config["scenario"][key] for key in SENSING_SECTIONS})
+        scenario = scenario_from_dict(data, source=other.source)
+        suffix = f"-{other.name}"
+    controller = policy_controller(load_policy(method, folder / "model.zip")) if method.trains else LaneKeepingAssistant()
+    return _evaluate(method, scenario, controller, trials, folder, suffix, {
+        "method": method.name, "seed": config["seed"], "budget": config["budget"],
+        "steps_trained": config["steps"] if method.trains else 0, "trained_on": config["scenario"]["name"]})
+
+
 def execute_run(plan: RunPlan, out: Path, show_progress: bool = True) -> dict[str, Any]:
     """Train (unless classical), evaluate and write the run folder; returns eval metrics (with ``ci95``)."""
     import torch
 
     from baselines.agents import build_model, policy_controller
     from baselines.classical import LaneKeepingAssistant
-    from lkbench.evaluation import run_episodes
-    from lkbench.metrics import bootstrap_ci
 
     out = Path(out)
     _check_out_dir(out)
@@ -360,16 +414,9 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True) -> dict[st
         else:
             write_with(out / "train.csv", lambda tmp: tmp.write_text(",".join(_TrainLog.COLUMNS) + "\n"))
             controller = LaneKeepingAssistant()
-        eval_scenario = plan.scenario.model_copy(update={"ego": plan.scenario.ego.model_copy(update={"start": "random"})})
-        rollout = run_episodes(method_env(plan.method, eval_scenario), controller, plan.eval_trials, EVAL_SEED_BASE)
-        metrics = rollout.metrics()
-        ci = bootstrap_ci(rollout.steps, rollout.episodes, rollout.lane_width_m, rollout.target_speed_kmh, seed=plan.seed)
-        result = {**metrics, "ci95": {k: list(v) for k, v in ci.items()},
-                  "method": plan.method.name, "scenario": plan.scenario.name, "seed": plan.seed,
-                  "budget": plan.budget.name, "steps_trained": plan.steps if plan.method.trains else 0,
-                  "trials": plan.eval_trials, "eval_seed_base": EVAL_SEED_BASE}
-        write_with(out / "eval_steps.parquet", lambda tmp: rollout.steps.to_parquet(tmp, index=False))
-        write_json(out / "eval.json", result)
+        result = _evaluate(plan.method, plan.scenario, controller, plan.eval_trials, out, "", {
+            "method": plan.method.name, "seed": plan.seed, "budget": plan.budget.name,
+            "steps_trained": plan.steps if plan.method.trains else 0})
         write_json(status, {"state": "complete", "started_unix": started, "finished_unix": time.time(),
                             "wall_s": time.time() - started})
         return result

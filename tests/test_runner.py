@@ -113,6 +113,9 @@ def test_cli_run_exit_codes_and_json(tmp_path):
     assert METRICS <= set(json.loads(ok.stdout))
     again = cli("run", "--method", "pid", "--scenario", "straight-clear", "--seed", "1", "--out", str(tmp_path / "pid"))
     assert again.returncode == 2 and "already holds a run (state: complete)" in again.stderr
+    evaluated = cli("eval", str(tmp_path / "pid"), "--trials", "2", "--json")
+    assert evaluated.returncode == 0, evaluated.stderr
+    assert METRICS <= set(json.loads(evaluated.stdout)) and json.loads(evaluated.stdout)["trials"] == 2
     shown = cli("show", str(tmp_path / "pid"))
     assert shown.returncode == 0 and "| rmse_m |" in shown.stdout and "pid (seed 1" in shown.stdout
     (tmp_path / "half").mkdir()
@@ -132,3 +135,26 @@ def test_missing_blip_weights_fail_before_anything_is_written(tmp_path):
     assert list(tmp_path.iterdir()) == []
     # Methods that do not observe captions do not need the weights.
     assert plan_run("ppo", TINY, seed=0, captioner="blip").scenario.semantic.captioner == "blip"
+
+
+def test_eval_rewrites_its_own_evaluation_and_puts_another_scenario_beside_it(tmp_path):
+    from lkbench.runner import evaluate_run
+    from lkbench.scenario import load_scenario
+
+    out = tmp_path / "run"
+    execute_run(plan_run("ppo", TINY, steps=32, seed=2, device="cpu",
+                         overrides=["n_steps=32", "batch_size=32", "n_epochs=1"]), out, show_progress=False)
+    own = evaluate_run(out, trials=3)
+    assert own["episodes"] == 3 and json.loads((out / "eval.json").read_text())["trials"] == 3
+    other = evaluate_run(out, trials=2, other=load_scenario("night-rain"))
+    assert other["scenario"] == "night-rain" and other["trained_on"] == "tiny"
+    assert (out / "eval-night-rain.json").is_file() and (out / "eval_steps-night-rain.parquet").is_file()
+    assert json.loads((out / "eval.json").read_text())["trials"] == 3  # never over the run's own
+    # Trial seeds are the evaluation range, above every training seed.
+    assert pd.read_parquet(out / "eval_steps.parquet")["trial"].nunique() == 3
+    (tmp_path / "half").mkdir()
+    (tmp_path / "half" / "status.json").write_text('{"state": "interrupted"}')
+    with pytest.raises(RunInputError, match=r"not a finished run \(state: interrupted\)"):
+        evaluate_run(tmp_path / "half")
+    with pytest.raises(RunInputError, match=r"--trials: 0"):
+        evaluate_run(out, trials=0)
