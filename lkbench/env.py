@@ -210,7 +210,7 @@ class LaneKeepingEnv(AbstractEnv):
         self.vehicle = ego
         self.ego_lane = start.lane
         self.road.vehicles.extend(roads.add_traffic(self.road, sc, lane_index, local_s, self.np_random))
-        self.route_start_m = self._route_progress_m()
+        self.route_start_m = self.route_position_m(ego.position, ego.heading)
         self.route_end_m = float(self.lane_starts_m[start.lane, -1])
         self._lidar_violations = 0
         self.end_reason: Optional[str] = None
@@ -225,7 +225,8 @@ class LaneKeepingEnv(AbstractEnv):
         return float(self.lane_starts_m[self.ego_lane, int(index[0])] + s)
 
     def _route_progress_m(self) -> float:
-        return self.route_position_m(self.vehicle.position, self.vehicle.heading)
+        # The lane piece and arc length found by this step's _ego_state: no second lane search.
+        return float(self.lane_starts_m[self.ego_lane, int(self._ego_lane_index[0])] + self._ego_lane_s)
 
     # --- one step ---------------------------------------------------------------------------
     def _ego_state(self) -> EgoState:
