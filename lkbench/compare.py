@@ -6,18 +6,15 @@ import json
 from pathlib import Path
 
 from lkbench.metrics import METRIC_KEYS
+from lkbench.runner import require_complete
 
 __all__ = ["read_run", "metrics_table"]
 
 
 def read_run(folder: Path) -> dict:
     """The ``eval.json`` of a finished run folder; a folder that is not finished is refused."""
-    folder = Path(folder)
-    status = folder / "status.json"
-    state = json.loads(status.read_text()).get("state") if status.is_file() else None
-    if state != "complete":
-        raise ValueError(f"{folder}: not a finished run (state: {state or 'no status.json'}) (allowed: folders of complete runs)")
-    return json.loads((folder / "eval.json").read_text())
+    require_complete(folder)
+    return json.loads((Path(folder) / "eval.json").read_text())
 
 
 def metrics_table(folders: list[Path]) -> str:

@@ -26,9 +26,9 @@ from pydantic import BaseModel, ValidationError
 
 from baselines.registry import METHODS, Method, get_method
 from lkbench.atomic import write_json, write_with, write_yaml
-from lkbench.scenario import Scenario, ScenarioError, format_errors, scenario_from_dict
+from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
 
-__all__ = ["Budget", "BUDGETS", "RunPlan", "RunInputError", "plan_run", "execute_run", "evaluate_run", "EVAL_SEED_BASE",
+__all__ = ["Budget", "BUDGETS", "RunPlan", "RunInputError", "plan_run", "execute_run", "evaluate_run", "run_state", "require_complete", "EVAL_SEED_BASE",
            "method_env", "load_policy"]
 
 EVAL_SEED_BASE = 1_000_000
@@ -110,13 +110,6 @@ def parse_overrides(pairs: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
     return method, scenario
 
 
-def _deep_update(base: dict, update: dict) -> dict:
-    merged = dict(base)
-    for key, value in update.items():
-        merged[key] = _deep_update(merged[key], value) if isinstance(value, dict) and isinstance(merged.get(key), dict) else value
-    return merged
-
-
 def _resolve_device(device: str) -> str:
     import torch
 
@@ -166,7 +159,7 @@ def plan_run(
     data = scenario.to_dict()
     data["camera"] = {**data["camera"], "width_px": view_px, "height_px": view_px, "m_per_px": CAMERA_VIEW_M / view_px}
     data["reward"] = {**data["reward"], "variant": chosen.reward_variant}
-    data = _deep_update(data, scenario_overrides)
+    data = deep_merge(data, scenario_overrides)
     resolved = scenario_from_dict(data, source=scenario.source)
     if captioner is not None:
         resolved = with_captioner(resolved, captioner)
@@ -241,13 +234,25 @@ def _config(plan: RunPlan) -> dict[str, Any]:
     }
 
 
+def run_state(folder: Path) -> Optional[str]:
+    """The ``state`` in a run folder's ``status.json`` (running, complete, failed, interrupted), or None."""
+    status = Path(folder) / "status.json"
+    return json.loads(status.read_text()).get("state") if status.is_file() else None
+
+
+def require_complete(folder: Path) -> None:
+    """Refuse a folder whose run did not finish: only ``complete`` runs are read as results."""
+    state = run_state(folder)
+    if state != "complete":
+        raise RunInputError(f"{folder}: not a finished run (state: {state or 'no status.json'}) (allowed: a complete run folder)")
+
+
 def _check_out_dir(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise RunInputError(f"--out: {out} is a file (allowed: a new or empty folder)")
     if out.is_dir() and any(out.iterdir()):
-        status = out / "status.json"
-        state = yaml.safe_load(status.read_text()).get("state") if status.is_file() else "unknown"
-        raise RunInputError(f"--out: {out} already holds a run (state: {state}) (allowed: a new or empty folder)")
+        raise RunInputError(f"--out: {out} already holds a run (state: {run_state(out) or 'unknown'}) "
+                            "(allowed: a new or empty folder)")
 
 
 class _TrainLog:
@@ -360,10 +365,7 @@ def evaluate_run(folder: Path, trials: int = 100, other: Optional[Scenario] = No
     folder = Path(folder)
     if trials < 1:
         raise RunInputError(f"--trials: {trials} (allowed: >= 1)")
-    status = folder / "status.json"
-    state = json.loads(status.read_text()).get("state") if status.is_file() else None
-    if state != "complete":
-        raise RunInputError(f"{folder}: not a finished run (state: {state or 'no status.json'}) (allowed: a complete run folder)")
+    require_complete(folder)
     config = yaml.safe_load((folder / "config.yaml").read_text())
     method = get_method(config["method"])
     scenario = scenario_from_dict(config["scenario"], source=str(folder / "config.yaml"))

@@ -22,6 +22,7 @@ __all__ = [
     "scenario_from_dict",
     "shipped_scenarios",
     "format_errors",
+    "deep_merge",
     "SCENARIO_DIR",
 ]
 
@@ -409,11 +410,12 @@ def format_errors(exc: ValidationError, source: str, root: type[BaseModel]) -> l
     return lines
 
 
-def _deep_merge(base: dict, override: dict) -> dict:
+def deep_merge(base: dict, override: dict) -> dict:
+    """``override`` merged into a copy of ``base``: mappings recursively, everything else replaced."""
     merged = dict(base)
     for key, value in override.items():
         if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = _deep_merge(merged[key], value)
+            merged[key] = deep_merge(merged[key], value)
         else:
             merged[key] = value
     return merged
@@ -456,7 +458,7 @@ def _resolve(path: Path, shown: str, chain: tuple[Path, ...]) -> dict:
     if not parent.is_file():
         raise ScenarioError([f"{shown}: extends: {parent_ref!r} not found (looked for {parent})"])
     base = _resolve(parent, str(parent), chain + (path,))
-    return _deep_merge(base, data)
+    return deep_merge(base, data)
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -343,16 +343,17 @@ def measure_accuracy(scenario: Scenario, samples: int, rng: np.random.Generator)
     renderer = CameraRenderer(build_geometry(scenario), scenario.camera, scenario.conditions)
     detector = LaneDetector(scenario.camera, scenario.road.lane_width_m, ema_alpha=1.0)
     pieces = len(network.graph)  # start nodes: one per road piece
+    lanes = [[network.get_lane(segment_nodes(i) + (lane_id,)) for i in range(pieces)]
+             for lane_id in range(scenario.road.lanes)]
+    weights = [np.array([lane.length for lane in row]) / sum(lane.length for lane in row) for row in lanes]
     no_traffic = np.zeros((0, 5))
     errors, found = [], 0
     for _ in range(samples):
         lane_id = int(rng.integers(scenario.road.lanes))
-        lanes = [network.get_lane(segment_nodes(i) + (lane_id,)) for i in range(pieces)]
-        lengths = np.array([lane.length for lane in lanes])
-        index = int(rng.choice(pieces, p=lengths / lengths.sum()))
-        s_m = float(rng.uniform(0.0, lengths[index]))
+        index = int(rng.choice(pieces, p=weights[lane_id]))
+        lane = lanes[lane_id][index]
+        s_m = float(rng.uniform(0.0, lane.length))
         truth_m = float(rng.uniform(-0.8, 0.8))
-        lane = lanes[index]
         image = renderer.render(lane.position(s_m, truth_m), lane.heading_at(s_m), EGO_SIZE_M, no_traffic, rng)
         detector.reset()
         estimate = detector.detect(image)
