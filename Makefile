@@ -18,6 +18,7 @@ demo: $(STAMP)
 	$(BIN)/lkbench run --method blip-fuseppo --scenario scenarios/curved-traffic.yaml --budget quick --steps 4096 --seed 0 --out out/demo/blip-fuseppo
 	$(BIN)/lkbench run --method pid --scenario scenarios/curved-traffic.yaml --budget quick --seed 0 --out out/demo/pid
 	$(BIN)/lkbench show out/demo/blip-fuseppo out/demo/pid
+	$(BIN)/lkbench compare out/demo --out out/demo/comparison
 	$(BIN)/lkbench drive --controller pid --scenario scenarios/curved-traffic.yaml --episodes 1 --seed 0 --video out/demo/pid.mp4
 
 test: $(STAMP)
@@ -29,6 +30,7 @@ test-all: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/lkbench bench env --scenario scenarios/curved-traffic.yaml
 	$(BIN)/lkbench bench lane-detector
+	$(BIN)/lkbench bench sweep
 
 clean:
 	rm -rf $(VENV) out

@@ -14,7 +14,7 @@ import numpy as np
 
 from lkbench.scenario import Scenario, load_scenario
 
-__all__ = ["run", "bench_env", "bench_lane_detector", "bench_semantic"]
+__all__ = ["run", "bench_env", "bench_lane_detector", "bench_semantic", "bench_train", "bench_sweep"]
 
 BLOCK_STEPS = 50
 """Calls per block before switching side."""
@@ -320,6 +320,42 @@ def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) 
     return result
 
 
+def bench_sweep(scenario: Scenario, method: str = "blip-fuseppo", runs: int = 4) -> dict:
+    """Throughput of the same ``runs`` smoke runs with 1 and 2 workers, on the local and the Ray backend.
+
+    Each sweep is timed whole, pool or Ray start-up included, as a user would wait for it; the
+    speed-up is runs per second with 2 workers over runs per second with 1.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from lkbench.sweep import SweepError, run_sweep, sweep_from_dict
+
+    result: dict = {"method": method, "scenario": scenario.name, "runs": runs, "budget": "smoke"}
+    with tempfile.TemporaryDirectory() as folder:
+        for backend in ("local", "ray"):
+            walls = {}
+            for workers in (1, 2):
+                spec = sweep_from_dict({"methods": [method], "scenarios": [scenario.source], "seeds": list(range(runs)),
+                                        "budget": "smoke", "trials": 2, "workers": workers, "backend": backend,
+                                        "compare": False, "out": str(Path(folder) / f"{backend}-{workers}")}, "bench")
+                started = time.perf_counter()
+                try:
+                    outcomes = run_sweep(spec, show=False)
+                except SweepError as exc:
+                    result[f"{backend}_speedup_2_workers"] = None
+                    result[f"{backend}_note"] = str(exc)
+                    break
+                walls[workers] = time.perf_counter() - started
+                failed = [o for o in outcomes if o.state != "done"]
+                if failed:
+                    raise RuntimeError(f"bench sweep: {failed[0].folder} {failed[0].state}: {failed[0].detail}")
+                result[f"{backend}_{workers}_worker_wall_s"] = walls[workers]
+            if len(walls) == 2:
+                result[f"{backend}_speedup_2_workers"] = walls[1] / walls[2]
+    return result
+
+
 def run(what: str, scenario: Scenario, seconds: float = 5.0, method: str = "blip-fuseppo") -> dict:
     """Dispatch ``lkbench bench WHAT``."""
     if what == "env":
@@ -330,4 +366,6 @@ def run(what: str, scenario: Scenario, seconds: float = 5.0, method: str = "blip
         return bench_lane_detector()
     if what == "semantic":
         return bench_semantic(scenario, seconds)
-    raise ValueError(f"bench: unknown measurement {what!r} (allowed: env, lane-detector, train, semantic)")
+    if what == "sweep":
+        return bench_sweep(scenario, method)
+    raise ValueError(f"bench: unknown measurement {what!r} (allowed: env, lane-detector, train, semantic, sweep)")

@@ -105,10 +105,15 @@ def _cmd_run(args) -> int:
     from baselines.registry import UnknownMethod
     from lkbench.runner import RunInputError, execute_run, plan_run
 
+    if args.resume:
+        return _resume_run(args)
+    if args.method is None:
+        raise UsageError("--method is required (or --resume DIR)")
     scenario = load_scenario(args.scenario)
     try:
         plan = plan_run(args.method, scenario, steps=args.steps, seed=args.seed, budget=args.budget,
-                        captioner=args.captioner, device=args.device, n_envs=args.n_envs, overrides=args.set, command=tuple(sys.argv))
+                        captioner=args.captioner, device=args.device, n_envs=args.n_envs, overrides=args.set,
+                        command=("lkbench", *sys.argv[1:]), eval_trials=args.trials)
     except (RunInputError, UnknownMethod) as exc:
         raise UsageError(str(exc)) from None
     out = Path(args.out or f"runs/{plan.scenario.name}__{plan.method.name}__{plan.seed}__{time.strftime('%Y%m%d-%H%M%S')}")
@@ -122,6 +127,27 @@ def _cmd_run(args) -> int:
     else:
         _print_metrics(f"{plan.method.name} on {plan.scenario.name}: {plan.steps if plan.method.trains else 0} "
                        f"training steps, seed {plan.seed}, {plan.eval_trials} evaluation trials", metrics)
+        print(f"wrote {out}")
+    return 0
+
+
+def _resume_run(args) -> int:
+    from lkbench.runner import RunInputError, execute_run, last_checkpoint, plan_from_folder, run_state
+
+    out = Path(args.resume)
+    try:
+        plan = plan_from_folder(out)
+        _, steps = last_checkpoint(out)
+        if not args.json and run_state(out) != "complete":
+            print(f"resuming {out} from step {steps} of {plan.steps}", file=sys.stderr)
+        result = execute_run(plan, out, show_progress=not args.json, resume=True)
+    except RunInputError as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        print(json.dumps(result))
+    else:
+        _print_metrics(f"{plan.method.name} on {plan.scenario.name} (resumed from step {steps})",
+                       {k: v for k, v in result.items() if k != "ci95"})
         print(f"wrote {out}")
     return 0
 
@@ -151,6 +177,76 @@ def _cmd_show(args) -> int:
     except (ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from None
     return 0
+
+
+def _cmd_compare(args) -> int:
+    from lkbench.compare import CompareInputError, compare
+
+    try:
+        report = compare([Path(d) for d in args.runs], Path(args.out), command=("lkbench", *sys.argv[1:]))
+    except CompareInputError as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        print(json.dumps({
+            "out": str(report.out),
+            "groups": [{"trained_on": a.group.trained_on, "scenario": a.group.scenario, "method": a.group.method,
+                        "seeds": a.group.seeds, "mean": a.mean, "ci95": a.ci95, "iqm": a.iqm}
+                       for a in report.aggregates],
+            "left_out": [{"what": item.what, "reason": item.reason} for item in report.left_out],
+            "written": [str(p) for p in report.written],
+        }))
+        return 0
+    for agg in report.aggregates:
+        g = agg.group
+        where = g.scenario if g.scenario == g.trained_on else f"{g.trained_on} -> {g.scenario}"
+        print(f"grouped {g.method} on {where}: seeds {g.seeds}, rmse_m {agg.mean['rmse_m']:.3f} "
+              f"[{agg.ci95['rmse_m'][0]:.3f}, {agg.ci95['rmse_m'][1]:.3f}]")
+    for item in report.left_out:
+        print(f"left out {item.what}: {item.reason}")
+    print(f"wrote {len(report.written)} files to {report.out} (start with {report.out / 'summary.md'})")
+    return 0
+
+
+def _split(text: Optional[str], cast=str, option: str = "") -> Optional[list]:
+    if text is None:
+        return None
+    try:
+        return [cast(item.strip()) for item in text.split(",") if item.strip()]
+    except ValueError:
+        raise UsageError(f"{option}: {text!r} is not a comma-separated list of integers (e.g. 0,1,2)") from None
+
+
+def _cmd_sweep(args) -> int:
+    from lkbench.compare import CompareInputError, compare
+    from lkbench.sweep import SweepError, load_sweep, run_sweep, sweep_from_dict
+
+    given = {
+        "methods": _split(args.methods), "scenarios": _split(args.scenarios),
+        "seeds": _split(args.seeds, int, "--seeds"), "eval_scenarios": _split(args.eval_scenarios),
+        "budget": args.budget, "out": args.out, "steps": args.steps, "trials": args.trials,
+        "eval_trials": args.eval_trials, "workers": args.workers, "backend": args.backend, "address": args.address,
+        "compare": False if args.no_compare else None, "set": args.set or None,
+    }
+    given = {key: value for key, value in given.items() if value is not None}
+    try:
+        spec = load_sweep(Path(args.file), given) if args.file else sweep_from_dict(given, "lkbench sweep")
+        outcomes = run_sweep(spec)
+    except SweepError as exc:
+        raise UsageError(str(exc)) from None
+    by_state = {state: [o for o in outcomes if o.state == state] for state in ("done", "skipped", "failed", "locked")}
+    print(", ".join(f"{len(items)} {state}" for state, items in by_state.items()) + f" of {len(outcomes)} runs")
+    for outcome in by_state["failed"]:
+        print(f"failed {outcome.folder}: {outcome.detail} (traceback in its status.json)")
+    for outcome in by_state["locked"]:
+        print(f"locked {outcome.folder}: {outcome.detail}")
+    if spec.compare and len(outcomes) > len(by_state["failed"]):
+        try:
+            report = compare([Path(spec.out)], Path(spec.out) / "comparison", command=("lkbench", "compare", spec.out,
+                                                                                   "--out", f"{spec.out}/comparison"))
+            print(f"comparison: {report.out / 'summary.md'}")
+        except CompareInputError as exc:
+            print(f"comparison not made: {exc}")
+    return 1 if by_state["failed"] else 0
 
 
 def _cmd_bench(args) -> int:
@@ -198,7 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
     methods.set_defaults(func=_cmd_methods)
 
     run = commands.add_parser("run", help="train a method, save it, evaluate it: writes a run folder")
-    run.add_argument("--method", required=True, metavar="M", help="see `lkbench methods`")
+    run.add_argument("--method", metavar="M", help="see `lkbench methods` (required unless --resume)")
+    run.add_argument("--resume", metavar="DIR", help="continue the unfinished run in DIR from its last checkpoint")
     run.add_argument("--scenario", default="curved-traffic", metavar="FILE")
     run.add_argument("--budget", default="smoke", metavar="smoke|quick|paper",
                      help="preset of steps, camera size and evaluation trials (default smoke)")
@@ -207,6 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", metavar="DIR", help="run folder (default runs/SCENARIO__METHOD__SEED__TIME)")
     run.add_argument("--captioner", metavar="template|blip", help="override the scenario's semantic.captioner")
     run.add_argument("--device", default="auto", metavar="auto|cpu|cuda")
+    run.add_argument("--trials", type=int, help="evaluation trials after training (default: the budget's)")
     run.add_argument("--n-envs", type=int, default=1, dest="n_envs", help="parallel environments")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a method setting (learning_rate=1e-4) or a scenario field (scenario.traffic.vehicles=4)")
@@ -225,9 +323,34 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("runs", nargs="+", metavar="DIR")
     show.set_defaults(func=_cmd_show)
 
+    comparison = commands.add_parser("compare", help="tables, figures and summary.md across run folders")
+    comparison.add_argument("runs", nargs="+", metavar="DIR", help="run folders, or folders that hold them")
+    comparison.add_argument("--out", required=True, metavar="DIR")
+    comparison.add_argument("--json", action="store_true", help="print one JSON object of the groups and files")
+    comparison.set_defaults(func=_cmd_compare)
+
+    sweep = commands.add_parser("sweep", help="methods x scenarios x seeds, resumable, local processes or Ray")
+    sweep.add_argument("file", nargs="?", metavar="FILE.yaml", help="a sweep file (options below override it)")
+    sweep.add_argument("--methods", metavar="LIST", help="comma-separated, see `lkbench methods`")
+    sweep.add_argument("--scenarios", metavar="LIST", help="comma-separated scenario names or files")
+    sweep.add_argument("--seeds", metavar="LIST", help="comma-separated training seeds, e.g. 0,1,2")
+    sweep.add_argument("--budget", metavar="smoke|quick|paper")
+    sweep.add_argument("--out", metavar="DIR", help="folder of the run folders")
+    sweep.add_argument("--steps", type=int, help="training steps (default: the budget's)")
+    sweep.add_argument("--trials", type=int, help="evaluation trials (default: the budget's)")
+    sweep.add_argument("--eval-scenarios", dest="eval_scenarios", metavar="LIST",
+                       help="also drive every run on these scenarios (generalisation)")
+    sweep.add_argument("--eval-trials", dest="eval_trials", type=int, help="trials on --eval-scenarios")
+    sweep.add_argument("--workers", type=int, help="runs at a time (default 1; one torch thread each)")
+    sweep.add_argument("--backend", metavar="local|ray", help="worker processes here (default) or Ray tasks")
+    sweep.add_argument("--address", metavar="ADDRESS", help="Ray cluster to join (default: start a local one)")
+    sweep.add_argument("--no-compare", dest="no_compare", action="store_true", help="skip `compare` at the end")
+    sweep.add_argument("--set", action="append", metavar="KEY=VALUE", help="as for `run`, given to every run")
+    sweep.set_defaults(func=_cmd_sweep)
+
     bench = commands.add_parser("bench", help="measure speeds, side by side in one run")
-    bench.add_argument("what", choices=["env", "lane-detector", "train", "semantic"])
-    bench.add_argument("--method", default="blip-fuseppo", help="the method `bench train` trains")
+    bench.add_argument("what", choices=["env", "lane-detector", "train", "semantic", "sweep"])
+    bench.add_argument("--method", default="blip-fuseppo", help="the method `bench train` and `bench sweep` train")
     bench.add_argument("--scenario", default="curved-traffic", metavar="FILE")
     bench.add_argument("--seconds", type=float, default=5.0, help="time spent on each measured side")
     bench.add_argument("--json", action="store_true")

@@ -1,14 +1,198 @@
-"""Tables across run folders (the start of ``lkbench compare``)."""
+"""``lkbench compare``: run folders in, the paper's tables and figures out, with a summary.md.
+
+Per scenario a model was trained on: the comparison table (Markdown, CSV, LaTeX), training curves
+of the paper's three methods, the PID and reward ablations, steering box plots, safety bars; where
+models were also driven on other scenarios, the generalisation matrix and its heat map. Every file
+is written atomically; what was left out is listed with the reason in the summary.
+"""
 
 from __future__ import annotations
 
 import json
+import shlex
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
+import numpy as np
+import pandas as pd
+
+from baselines.registry import METHODS
+from lkbench import plots, tables
+from lkbench.aggregate import (IQM_MIN_SEEDS, N_BOOT, Aggregate, CompareInputError, Group, LeftOut, aggregate,
+                               find_run_folders, group_evaluations, read_evaluations)
+from lkbench.atomic import write_with
 from lkbench.metrics import METRIC_KEYS
 from lkbench.runner import require_complete
 
-__all__ = ["read_run", "metrics_table"]
+__all__ = ["compare", "CompareReport", "CompareInputError", "read_run", "metrics_table", "FIGURES"]
+
+FIGURES = {
+    "training_curves": (("ddpg", "vl-safe", "blip-fuseppo"), "DDPG, VL-SAFE and BLIP-FusePPO during training"),
+    "pid_ablation": (("blip-fuseppo", "ppo-pid", "ppo"), "effect of the PID feature (and of the captions)"),
+    "reward_ablation": (("blip-fuseppo", "blip-fuseppo-linear"), "non-linear (paper) against linear reward"),
+}
+"""Training-curve figures: name -> (methods, what it shows); drawn where two of its methods are present."""
+
+
+@dataclass
+class CompareReport:
+    """What ``compare`` grouped, left out and wrote."""
+
+    out: Path
+    aggregates: list[Aggregate]
+    left_out: list[LeftOut]
+    written: list[Path] = field(default_factory=list)
+
+
+def _method_order(name: str) -> int:
+    names = list(METHODS)
+    return names.index(name) if name in names else len(names)
+
+
+def _write_text(path: Path, text: str, written: list[Path]) -> None:
+    write_with(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    written.append(path)
+
+
+def _train_logs(groups: list[Group]) -> dict[str, list[pd.DataFrame]]:
+    return {g.method: [pd.read_csv(e.folder / "train.csv") for e in g.evaluations] for g in groups}
+
+
+def _steering_deg(group: Group) -> np.ndarray:
+    return np.degrees(np.concatenate([e.logs()[0]["steering"].to_numpy(dtype=float) for e in group.evaluations]))
+
+
+def _protocol_line(agg: Aggregate) -> str:
+    e = agg.group.first
+    steps = f"{e.steps_trained} training steps" if e.steps_trained else "no training"
+    return (f"`{agg.group.method}`: budget `{e.budget}`, {steps}, seeds {agg.group.seeds}, {e.trials} trials "
+            f"(seeds {e.eval_seed_base}..{e.eval_seed_base + e.trials - 1})")
+
+
+def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
+    """Table and figures of the methods evaluated on the scenario they were trained on; summary lines."""
+    lines = [f"## Trained and evaluated on `{trained_on}`", ""]
+    lines += [f"- {_protocol_line(a)}" for a in home]
+    frame = tables.comparison_frame(home)
+    stem = f"table_{trained_on}"
+    _write_text(out / f"{stem}.md", tables.to_markdown(frame), written)
+    write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
+    written.append(out / f"{stem}.csv")
+    caption = (f"Lane keeping on {trained_on}: mean over seeds [95 % bootstrap interval]; the last rows are "
+               f"{tables.PAPER_LABEL}")
+    _write_text(out / f"{stem}.tex", tables.to_latex(frame, caption, f"tab:{trained_on}"), written)
+    lines += ["", f"Mean over seeds, [95 % interval]: a two-level bootstrap ({N_BOOT} resamples) that resamples seeds "
+              "and, within each, its trials. The paper's rows are its own figures (its simulator, its budget): "
+              f"{tables.PAPER_LABEL}." + (f" IQM (rliable) where a method has {IQM_MIN_SEEDS} or more seeds." ), "",
+              tables.to_markdown(frame),
+              f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv), [{stem}.tex]({stem}.tex).", ""]
+
+    by_method = {a.group.method: a for a in home}
+    learned = [a.group for a in home if a.group.first.steps_trained > 0]
+    for name, (methods, what) in FIGURES.items():
+        chosen = [g for g in learned if g.method in methods]
+        if len(chosen) < 2:
+            lines.append(f"- `{name}` not drawn: needs two of {', '.join(methods)} (trained).")
+            continue
+        path = out / f"{name}_{trained_on}.png"
+        plots.training_curves(_train_logs(chosen), chosen[0].first.steps_trained, path,
+                              f"{trained_on}: {what}")
+        written.append(path)
+        lines.append(f"![{name}]({path.name})")
+    path = out / f"steering_{trained_on}.png"
+    plots.steering_boxes({m: _steering_deg(a.group) for m, a in by_method.items()}, path,
+                         f"{trained_on}: steering angle during the evaluation trials")
+    written.append(path)
+    path_safety = out / f"safety_{trained_on}.png"
+    plots.safety_bars(home, path_safety, f"{trained_on}: safety over the evaluation trials (95 % intervals)")
+    written.append(path_safety)
+    lines += ["", f"![steering]({path.name})", "", f"![safety]({path_safety.name})", ""]
+    return lines
+
+
+def _write_generalisation(trained_on: str, aggs: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
+    scenarios = [trained_on] + sorted({a.group.scenario for a in aggs} - {trained_on})
+    methods = sorted({a.group.method for a in aggs}, key=_method_order)
+    frame = tables.generalisation_frame(aggs)
+    stem = f"generalisation_{trained_on}"
+    write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
+    written.append(out / f"{stem}.csv")
+    matrix = tables.generalisation_markdown(frame, scenarios, methods, trained_on)
+    _write_text(out / f"{stem}.md", matrix, written)
+    plots.generalisation_heatmap(frame, methods, scenarios, out / f"{stem}.png",
+                                 f"trained on {trained_on}, driven on each scenario (mean over seeds)")
+    written.append(out / f"{stem}.png")
+    trials = ", ".join(f"{s}: {int(frame[frame.scenario == s].trials.iloc[0])}" for s in scenarios)
+    return [f"## Generalisation: trained on `{trained_on}`", "",
+            f"RMSE / departure rate, mean over seeds (trials per scenario: {trials}); the models keep the sensing, "
+            "reward and termination settings they were trained with.", "", matrix,
+            f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).", "", f"![generalisation]({stem}.png)", ""]
+
+
+def _commands(aggs: list[Aggregate]) -> list[str]:
+    seen, lines = set(), []
+    for agg in aggs:
+        for e in agg.group.evaluations:
+            command = (shlex.join(e.command) if e.command else f"(not recorded: {e.folder}/config.yaml)") if not e.suffix \
+                else f"lkbench eval {e.folder} --scenario {e.scenario} --trials {e.trials}"
+            if command not in seen:
+                seen.add(command)
+                lines.append(command)
+    return lines
+
+
+def _wall_times(aggs: list[Aggregate]) -> list[str]:
+    lines = []
+    for agg in aggs:
+        if agg.group.scenario != agg.group.trained_on:
+            continue
+        walls = []
+        for e in agg.group.evaluations:
+            status = json.loads((e.folder / "status.json").read_text())
+            walls.append(status.get("wall_s", float("nan")))
+        lines.append(f"| {agg.group.method} | {len(walls)} | {np.nanmean(walls):.0f} | {np.nansum(walls):.0f} |")
+    return ["| method | runs | mean wall s per run (train + evaluation) | total s |", "|---|---|---|---|"] + lines
+
+
+def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> CompareReport:
+    """Read run folders, group and aggregate their evaluations, write tables, figures and ``summary.md``.
+
+    Raises :class:`CompareInputError` for bad paths or when nothing finished is left to compare.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise CompareInputError(f"--out: {out} is a file (allowed: a folder)")
+    folders, left_out = find_run_folders(paths)
+    evaluations, skipped = read_evaluations(folders)
+    left_out += skipped
+    if not evaluations:
+        reasons = "; ".join(f"{item.what}: {item.reason}" for item in left_out) or "no run folders"
+        raise CompareInputError(f"nothing to compare: {reasons}")
+    groups, skipped = group_evaluations(evaluations)
+    left_out += skipped
+    groups.sort(key=lambda g: (g.trained_on, g.scenario != g.trained_on, g.scenario, _method_order(g.method)))
+    aggregates = [aggregate(g) for g in groups]
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+
+    lines = ["# lkbench comparison", "",
+             f"Made by `{shlex.join(command) if command else 'lkbench compare'}` on {time.strftime('%Y-%m-%d %H:%M')}"
+             f" from {len(folders)} finished run folders.", ""]
+    for trained_on in dict.fromkeys(a.group.trained_on for a in aggregates):
+        mine = [a for a in aggregates if a.group.trained_on == trained_on]
+        home = [a for a in mine if a.group.scenario == trained_on]
+        if home:
+            lines += _write_home(trained_on, home, out, written)
+        if len({a.group.scenario for a in mine}) > 1:
+            lines += _write_generalisation(trained_on, mine, out, written)
+    lines += ["## Left out", ""]
+    lines += [f"- `{item.what}`: {item.reason}" for item in left_out] or ["Nothing: every evaluation found was used."]
+    lines += ["", "## Wall time", ""] + _wall_times(aggregates)
+    lines += ["", "## Commands that made these runs", "", "```"] + _commands(aggregates) + ["```", ""]
+    _write_text(out / "summary.md", "\n".join(lines), written)
+    return CompareReport(out, aggregates, left_out, written)
 
 
 def read_run(folder: Path) -> dict:

@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["METRIC_KEYS", "STEP_COLUMNS", "EPISODE_COLUMNS", "compute_metrics", "bootstrap_ci"]
+__all__ = ["METRIC_KEYS", "STEP_COLUMNS", "EPISODE_COLUMNS", "compute_metrics", "bootstrap_draws", "bootstrap_ci",
+           "percentile_interval"]
 
 METRIC_KEYS = (
     "episodes",
@@ -141,6 +142,43 @@ def compute_metrics(
     return {key: result[key] for key in METRIC_KEYS}
 
 
+def bootstrap_draws(
+    steps: pd.DataFrame,
+    episodes: pd.DataFrame,
+    lane_width_m: float,
+    target_speed_kmh: float,
+    n_boot: int = 1000,
+    seed: int = 0,
+) -> dict[str, np.ndarray]:
+    """``n_boot`` bootstrap replicates of every metric but ``episodes`` and ``steps``: {name: (n_boot,)}.
+
+    Whole trials are resampled with replacement (steps within an episode are correlated, so
+    resampling steps would make the intervals far too narrow). ``seed`` fixes the resampling. A
+    resample made only of zero-step trials has NaN step metrics. ``lkbench compare`` resamples
+    these replicates again across seeds.
+    """
+    if n_boot < 1:
+        raise ValueError(f"n_boot: {n_boot!r} is out of range (allowed: >= 1)")
+    sums, max_abs = _trial_stats(steps, episodes, target_speed_kmh)
+    n_trials = len(sums)
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, n_trials, size=(n_boot, n_trials))
+    # How often each resample drew each trial: (n_boot, n_trials); sums are then one matrix product.
+    times = np.bincount((picks + n_trials * np.arange(n_boot)[:, None]).ravel(), minlength=n_boot * n_trials)
+    times = times.reshape(n_boot, n_trials).astype(float)
+    drawn_max = np.where(times > 0, max_abs, 0.0).max(axis=1)
+    return _metrics_from_totals(times @ sums, drawn_max, n_trials, lane_width_m)
+
+
+def percentile_interval(draws: np.ndarray, level: float = 0.95) -> tuple[float, float]:
+    """The central ``level`` percentile interval of bootstrap replicates, NaN replicates left out."""
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level: {level!r} is out of range (allowed: 0 < level < 1)")
+    tail = (1.0 - level) / 2 * 100
+    low, high = np.nanpercentile(draws, [tail, 100 - tail])
+    return float(low), float(high)
+
+
 def bootstrap_ci(
     steps: pd.DataFrame,
     episodes: pd.DataFrame,
@@ -150,28 +188,9 @@ def bootstrap_ci(
     seed: int = 0,
     level: float = 0.95,
 ) -> dict[str, tuple[float, float]]:
-    """Percentile bootstrap intervals for every metric but ``episodes`` and ``steps``.
-
-    Whole trials are resampled with replacement (steps within an episode are correlated, so
-    resampling steps would make the intervals far too narrow). ``seed`` fixes the resampling;
-    ``level`` is the central coverage, e.g. 0.95 for [2.5 %, 97.5 %] percentiles.
-    """
-    if n_boot < 1:
-        raise ValueError(f"n_boot: {n_boot!r} is out of range (allowed: >= 1)")
+    """Percentile bootstrap intervals (over trials, see :func:`bootstrap_draws`) for every metric
+    but ``episodes`` and ``steps``; ``level`` is the central coverage, e.g. 0.95 for [2.5 %, 97.5 %]."""
     if not 0.0 < level < 1.0:
         raise ValueError(f"level: {level!r} is out of range (allowed: 0 < level < 1)")
-    sums, max_abs = _trial_stats(steps, episodes, target_speed_kmh)
-    n_trials = len(sums)
-    rng = np.random.default_rng(seed)
-    picks = rng.integers(0, n_trials, size=(n_boot, n_trials))
-    # How often each resample drew each trial: (n_boot, n_trials); sums are then one matrix product.
-    times = np.bincount((picks + n_trials * np.arange(n_boot)[:, None]).ravel(), minlength=n_boot * n_trials)
-    times = times.reshape(n_boot, n_trials).astype(float)
-    drawn_max = np.where(times > 0, max_abs, 0.0).max(axis=1)
-    values = _metrics_from_totals(times @ sums, drawn_max, n_trials, lane_width_m)
-    tail = (1.0 - level) / 2 * 100
-    # A resample made only of zero-step trials has undefined step metrics: leave it out of those.
-    return {
-        name: tuple(float(q) for q in np.nanpercentile(draws, [tail, 100 - tail]))
-        for name, draws in values.items()
-    }
+    draws = bootstrap_draws(steps, episodes, lane_width_m, target_speed_kmh, n_boot, seed)
+    return {name: percentile_interval(values, level) for name, values in draws.items()}

@@ -1,7 +1,7 @@
 """One run: resolve the configuration, build env and agent, train, checkpoint, evaluate, write the run folder.
 
 The run folder (the contract's): ``config.yaml``, ``model.zip``, ``train.csv``, ``tb/``,
-``eval.json``, ``eval_steps.parquet``, plus ``status.json`` whose ``state`` is ``running`` until
+``eval.json``, ``eval_steps.parquet``, ``eval_episodes.parquet``, plus ``status.json`` whose ``state`` is ``running`` until
 the last file is in place, then ``complete`` (or ``failed`` / ``interrupted``). Every file is
 written atomically, so a folder whose status is not ``complete`` is never a finished run.
 """
@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -28,7 +29,8 @@ from baselines.registry import METHODS, Method, get_method
 from lkbench.atomic import write_json, write_with, write_yaml
 from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
 
-__all__ = ["Budget", "BUDGETS", "RunPlan", "RunInputError", "plan_run", "execute_run", "evaluate_run", "run_state", "require_complete", "EVAL_SEED_BASE",
+__all__ = ["Budget", "BUDGETS", "RunPlan", "RunInputError", "plan_run", "plan_from_folder", "execute_run",
+           "last_checkpoint", "evaluate_run", "run_state", "require_complete", "EVAL_SEED_BASE",
            "method_env", "load_policy"]
 
 EVAL_SEED_BASE = 1_000_000
@@ -131,6 +133,7 @@ def plan_run(
     n_envs: int = 1,
     overrides: Optional[list[str]] = None,
     command: tuple[str, ...] = (),
+    eval_trials: Optional[int] = None,
 ) -> RunPlan:
     """Validate and resolve a run; raises :class:`RunInputError` (or ScenarioError) on bad input.
 
@@ -146,6 +149,9 @@ def plan_run(
     steps = preset.steps if steps is None else steps
     if steps < 1:
         raise RunInputError(f"--steps: {steps} (allowed: >= 1)")
+    eval_trials = preset.eval_trials if eval_trials is None else eval_trials
+    if eval_trials < 1:
+        raise RunInputError(f"--trials: {eval_trials} (allowed: >= 1)")
     if n_envs < 1 or n_envs > 64:
         raise RunInputError(f"--n-envs: {n_envs} (allowed: 1..64)")
     if seed is None:
@@ -184,7 +190,7 @@ def plan_run(
         if settings.batch_size > rollout:
             raise RunInputError(f"--set batch_size: {settings.batch_size} exceeds the rollout of {rollout} steps "
                                 f"(allowed: <= {rollout})")
-    return RunPlan(chosen, resolved, settings, seed, steps, preset, preset.eval_trials, _resolve_device(device),
+    return RunPlan(chosen, resolved, settings, seed, steps, preset, eval_trials, _resolve_device(device),
                    n_envs, command)
 
 
@@ -231,6 +237,8 @@ def _config(plan: RunPlan) -> dict[str, Any]:
         "scenario": plan.scenario.to_dict(),
         "command": list(plan.command),
         "versions": _versions(),
+        "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+                    "cpus": os.cpu_count(), "torch_threads": 1},
     }
 
 
@@ -260,11 +268,18 @@ class _TrainLog:
 
     COLUMNS = ("timestep", "return", "length", "mean_abs_offset_m", "mean_speed_kmh")
 
-    def __init__(self, path: Path, total_steps: int, n_envs: int, show_progress: bool):
+    def __init__(self, path: Path, total_steps: int, n_envs: int, show_progress: bool, resume_from: int = 0):
         self.path = path
+        kept = []
+        if resume_from and path.is_file():
+            # Episodes logged after the checkpoint are trained again, so they are dropped.
+            with path.open(newline="", encoding="utf-8") as old:
+                kept = [row for row in list(csv.reader(old))[1:] if row and int(row[0]) <= resume_from]
         self.file = path.open("w", newline="", encoding="utf-8")
         self.writer = csv.writer(self.file)
         self.writer.writerow(self.COLUMNS)
+        self.writer.writerows(kept)
+        self.file.flush()
         self.offsets = [[] for _ in range(n_envs)]
         self.speeds = [[] for _ in range(n_envs)]
         self.returns = [0.0] * n_envs
@@ -275,7 +290,8 @@ class _TrainLog:
         if show_progress:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total_steps, unit="step", dynamic_ncols=True, file=sys.stderr)
+            self.bar = tqdm(total=total_steps, initial=resume_from, unit="step", dynamic_ncols=True, file=sys.stderr)
+        self.resume_from = resume_from
 
     def step(self, timestep: int, rewards, dones, infos, logger) -> None:
         for i, info in enumerate(infos):
@@ -295,7 +311,7 @@ class _TrainLog:
                 self.offsets[i], self.speeds[i], self.returns[i] = [], [], 0.0
         if self.bar is not None:
             self.bar.update(len(infos))
-            rate = self.bar.n / max(time.perf_counter() - self.started, 1e-9)
+            rate = (self.bar.n - self.resume_from) / max(time.perf_counter() - self.started, 1e-9)
             self.bar.set_postfix_str(f"{rate:.0f} steps/s, episodes {self.episodes}, last return {self.last_return:.1f}",
                                      refresh=False)
 
@@ -332,17 +348,22 @@ def load_policy(method: Method, model_path: Path, device: str = "cpu"):
 def _evaluate(method: Method, scenario: Scenario, controller, trials: int, out: Path, suffix: str,
               identity: dict[str, Any]) -> dict[str, Any]:
     """The evaluation protocol: ``trials`` deterministic drives from ``random`` starts, trial i reset with
-    seed EVAL_SEED_BASE + i (the same drives for every method); writes ``eval{suffix}.json`` and
-    ``eval_steps{suffix}.parquet`` into ``out``."""
+    seed EVAL_SEED_BASE + i (the same drives for every method); writes ``eval{suffix}.json``,
+    ``eval_steps{suffix}.parquet`` and ``eval_episodes{suffix}.parquet`` (one row per trial: seed,
+    steps, return, end flags, completion, end reason) into ``out``."""
     from lkbench.evaluation import run_episodes
     from lkbench.metrics import bootstrap_ci
 
     eval_scenario = scenario.model_copy(update={"ego": scenario.ego.model_copy(update={"start": "random"})})
+    started = time.perf_counter()
     rollout = run_episodes(method_env(method, eval_scenario), controller, trials, EVAL_SEED_BASE)
+    wall_s = time.perf_counter() - started
     ci = bootstrap_ci(rollout.steps, rollout.episodes, rollout.lane_width_m, rollout.target_speed_kmh, seed=0)
     result = {**rollout.metrics(), "ci95": {k: list(v) for k, v in ci.items()}, **identity,
-              "scenario": scenario.name, "trials": trials, "eval_seed_base": EVAL_SEED_BASE}
+              "scenario": scenario.name, "trials": trials, "eval_seed_base": EVAL_SEED_BASE,
+              "lane_width_m": rollout.lane_width_m, "target_speed_kmh": rollout.target_speed_kmh, "wall_s": wall_s}
     write_with(out / f"eval_steps{suffix}.parquet", lambda tmp: rollout.steps.to_parquet(tmp, index=False))
+    write_with(out / f"eval_episodes{suffix}.parquet", lambda tmp: rollout.episodes.to_parquet(tmp, index=False))
     write_json(out / f"eval{suffix}.json", result)
     return result
 
@@ -355,7 +376,7 @@ def evaluate_run(folder: Path, trials: int = 100, other: Optional[Scenario] = No
     """Re-evaluate the finished run in ``folder`` with ``trials`` trials, on its scenario or on ``other``.
 
     On its own scenario the run's ``eval.json`` and ``eval_steps.parquet`` are rewritten; on another
-    one the results go beside them as ``eval-NAME.json`` and ``eval_steps-NAME.parquet``. ``other``
+    one the results go beside them as ``eval-NAME.json``, ``eval_steps-NAME.parquet`` and ``eval_episodes-NAME.parquet``. ``other``
     supplies the road, traffic, ego, episode and conditions; the run keeps its sensing, reward and
     termination settings (:data:`SENSING_SECTIONS`) because its model was trained on them.
     """
@@ -381,20 +402,60 @@ def evaluate_run(folder: Path, trials: int = 100, other: Optional[Scenario] = No
         "steps_trained": config["steps"] if method.trains else 0, "trained_on": config["scenario"]["name"]})
 
 
-def execute_run(plan: RunPlan, out: Path, show_progress: bool = True) -> dict[str, Any]:
-    """Train (unless classical), evaluate and write the run folder; returns eval metrics (with ``ci95``)."""
+def last_checkpoint(folder: Path) -> tuple[Optional[Path], int]:
+    """The newest ``checkpoints/model_N_steps.zip`` of a run folder and its step count N (None, 0 if none)."""
+    found = []
+    for path in (Path(folder) / "checkpoints").glob("model_*_steps.zip"):
+        middle = path.stem[len("model_"):-len("_steps")]
+        if middle.isdigit():
+            found.append((int(middle), path))
+    if not found:
+        return None, 0
+    steps, path = max(found)
+    return path, steps
+
+
+def plan_from_folder(folder: Path) -> RunPlan:
+    """The plan a run folder was started with, read back from its ``config.yaml`` (for ``--resume``)."""
+    folder = Path(folder)
+    config_path = folder / "config.yaml"
+    if not config_path.is_file():
+        raise RunInputError(f"--resume: {folder} has no config.yaml (allowed: a run folder that lkbench run started)")
+    config = yaml.safe_load(config_path.read_text())
+    method = get_method(config["method"])
+    return RunPlan(method, scenario_from_dict(config["scenario"], source=str(config_path)),
+                   method.resolve_settings(config["method_settings"] or {}), int(config["seed"]), int(config["steps"]),
+                   BUDGETS[config["budget"]], int(config["evaluation"]["trials"]), _resolve_device(config["device"]),
+                   int(config["n_envs"]), tuple(config.get("command") or ()))
+
+
+def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bool = False) -> dict[str, Any]:
+    """Train (unless classical), evaluate and write the run folder; returns eval metrics (with ``ci95``).
+
+    With ``resume`` the folder is an unfinished run of this plan: training continues from its last
+    checkpoint (the step count, weights and optimiser state; DDPG's replay buffer is not saved and
+    starts empty), or from scratch when it has none.
+    """
     import torch
 
-    from baselines.agents import build_model, policy_controller
+    from baselines.agents import build_model, model_class, policy_controller
     from baselines.classical import LaneKeepingAssistant
 
     out = Path(out)
-    _check_out_dir(out)
+    checkpoint, done_steps = None, 0
+    if resume:
+        state = run_state(out)
+        if state == "complete":
+            raise RunInputError(f"--resume: {out} is already complete (allowed: an unfinished run folder)")
+        checkpoint, done_steps = last_checkpoint(out) if plan.method.trains else (None, 0)
+    else:
+        _check_out_dir(out)
     out.mkdir(parents=True, exist_ok=True)
     status = out / "status.json"
     started = time.time()
-    write_json(status, {"state": "running", "started_unix": started})
-    write_yaml(out / "config.yaml", _config(plan))
+    write_json(status, {"state": "running", "started_unix": started, "resumed_from_step": done_steps})
+    if not resume:
+        write_yaml(out / "config.yaml", _config(plan))
     # One thread per run: on 2 cores a second torch thread slows small networks and BLIP down.
     torch.set_num_threads(1)
     torch.manual_seed(plan.seed)
@@ -404,11 +465,19 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True) -> dict[st
         if plan.method.trains:
             from stable_baselines3.common.env_util import make_vec_env
 
-            vec_env = make_vec_env(lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs, seed=plan.seed)
-            model = build_model(plan.method, vec_env, plan.settings, plan.seed, plan.device, str(out / "tb"), plan.steps)
-            log = _TrainLog(out / "train.csv", plan.steps, plan.n_envs, show_progress)
+            # A resumed run seeds its environments by the checkpoint's step, not to replay the first episodes.
+            vec_env = make_vec_env(lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs,
+                                   seed=plan.seed + done_steps)
+            if checkpoint is None:
+                model = build_model(plan.method, vec_env, plan.settings, plan.seed, plan.device, str(out / "tb"),
+                                    plan.steps)
+            else:
+                model = model_class(plan.method).load(checkpoint, env=vec_env, device=plan.device,
+                                                      tensorboard_log=str(out / "tb"))
+            log = _TrainLog(out / "train.csv", plan.steps, plan.n_envs, show_progress, resume_from=done_steps)
             every = max(plan.steps // plan.budget.checkpoints, 1)
-            model.learn(plan.steps, callback=_callback(log, out / "checkpoints", every), tb_log_name="run")
+            model.learn(plan.steps - done_steps, callback=_callback(log, out / "checkpoints", every), tb_log_name="run",
+                        reset_num_timesteps=checkpoint is None)
             log.close()
             write_with(out / "model.zip", lambda tmp: model.save(tmp))
             controller = policy_controller(model)
@@ -420,7 +489,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True) -> dict[st
             "method": plan.method.name, "seed": plan.seed, "budget": plan.budget.name,
             "steps_trained": plan.steps if plan.method.trains else 0})
         write_json(status, {"state": "complete", "started_unix": started, "finished_unix": time.time(),
-                            "wall_s": time.time() - started})
+                            "wall_s": time.time() - started, "resumed_from_step": done_steps})
         return result
     except KeyboardInterrupt:
         write_json(status, {"state": "interrupted", "started_unix": started, "stopped_unix": time.time()})

@@ -22,7 +22,8 @@ TINY = scenario_from_dict({
     "episode": {"duration_s": 6.0},
     "lidar": {"beams": 30},
 })
-RUN_FILES = {"config.yaml", "model.zip", "train.csv", "tb", "eval.json", "eval_steps.parquet", "status.json"}
+RUN_FILES = {"config.yaml", "model.zip", "train.csv", "tb", "eval.json", "eval_steps.parquet", "eval_episodes.parquet",
+             "status.json"}
 METRICS = {"episodes", "steps", "rmse_m", "std_m", "nrmse", "mean_abs_offset_m", "max_abs_offset_m", "departure_rate",
            "collision_rate", "mean_speed_kmh", "speed_rmse_kmh", "steering_std", "completion"}
 
@@ -150,11 +151,52 @@ def test_eval_rewrites_its_own_evaluation_and_puts_another_scenario_beside_it(tm
     assert other["scenario"] == "night-rain" and other["trained_on"] == "tiny"
     assert (out / "eval-night-rain.json").is_file() and (out / "eval_steps-night-rain.parquet").is_file()
     assert json.loads((out / "eval.json").read_text())["trials"] == 3  # never over the run's own
-    # Trial seeds are the evaluation range, above every training seed.
+    # Trial seeds are the evaluation range, above every training seed (which plan_run caps below it).
     assert pd.read_parquet(out / "eval_steps.parquet")["trial"].nunique() == 3
+    episodes = pd.read_parquet(out / "eval_episodes.parquet")
+    assert episodes["seed"].tolist() == [EVAL_SEED_BASE, EVAL_SEED_BASE + 1, EVAL_SEED_BASE + 2]
+    assert (out / "eval_episodes-night-rain.parquet").is_file()
+    assert {"lane_width_m", "target_speed_kmh", "eval_seed_base", "trials", "ci95", "wall_s"} <= set(other)
+    assert other["lane_width_m"] == load_scenario("night-rain").road.lane_width_m
     (tmp_path / "half").mkdir()
     (tmp_path / "half" / "status.json").write_text('{"state": "interrupted"}')
     with pytest.raises(RunInputError, match=r"not a finished run \(state: interrupted\)"):
         evaluate_run(tmp_path / "half")
     with pytest.raises(RunInputError, match=r"--trials: 0"):
         evaluate_run(out, trials=0)
+
+
+def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypatch):
+    from lkbench import runner
+
+    plan = plan_run("ppo", TINY, steps=96, seed=3, device="cpu", eval_trials=1,
+                    overrides=["n_steps=32", "batch_size=32", "n_epochs=1"])
+    out = tmp_path / "run"
+    real_step = runner._TrainLog.step
+
+    def interrupt_at_50(self, timestep, *args):
+        if timestep >= 50:
+            raise KeyboardInterrupt
+        real_step(self, timestep, *args)
+
+    monkeypatch.setattr(runner._TrainLog, "step", interrupt_at_50)
+    with pytest.raises(KeyboardInterrupt):
+        execute_run(plan, out, show_progress=False)
+    monkeypatch.setattr(runner._TrainLog, "step", real_step)
+    assert runner.run_state(out) == "interrupted" and not (out / "model.zip").exists()
+    checkpoint, steps = runner.last_checkpoint(out)
+    assert steps == 38 and checkpoint.name == "model_38_steps.zip"  # every 96 // 5 = 19 steps
+    logged = pd.read_csv(out / "train.csv")
+    with pytest.raises(RunInputError, match="already holds a run"):
+        execute_run(plan, out, show_progress=False)
+
+    result = execute_run(runner.plan_from_folder(out), out, show_progress=False, resume=True)
+    status = json.loads((out / "status.json").read_text())
+    assert status["state"] == "complete" and status["resumed_from_step"] == 38 and result["episodes"] == 1
+    model = load_policy(METHODS["ppo"], out / "model.zip")
+    assert model.num_timesteps >= 96  # 38 + whole rollouts of 32
+    resumed = pd.read_csv(out / "train.csv")
+    kept = logged[logged.timestep <= 38]
+    assert resumed.iloc[:len(kept)].equals(kept) and resumed.timestep.is_monotonic_increasing
+    with pytest.raises(RunInputError, match="already complete"):
+        execute_run(runner.plan_from_folder(out), out, show_progress=False, resume=True)

@@ -1,0 +1,230 @@
+"""Run folders -> evaluations -> groups of seeds -> aggregates with intervals (``lkbench compare``).
+
+An *evaluation* is one ``eval*.json`` of a finished run (its own scenario, or another one it was
+driven on). Evaluations are grouped by (trained-on scenario, evaluated-on scenario, method); a
+group only holds evaluations made under one protocol (budget, training steps, trials, evaluation
+seeds), and everything that is left out is returned with the reason, never dropped silently.
+
+Intervals are a stratified two-level bootstrap: seeds are resampled, and within each drawn seed
+its trials are resampled, so the interval holds both the spread between training seeds and the
+evaluation noise of each (with one seed it is that run's interval over trials).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Optional
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from lkbench.metrics import METRIC_KEYS, bootstrap_draws, percentile_interval
+from lkbench.runner import run_state
+
+__all__ = ["Evaluation", "Group", "Aggregate", "LeftOut", "CompareInputError", "find_run_folders",
+           "read_evaluations", "group_evaluations", "aggregate", "N_BOOT", "IQM_MIN_SEEDS"]
+
+N_BOOT = 2000
+IQM_MIN_SEEDS = 3
+INTERVAL_METRICS = tuple(k for k in METRIC_KEYS if k not in ("episodes", "steps"))
+
+
+class CompareInputError(ValueError):
+    """Bad input to ``lkbench compare`` (exit 2): a path that is missing or holds no run folder."""
+
+
+@dataclass(frozen=True)
+class LeftOut:
+    """Something ``compare`` did not use, and why."""
+
+    what: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One evaluation of one finished run: its identity, protocol and metrics; logs read on demand."""
+
+    folder: Path
+    suffix: str
+    method: str
+    seed: int
+    budget: str
+    steps_trained: int
+    trained_on: str
+    scenario: str
+    trials: int
+    eval_seed_base: int
+    lane_width_m: float
+    target_speed_kmh: float
+    metrics: dict
+    command: tuple[str, ...] = ()
+
+    @property
+    def label(self) -> str:
+        return f"{self.folder}/eval{self.suffix}.json"
+
+    def logs(self) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """The per-step and per-trial logs of this evaluation."""
+        return (pd.read_parquet(self.folder / f"eval_steps{self.suffix}.parquet"),
+                pd.read_parquet(self.folder / f"eval_episodes{self.suffix}.parquet"))
+
+
+def find_run_folders(paths: Iterable[Path]) -> tuple[list[Path], list[LeftOut]]:
+    """Run folders named by ``paths`` (a run folder, or a folder of run folders); unfinished ones are left out.
+
+    Raises :class:`CompareInputError` for a path that does not exist or holds no run folder at all.
+    """
+    folders: list[Path] = []
+    left_out: list[LeftOut] = []
+    for path in map(Path, paths):
+        if not path.is_dir():
+            raise CompareInputError(f"{path}: no such folder (allowed: run folders, or folders that hold them)")
+        candidates = [path] if (path / "status.json").is_file() else sorted(
+            p for p in path.iterdir() if (p / "status.json").is_file())
+        if not candidates:
+            raise CompareInputError(f"{path}: not a run folder and holds none (a run folder has a status.json)")
+        for folder in candidates:
+            state = run_state(folder)
+            if state == "complete":
+                folders.append(folder)
+            else:
+                left_out.append(LeftOut(str(folder), f"not a finished run (state: {state})"))
+    return folders, left_out
+
+
+def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[LeftOut]]:
+    """Every evaluation (``eval.json``, ``eval-NAME.json``) of the finished runs in ``folders``."""
+    evaluations: list[Evaluation] = []
+    left_out: list[LeftOut] = []
+    for folder in folders:
+        config = yaml.safe_load((folder / "config.yaml").read_text())
+        for path in sorted(folder.glob("eval*.json")):
+            suffix = path.stem[len("eval"):]
+            if not (folder / f"eval_episodes{suffix}.parquet").is_file():
+                left_out.append(LeftOut(str(path), "no per-trial log eval_episodes*.parquet (written by an older "
+                                                   f"lkbench): rerun `lkbench eval {folder}` to make it"))
+                continue
+            data = json.loads(path.read_text())
+            evaluations.append(Evaluation(
+                folder=folder, suffix=suffix, method=data["method"], seed=int(data["seed"]), budget=data["budget"],
+                steps_trained=int(data["steps_trained"]), trained_on=data.get("trained_on", data["scenario"]),
+                scenario=data["scenario"], trials=int(data["trials"]), eval_seed_base=int(data["eval_seed_base"]),
+                lane_width_m=float(data["lane_width_m"]), target_speed_kmh=float(data["target_speed_kmh"]),
+                metrics={k: data[k] for k in METRIC_KEYS}, command=tuple(config.get("command") or ())))
+    return evaluations, left_out
+
+
+@dataclass
+class Group:
+    """The seeds of one method trained on one scenario and evaluated on one, under one protocol."""
+
+    trained_on: str
+    scenario: str
+    method: str
+    evaluations: list[Evaluation] = field(default_factory=list)
+
+    @property
+    def seeds(self) -> list[int]:
+        return [e.seed for e in self.evaluations]
+
+    @property
+    def first(self) -> Evaluation:
+        return self.evaluations[0]
+
+
+def _most_common(values: list) -> object:
+    # Ties go to the value met first, which is the first folder in sorted order.
+    return Counter(values).most_common(1)[0][0]
+
+
+def group_evaluations(evaluations: list[Evaluation]) -> tuple[list[Group], list[LeftOut]]:
+    """Group evaluations by (trained on, evaluated on, method), one protocol per (trained on, evaluated on).
+
+    The protocol of a (trained on, evaluated on) pair is the budget, trials and evaluation seed base
+    most of its evaluations share, and the training steps most of its learned methods share
+    (classical methods train 0 steps). Evaluations under another protocol, and a second evaluation
+    of the same method and seed, are left out with the reason.
+    """
+    left_out: list[LeftOut] = []
+    by_pair: dict[tuple[str, str], list[Evaluation]] = {}
+    for e in evaluations:
+        by_pair.setdefault((e.trained_on, e.scenario), []).append(e)
+    groups: dict[tuple[str, str, str], Group] = {}
+    for (trained_on, scenario), members in by_pair.items():
+        protocol = _most_common([(e.budget, e.trials, e.eval_seed_base) for e in members])
+        learned_steps = [e.steps_trained for e in members if e.steps_trained > 0]
+        steps = _most_common(learned_steps) if learned_steps else 0
+        shared = sum((e.budget, e.trials, e.eval_seed_base) == protocol for e in members)
+        for e in members:
+            mismatch = []
+            if e.budget != protocol[0]:
+                mismatch.append(f"budget {e.budget}, not {protocol[0]}")
+            if e.trials != protocol[1]:
+                mismatch.append(f"{e.trials} trials, not {protocol[1]}")
+            if e.eval_seed_base != protocol[2]:
+                mismatch.append(f"evaluation seeds from {e.eval_seed_base}, not {protocol[2]}")
+            if e.steps_trained > 0 and e.steps_trained != steps:
+                mismatch.append(f"{e.steps_trained} training steps, not {steps}")
+            if mismatch:
+                left_out.append(LeftOut(e.label, "; ".join(mismatch) + f" (the protocol of {shared} of the "
+                                        f"{len(members)} evaluations trained on {trained_on}, driven on {scenario})"))
+                continue
+            group = groups.setdefault((trained_on, scenario, e.method), Group(trained_on, scenario, e.method))
+            twin = next((kept for kept in group.evaluations if kept.seed == e.seed), None)
+            if twin is not None:
+                left_out.append(LeftOut(e.label, f"seed {e.seed} of {e.method} already counted from {twin.folder}"))
+                continue
+            group.evaluations.append(e)
+    return list(groups.values()), left_out
+
+
+@dataclass(frozen=True)
+class Aggregate:
+    """A group's metrics over seeds: mean, its 95 % interval, per-seed values, IQM where seeds allow."""
+
+    group: Group
+    mean: dict[str, float]
+    ci95: dict[str, tuple[float, float]]
+    per_seed: dict[str, list[float]]
+    iqm: Optional[dict[str, float]] = None
+    iqm_ci95: Optional[dict[str, tuple[float, float]]] = None
+
+
+def _iqm(values: np.ndarray) -> np.ndarray:
+    """Interquartile mean along the last axis (rliable's ``aggregate_iqm``)."""
+    from rliable.metrics import aggregate_iqm
+
+    return np.apply_along_axis(aggregate_iqm, -1, values)
+
+
+def _two_level(draws: np.ndarray, statistic: Callable[[np.ndarray], np.ndarray], rng) -> np.ndarray:
+    """Replicates of ``statistic`` over seeds: ``draws`` is (seeds, n_boot) per-seed trial replicates."""
+    n_seeds, n_boot = draws.shape
+    seeds = rng.integers(0, n_seeds, size=(n_boot, n_seeds))
+    columns = rng.integers(0, n_boot, size=(n_boot, n_seeds))
+    return statistic(draws[seeds, columns])
+
+
+def aggregate(group: Group, n_boot: int = N_BOOT, seed: int = 0) -> Aggregate:
+    """Mean over seeds with a 95 % two-level bootstrap interval; IQM (rliable) from IQM_MIN_SEEDS seeds."""
+    per_seed = {k: [float(e.metrics[k]) for e in group.evaluations] for k in METRIC_KEYS}
+    stacked: dict[str, list[np.ndarray]] = {k: [] for k in INTERVAL_METRICS}
+    for i, e in enumerate(group.evaluations):
+        steps, episodes = e.logs()
+        draws = bootstrap_draws(steps, episodes, e.lane_width_m, e.target_speed_kmh, n_boot, seed=seed + i)
+        for k in INTERVAL_METRICS:
+            stacked[k].append(draws[k])
+    rng = np.random.default_rng(seed)
+    mean = {k: float(np.mean(v)) for k, v in per_seed.items()}
+    ci = {k: percentile_interval(_two_level(np.stack(stacked[k]), lambda x: np.nanmean(x, axis=-1), rng))
+          for k in INTERVAL_METRICS}
+    iqm = iqm_ci = None
+    if len(group.evaluations) >= IQM_MIN_SEEDS:
+        iqm = {k: float(_iqm(np.asarray(per_seed[k]))) for k in INTERVAL_METRICS}
+        iqm_ci = {k: percentile_interval(_two_level(np.stack(stacked[k]), _iqm, rng)) for k in INTERVAL_METRICS}
+    return Aggregate(group, mean, ci, per_seed, iqm, iqm_ci)

@@ -1,0 +1,135 @@
+"""The comparison figures of ``lkbench compare`` as PNG files (matplotlib, no display needed).
+
+Training curves smooth each seed's episodes over the last few and draw the mean over seeds with
+the range of the seeds as a band; evaluation figures draw the seed-aggregated metrics
+with their 95 % intervals.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from lkbench.aggregate import Aggregate  # noqa: E402
+from lkbench.atomic import write_with  # noqa: E402
+
+__all__ = ["CURVE_PANELS", "smoothed_curve", "training_curves", "steering_boxes", "safety_bars", "generalisation_heatmap"]
+
+CURVE_PANELS = {
+    "mean_abs_offset_m": "lateral deviation: mean |offset| (m)",
+    "return": "episode return",
+    "mean_speed_kmh": "mean speed (km/h)",
+}
+"""train.csv column -> y label of the training-curve panels (the paper's comparison figure)."""
+CURVE_POINTS = 60
+SMOOTH_EPISODES = 5
+
+
+def _save(fig, path: Path) -> None:
+    fig.tight_layout()
+    write_with(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def smoothed_curve(log: pd.DataFrame, column: str, grid: np.ndarray, window: int = SMOOTH_EPISODES) -> np.ndarray:
+    """``column`` of a train log smoothed over ``window`` episodes, read at the timesteps ``grid``.
+
+    The rolling mean of the last ``window`` episodes is interpolated between episode ends; before
+    the first and after the last episode end the curve is NaN (nothing was measured there).
+    """
+    if log.empty:
+        return np.full(len(grid), np.nan)
+    timesteps = log["timestep"].to_numpy(dtype=float)
+    smoothed = log[column].astype(float).rolling(window, min_periods=1).mean().to_numpy()
+    values = np.interp(grid, timesteps, smoothed)
+    return np.where((grid >= timesteps[0]) & (grid <= timesteps[-1]), values, np.nan)
+
+
+def training_curves(logs: dict[str, list[pd.DataFrame]], total_steps: int, path: Path, title: str) -> None:
+    """Three panels (deviation, return, speed) against timesteps; a line per method, a band over its seeds.
+
+    Each seed's episodes are smoothed over :data:`SMOOTH_EPISODES` episodes (:func:`smoothed_curve`).
+    """
+    fig, axes = plt.subplots(1, len(CURVE_PANELS), figsize=(5.2 * len(CURVE_PANELS), 4.2))
+    x = np.linspace(0, total_steps, CURVE_POINTS)
+    for method, seed_logs in logs.items():
+        for ax, column in zip(axes, CURVE_PANELS):
+            curves = np.stack([smoothed_curve(log, column, x) for log in seed_logs])
+            with warnings.catch_warnings():  # timesteps before any seed's first episode end are NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean, low, high = np.nanmean(curves, 0), np.nanmin(curves, 0), np.nanmax(curves, 0)
+            (line,) = ax.plot(x, mean, label=f"{method} ({len(seed_logs)} seed{'s' * (len(seed_logs) > 1)})")
+            if len(seed_logs) > 1:
+                ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+    for ax, label in zip(axes, CURVE_PANELS.values()):
+        ax.set_xlabel(f"training timesteps (mean of the last {SMOOTH_EPISODES} episodes)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, title="band: range over seeds", title_fontsize=8)
+    fig.suptitle(title)
+    _save(fig, path)
+
+
+def steering_boxes(steering_deg: dict[str, np.ndarray], path: Path, title: str) -> None:
+    """Box plot of the evaluation steering angle per method (whiskers 5-95 %, outliers not drawn)."""
+    fig, ax = plt.subplots(figsize=(1.3 * len(steering_deg) + 3, 4.5))
+    ax.boxplot(list(steering_deg.values()), whis=(5, 95), showfliers=False)
+    ax.set_xticks(range(1, len(steering_deg) + 1), list(steering_deg), rotation=20, ha="right")
+    ax.axhline(0.0, color="grey", linewidth=0.8, linestyle="--")
+    ax.set_ylabel("steering angle (deg), box 25-75 %, whiskers 5-95 %")
+    ax.grid(axis="y", alpha=0.3)
+    ax.set_title(title)
+    _save(fig, path)
+
+
+def safety_bars(aggregates: list[Aggregate], path: Path, title: str) -> None:
+    """Grouped bars per method: collision rate, departure rate, completion, with 95 % intervals."""
+    keys = {"collision_rate": "collision rate", "departure_rate": "departure rate", "completion": "completion"}
+    methods = [a.group.method for a in aggregates]
+    width = 0.8 / len(keys)
+    fig, ax = plt.subplots(figsize=(1.2 * len(methods) + 4, 4.5))
+    for i, (key, label) in enumerate(keys.items()):
+        mean = np.array([a.mean[key] for a in aggregates])
+        low = np.array([a.ci95[key][0] for a in aggregates])
+        high = np.array([a.ci95[key][1] for a in aggregates])
+        x = np.arange(len(methods)) + (i - (len(keys) - 1) / 2) * width
+        ax.bar(x, mean, width, label=label)
+        ax.errorbar(x, mean, yerr=[np.maximum(mean - low, 0), np.maximum(high - mean, 0)], fmt="none",
+                    ecolor="black", capsize=3, linewidth=1)
+    ax.set_xticks(range(len(methods)), methods, rotation=20, ha="right")
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("fraction of evaluation trials")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.grid(axis="y", alpha=0.3)
+    ax.set_title(title)
+    _save(fig, path)
+
+
+def generalisation_heatmap(frame: pd.DataFrame, methods: list[str], scenarios: list[str], path: Path,
+                           title: str) -> None:
+    """Two heat maps (RMSE, departure rate): a row per method, a column per evaluation scenario, annotated."""
+    panels = {"rmse_m": ("RMSE (m)", "{:.3f}"), "departure_rate": ("departure rate", "{:.2f}")}
+    fig, axes = plt.subplots(1, 2, figsize=(2 * (1.6 * len(scenarios) + 2.5), 0.5 * len(methods) + 2.5))
+    for ax, (key, (label, fmt)) in zip(axes, panels.items()):
+        values = np.full((len(methods), len(scenarios)), np.nan)
+        for r in frame.itertuples():
+            values[methods.index(r.method), scenarios.index(r.scenario)] = getattr(r, key)
+        image = ax.imshow(values, cmap="viridis_r", aspect="auto",
+                          vmin=0 if key == "departure_rate" else None, vmax=1 if key == "departure_rate" else None)
+        for (i, j), v in np.ndenumerate(values):
+            ax.text(j, i, "not run" if np.isnan(v) else fmt.format(v), ha="center", va="center", fontsize=8,
+                    color="white" if not np.isnan(v) and image.norm(v) > 0.5 else "black")
+        ax.set_xticks(range(len(scenarios)), scenarios, rotation=20, ha="right")
+        ax.set_yticks(range(len(methods)), methods)
+        ax.set_xlabel("evaluated on")
+        ax.set_title(label)
+        fig.colorbar(image, ax=ax, shrink=0.8)
+    fig.suptitle(title)
+    _save(fig, path)

@@ -1,0 +1,374 @@
+"""``lkbench sweep``: every (scenario, method, seed) run of a benchmark, on local processes or Ray.
+
+One run folder per task, ``OUT/SCENARIO__METHOD__seedS``. A rerun skips finished runs, resumes
+interrupted ones from their last checkpoint and starts failed ones again. Each task holds an
+exclusive lock on its folder while it works (``OUT/.locks``), and a sweep holds one on ``OUT``, so
+two sweeps on one folder refuse rather than interleave. The scheduling is an existing engine's: a
+``concurrent.futures`` process pool, or Ray tasks of one CPU each.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import shutil
+import sys
+import time
+import traceback
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterator, Literal, Optional
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from baselines.registry import METHODS
+from lkbench.atomic import write_json
+from lkbench.runner import BUDGETS, EVAL_SEED_BASE, run_state
+from lkbench.scenario import SCENARIO_DIR, format_errors
+
+__all__ = ["SweepSpec", "SweepError", "Task", "Outcome", "load_sweep", "sweep_from_dict", "plan_tasks", "run_task",
+           "run_sweep", "RAY_INSTALL"]
+
+RAY_INSTALL = "pip install 'lkbench[ray]'"
+
+
+class SweepError(ValueError):
+    """A sweep that cannot start (exit 2): one line per problem in ``problems``."""
+
+    def __init__(self, problems: list[str]):
+        super().__init__("\n".join(problems))
+        self.problems = problems
+
+
+class SweepSpec(BaseModel):
+    """What a sweep runs: the fields of a sweep YAML file, and of ``lkbench sweep``'s options."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    methods: list[str] = Field(min_length=1)
+    scenarios: list[str] = Field(min_length=1, description="shipped scenario names or scenario files")
+    seeds: list[int] = Field(min_length=1)
+    budget: str = "smoke"
+    out: str
+    steps: Optional[int] = Field(default=None, ge=1, description="training steps (default: the budget's)")
+    trials: Optional[int] = Field(default=None, ge=1, description="evaluation trials (default: the budget's)")
+    eval_scenarios: list[str] = Field(default_factory=list, description="also drive every trained run on these")
+    eval_trials: Optional[int] = Field(default=None, ge=1, description="trials on eval_scenarios (default: trials)")
+    workers: int = Field(default=1, ge=1, le=256)
+    backend: Literal["local", "ray"] = "local"
+    address: Optional[str] = Field(default=None, description="Ray cluster to join (default: start a local one)")
+    compare: bool = True
+    set: list[str] = Field(default_factory=list, description="--set KEY=VALUE overrides given to every run")
+
+    @field_validator("methods")
+    @classmethod
+    def _known_methods(cls, methods: list[str]) -> list[str]:
+        unknown = [m for m in methods if m not in METHODS]
+        if unknown:
+            raise ValueError(f"unknown method(s) {', '.join(unknown)} (allowed: {', '.join(METHODS)})")
+        return methods
+
+    @field_validator("seeds")
+    @classmethod
+    def _training_seeds(cls, seeds: list[int]) -> list[int]:
+        bad = [s for s in seeds if not 0 <= s < EVAL_SEED_BASE]
+        if bad:
+            raise ValueError(f"seed(s) {bad} (allowed: 0..{EVAL_SEED_BASE - 1}; higher seeds are kept for evaluation)")
+        return seeds
+
+    @field_validator("budget")
+    @classmethod
+    def _known_budget(cls, budget: str) -> str:
+        if budget not in BUDGETS:
+            raise ValueError(f"{budget!r} (allowed: {', '.join(BUDGETS)})")
+        return budget
+
+    @field_validator("scenarios", "eval_scenarios")
+    @classmethod
+    def _scenario_files_exist(cls, scenarios: list[str]) -> list[str]:
+        missing = [s for s in scenarios if not Path(s).is_file() and not (SCENARIO_DIR / f"{s}.yaml").is_file()]
+        if missing:
+            raise ValueError(f"no scenario file or shipped scenario {', '.join(missing)} (see `lkbench scenarios`)")
+        return scenarios
+
+
+def sweep_from_dict(data: dict, source: str) -> SweepSpec:
+    """Validate a sweep; raises :class:`SweepError` with one ``SOURCE: field: problem (allowed)`` line each."""
+    try:
+        return SweepSpec.model_validate(data)
+    except ValidationError as exc:
+        raise SweepError(format_errors(exc, source, SweepSpec)) from None
+
+
+def load_sweep(path: Path, overrides: Optional[dict] = None) -> SweepSpec:
+    """A sweep YAML file, with ``overrides`` (the command line's options) on top, validated."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SweepError([f"{path}: file not found"]) from None
+    except yaml.YAMLError as exc:
+        raise SweepError([f"{path}: not valid YAML: {exc}".replace("\n", " ")]) from None
+    if not isinstance(data, dict):
+        raise SweepError([f"{path}: a sweep file is a mapping of fields (methods, scenarios, seeds, ...)"])
+    return sweep_from_dict({**data, **(overrides or {})}, str(path))
+
+
+@dataclass(frozen=True)
+class Task:
+    """One run of a sweep, everything a worker needs (picklable, so it can cross to any node)."""
+
+    method: str
+    scenario: str
+    seed: int
+    folder: str
+    budget: str
+    steps: Optional[int]
+    trials: Optional[int]
+    eval_scenarios: tuple[str, ...]
+    eval_trials: Optional[int]
+    overrides: tuple[str, ...]
+
+    @property
+    def name(self) -> str:
+        return Path(self.folder).name
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a task did: ``done`` (trained or evaluated now), ``skipped`` (finished before), ``failed``,
+    ``locked`` (another process holds the folder)."""
+
+    folder: str
+    state: Literal["done", "skipped", "failed", "locked"]
+    wall_s: float = 0.0
+    detail: str = ""
+
+
+def _scenario_stem(scenario: str) -> str:
+    return Path(scenario).stem if Path(scenario).suffix in (".yaml", ".yml") else scenario
+
+
+def plan_tasks(spec: SweepSpec) -> list[Task]:
+    """The sweep's tasks, scenario-major, in the order given."""
+    # Absolute folders: a Ray task on another node writes to the same (shared) path.
+    out = Path(spec.out).resolve()
+    return [Task(method, scenario, seed, str(out / f"{_scenario_stem(scenario)}__{method}__seed{seed}"),
+                 spec.budget, spec.steps, spec.trials, tuple(spec.eval_scenarios), spec.eval_trials, tuple(spec.set))
+            for scenario in spec.scenarios for method in spec.methods for seed in spec.seeds]
+
+
+@contextmanager
+def _exclusive(lock_path: Path) -> Iterator[bool]:
+    """Hold an exclusive, non-blocking lock on ``lock_path`` (yields False if someone else holds it).
+
+    The kernel drops the lock when its process dies, even by SIGKILL, so it never goes stale.
+    """
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_path, "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        try:
+            yield True
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _train_or_resume(task: Task, folder: Path) -> str:
+    from lkbench.runner import execute_run, plan_from_folder, plan_run
+    from lkbench.scenario import load_scenario
+
+    state = run_state(folder)
+    if state == "complete":
+        return "skipped"
+    if state in ("running", "interrupted") and (folder / "config.yaml").is_file():
+        # Nobody else holds the lock, so a "running" folder is a run whose process died.
+        execute_run(plan_from_folder(folder), folder, show_progress=False, resume=True)
+        return "done"
+    if folder.exists():
+        shutil.rmtree(folder)  # failed, or never got its config: start again
+    try:
+        plan = plan_run(task.method, load_scenario(task.scenario), steps=task.steps, seed=task.seed,
+                        budget=task.budget, overrides=list(task.overrides), eval_trials=task.trials,
+                        command=("lkbench", "run", "--method", task.method, "--scenario", task.scenario,
+                                 "--budget", task.budget, "--seed", str(task.seed), "--out", str(folder)))
+    except Exception as exc:
+        # The run cannot even start (a broken scenario, bad settings): record it in its own folder.
+        folder.mkdir(parents=True, exist_ok=True)
+        write_json(folder / "status.json", {"state": "failed", "error": f"{type(exc).__name__}: {exc}",
+                                            "traceback": traceback.format_exc()})
+        raise
+    execute_run(plan, folder, show_progress=False)
+    return "done"
+
+
+def run_task(task: Task) -> Outcome:
+    """Run one task to completion (train or resume, evaluate, evaluate on ``eval_scenarios``).
+
+    Never raises: a failure is recorded in the folder's ``status.json`` (error and traceback) and
+    returned as a ``failed`` outcome, so it does not stop the other tasks.
+    """
+    import torch
+
+    from lkbench.runner import evaluate_run
+    from lkbench.scenario import load_scenario
+
+    torch.set_num_threads(1)
+    folder = Path(task.folder)
+    started = time.perf_counter()
+    with _exclusive(folder.parent / ".locks" / f"{task.name}.lock") as mine:
+        if not mine:
+            return Outcome(task.folder, "locked", 0.0, "another process is running this folder")
+        try:
+            state = _train_or_resume(task, folder)
+            for other in task.eval_scenarios:
+                scenario = load_scenario(other)
+                if not (folder / f"eval_episodes-{scenario.name}.parquet").is_file():
+                    trials = task.eval_trials or json.loads((folder / "eval.json").read_text())["trials"]
+                    evaluate_run(folder, trials=trials, other=scenario)
+                    state = "done"
+            return Outcome(task.folder, state, time.perf_counter() - started)
+        except Exception as exc:  # noqa: BLE001 - one run's failure must not stop the sweep
+            return Outcome(task.folder, "failed", time.perf_counter() - started, f"{type(exc).__name__}: {exc}")
+
+
+class _LocalBackend:
+    """Worker processes of a ``concurrent.futures`` pool (spawned: no torch state crosses a fork)."""
+
+    def __init__(self, workers: int):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+    def submit(self, task: Task):
+        return self.pool.submit(run_task, task)
+
+    def wait(self, handles: list, timeout_s: float) -> list:
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        done, _ = wait(handles, timeout=timeout_s, return_when=FIRST_COMPLETED)
+        return list(done)
+
+    def result(self, handle) -> Outcome:
+        return handle.result()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class _RayBackend:
+    """Ray tasks of 1 CPU (and 1 GPU where the cluster has GPUs): ``address`` joins a cluster."""
+
+    def __init__(self, workers: int, address: Optional[str]):
+        try:
+            import ray
+        except ImportError:
+            raise SweepError([f"--backend ray: Ray is not installed (install it with: {RAY_INSTALL})"]) from None
+        self.ray = ray
+        if address is None:
+            # Ray nices its workers (15 by default): beside any other busy process they would crawl.
+            os.environ.setdefault("RAY_worker_niceness", "0")
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        else:
+            ray.init(address=address, log_to_driver=False, configure_logging=False)
+        gpus = 1 if ray.cluster_resources().get("GPU", 0) >= 1 else 0
+        self.remote = ray.remote(num_cpus=1, num_gpus=gpus, max_retries=0)(run_task)
+
+    def submit(self, task: Task):
+        return self.remote.remote(task)
+
+    def wait(self, handles: list, timeout_s: float) -> list:
+        done, _ = self.ray.wait(handles, num_returns=1, timeout=timeout_s)
+        return done
+
+    def result(self, handle) -> Outcome:
+        return self.ray.get(handle)
+
+    def close(self) -> None:
+        self.ray.shutdown()
+
+
+def _backend(spec: SweepSpec):
+    return _RayBackend(spec.workers, spec.address) if spec.backend == "ray" else _LocalBackend(spec.workers)
+
+
+def _steps_trained(folder: Path) -> int:
+    """Latest timestep in a run's train log (the progress of a running task)."""
+    try:
+        with (folder / "train.csv").open("rb") as log:
+            log.seek(max(0, log.seek(0, os.SEEK_END) - 200))
+            last = log.read().decode(errors="ignore").strip().splitlines()[-1]
+        return int(last.split(",")[0])
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
+@dataclass
+class _Progress:
+    """The live one-line view of a sweep: runs finished / running / failed, steps/s, time left."""
+
+    total: int
+    workers: int
+    started: float = field(default_factory=time.perf_counter)
+    outcomes: list[Outcome] = field(default_factory=list)
+
+    def line(self, running: list[Task]) -> str:
+        counts = {state: sum(o.state == state for o in self.outcomes) for state in ("done", "skipped", "failed", "locked")}
+        elapsed = time.perf_counter() - self.started
+        steps = sum(_steps_trained(Path(t.folder)) for t in running)
+        steps += sum(_steps_trained(Path(o.folder)) for o in self.outcomes if o.state == "done")
+        walls = [o.wall_s for o in self.outcomes if o.state == "done"]
+        left = self.total - len(self.outcomes)
+        eta = f", ~{sum(walls) / len(walls) * left / self.workers / 60:.0f} min left" if walls and left else ""
+        return (f"sweep: {len(self.outcomes)}/{self.total} finished ({counts['done']} done, {counts['skipped']} "
+                f"skipped, {counts['failed']} failed, {counts['locked']} locked), {len(running)} running, {steps / max(elapsed, 1e-9):.0f} "
+                f"training steps/s{eta}")
+
+
+def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True) -> list[Outcome]:
+    """Run every task of ``spec`` on its backend, at most ``workers`` at a time; returns the outcomes.
+
+    Writes ``OUT/sweep.json`` (the spec and every outcome) at the end. Raises :class:`SweepError`
+    if another sweep holds ``OUT`` or Ray is asked for and not installed.
+    """
+    out = Path(spec.out)
+    if out.exists() and not out.is_dir():
+        raise SweepError([f"--out: {out} is a file (allowed: a folder)"])
+    tasks = plan_tasks(spec)
+    with _exclusive(out / ".locks" / "sweep.lock") as mine:
+        if not mine:
+            holder = (out / ".locks" / "sweep.lock").read_text().strip()
+            raise SweepError([f"--out: {out} is in use by another sweep (process {holder}); "
+                              "wait for it, or give another --out"])
+        backend = _backend(spec)
+        progress = _Progress(len(tasks), spec.workers)
+        queue, running = list(tasks), {}
+        try:
+            while queue or running:
+                while queue and len(running) < spec.workers:
+                    task = queue.pop(0)
+                    running[backend.submit(task)] = task
+                for handle in backend.wait(list(running), progress_s):
+                    task = running.pop(handle)
+                    outcome = backend.result(handle)
+                    progress.outcomes.append(outcome)
+                    if show:
+                        note = f": {outcome.detail}" if outcome.detail else ""
+                        print(f"{outcome.state} {task.name} ({outcome.wall_s:.0f} s){note}", file=sys.stderr)
+                if show:
+                    print(progress.line(list(running.values())), file=sys.stderr)
+        finally:
+            backend.close()
+        write_json(out / "sweep.json", {"spec": spec.model_dump(), "outcomes": [asdict(o) for o in progress.outcomes]})
+    return progress.outcomes

@@ -1,0 +1,150 @@
+"""The comparison tables of ``lkbench compare`` as Markdown, CSV and LaTeX.
+
+The main table is the paper's (RMSE, Std, nRMSE) with the safety columns beside it; the rows the
+paper reports sit under ours, labelled as reported and not measured here. The generalisation
+matrix has one row per method and one column per scenario a model was driven on.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from typing import Optional
+
+import pandas as pd
+
+from lkbench.aggregate import Aggregate
+
+__all__ = ["TABLE_METRICS", "PAPER_REPORTED", "comparison_frame", "to_markdown", "to_latex", "generalisation_frame",
+           "generalisation_markdown", "MATRIX_METRICS"]
+
+TABLE_METRICS = {
+    "rmse_m": ("RMSE (m)", "{:.3f}"),
+    "std_m": ("Std (m)", "{:.3f}"),
+    "nrmse": ("nRMSE", "{:.4f}"),
+    "collision_rate": ("Collision rate", "{:.2f}"),
+    "departure_rate": ("Departure rate", "{:.2f}"),
+    "completion": ("Completion", "{:.2f}"),
+    "speed_rmse_kmh": ("Speed RMSE (km/h)", "{:.1f}"),
+}
+"""Columns of the main table: metric key -> (heading, number format)."""
+
+PAPER_REPORTED = {
+    "ddpg": ("DDPG", {"rmse_m": 0.242, "std_m": 0.121, "nrmse": 0.0484}),
+    "vl-safe": ("VL-SAFE", {"rmse_m": 0.198, "std_m": 0.099, "nrmse": 0.0396}),
+    "blip-fuseppo": ("BLIP-FusePPO", {"rmse_m": 0.110, "std_m": 0.055, "nrmse": 0.0220}),
+}
+"""The paper's Table (100 trials, its own simulator): reported figures, not measured by lkbench."""
+PAPER_LABEL = "reported by the paper, not measured here"
+MATRIX_METRICS = {"rmse_m": "RMSE (m)", "departure_rate": "departure rate"}
+
+
+def comparison_frame(aggregates: list[Aggregate], with_paper: bool = True) -> pd.DataFrame:
+    """One row per method (mean and 95 % interval of every table metric), then the paper's rows.
+
+    Columns: method, source (``measured`` or the paper label), seeds, trials, and per metric
+    ``KEY``, ``KEY_low``, ``KEY_high`` (plus ``KEY_iqm*`` where there were enough seeds).
+    """
+    rows = []
+    for agg in aggregates:
+        row = {"method": agg.group.method, "source": "measured", "seeds": len(agg.group.evaluations),
+               "trials": agg.group.first.trials}
+        for key in TABLE_METRICS:
+            row[key] = agg.mean[key]
+            row[f"{key}_low"], row[f"{key}_high"] = agg.ci95[key]
+            if agg.iqm is not None:
+                row[f"{key}_iqm"] = agg.iqm[key]
+                row[f"{key}_iqm_low"], row[f"{key}_iqm_high"] = agg.iqm_ci95[key]
+        rows.append(row)
+    if with_paper:
+        for method, (name, values) in PAPER_REPORTED.items():
+            rows.append({"method": f"{name} ({PAPER_LABEL})", "source": "paper", "seeds": math.nan, "trials": 100,
+                         **values})
+    return pd.DataFrame(rows)
+
+
+def _cell(row: pd.Series, key: str, fmt: str, suffix: str = "") -> str:
+    value = row.get(f"{key}{suffix}")
+    if value is None or pd.isna(value):
+        return "-"
+    low, high = row.get(f"{key}{suffix}_low"), row.get(f"{key}{suffix}_high")
+    text = fmt.format(value)
+    if low is not None and not pd.isna(low):
+        text += f" [{fmt.format(low)}, {fmt.format(high)}]"
+    return text
+
+
+def _cells(frame: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
+    has_iqm = any(c.endswith("_iqm") for c in frame.columns)
+    header = ["Method", "Seeds", "Trials"] + [heading for heading, _ in TABLE_METRICS.values()]
+    if has_iqm:
+        header += ["IQM RMSE (m)"]
+    rows = []
+    for _, row in frame.iterrows():
+        seeds = "-" if pd.isna(row["seeds"]) else str(int(row["seeds"]))
+        cells = [str(row["method"]), seeds, str(int(row["trials"]))]
+        cells += [_cell(row, key, fmt) for key, (_, fmt) in TABLE_METRICS.items()]
+        if has_iqm:
+            cells.append(_cell(row, "rmse_m", TABLE_METRICS["rmse_m"][1], "_iqm"))
+        rows.append(cells)
+    return header, rows
+
+
+def to_markdown(frame: pd.DataFrame) -> str:
+    """The table as Markdown: each cell ``mean [low, high]``, ``-`` where there is no value."""
+    header, rows = _cells(frame)
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cells) + " |" for cells in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _latex_escape(text: str) -> str:
+    for char, escaped in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#")):
+        text = text.replace(char, escaped)
+    return text
+
+
+def to_latex(frame: pd.DataFrame, caption: str, label: str) -> str:
+    """The table as a LaTeX ``table`` with a ``tabular`` (no packages beyond LaTeX's own)."""
+    header, rows = _cells(frame)
+    out = io.StringIO()
+    out.write("\\begin{table}[ht]\n\\centering\n")
+    out.write(f"\\caption{{{_latex_escape(caption)}}}\n\\label{{{label}}}\n")
+    out.write("\\begin{tabular}{l" + "r" * (len(header) - 1) + "}\n\\hline\n")
+    out.write(" & ".join(_latex_escape(h) for h in header) + " \\\\\n\\hline\n")
+    for cells in rows:
+        out.write(" & ".join(_latex_escape(c) for c in cells) + " \\\\\n")
+    out.write("\\hline\n\\end{tabular}\n\\end{table}\n")
+    return out.getvalue()
+
+
+def generalisation_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
+    """Long format: one row per (method, evaluated-on scenario) with RMSE and departure rate and intervals."""
+    rows = []
+    for agg in aggregates:
+        g = agg.group
+        row = {"method": g.method, "trained_on": g.trained_on, "scenario": g.scenario, "seeds": len(g.evaluations),
+               "trials": g.first.trials}
+        for key in MATRIX_METRICS:
+            row[key] = agg.mean[key]
+            row[f"{key}_low"], row[f"{key}_high"] = agg.ci95[key]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def generalisation_markdown(frame: pd.DataFrame, scenarios: list[str], methods: list[str],
+                            trained_on: Optional[str] = None) -> str:
+    """Method x scenario Markdown matrix; each cell ``RMSE m / departure rate``."""
+    header = ["Method"] + [f"{s} (trained on)" if s == trained_on else s for s in scenarios]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for method in methods:
+        cells = [method]
+        for scenario in scenarios:
+            hit = frame[(frame["method"] == method) & (frame["scenario"] == scenario)]
+            if hit.empty:
+                cells.append("-")
+            else:
+                r = hit.iloc[0]
+                cells.append(f"{r['rmse_m']:.3f} m / {r['departure_rate']:.2f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

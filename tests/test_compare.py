@@ -1,0 +1,227 @@
+"""`lkbench compare`: grouping and its refusals, seed aggregation with known answers, every table format
+parsed back, every figure written; synthetic run folders with hand-made logs, then real ones."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+import yaml
+
+from lkbench.aggregate import CompareInputError, aggregate, find_run_folders, group_evaluations, read_evaluations
+from lkbench.compare import compare
+from lkbench.metrics import compute_metrics
+from lkbench.runner import EVAL_SEED_BASE
+from lkbench.tables import PAPER_REPORTED
+
+LANE_M = 4.0
+STEPS_PER_TRIAL = 20
+
+
+def fake_run(root, name, method="ppo", seed=0, offsets=(0.1, 0.1), departed=None, budget="quick", steps=8192,
+             scenario="curved-traffic", trained_on=None, seed_base=EVAL_SEED_BASE, state="complete", suffix=""):
+    """A run folder (or one more evaluation in it) whose trial i drives at constant offset ``offsets[i]``."""
+    folder = root / name
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "status.json").write_text(json.dumps({"state": state, "wall_s": 12.0}))
+    (folder / "config.yaml").write_text(yaml.safe_dump({"method": method, "seed": seed, "budget": budget,
+                                                        "command": ["lkbench", "run", "--method", method]}))
+    timesteps = np.linspace(200, steps, 12).astype(int)
+    pd.DataFrame({"timestep": timesteps, "return": np.linspace(-5, 5, 12) + seed, "length": 100,
+                  "mean_abs_offset_m": np.linspace(1, 0.2, 12), "mean_speed_kmh": 18.0}).to_csv(
+        folder / "train.csv", index=False)
+    trials = len(offsets)
+    departed = [False] * trials if departed is None else departed
+    steps_log = pd.DataFrame({
+        "trial": np.repeat(np.arange(trials), STEPS_PER_TRIAL), "t": np.tile(np.arange(STEPS_PER_TRIAL) / 10, trials),
+        "offset_m": np.repeat(offsets, STEPS_PER_TRIAL), "speed_kmh": 20.0,
+        "steering": np.tile(np.linspace(-0.05, 0.05, STEPS_PER_TRIAL), trials), "reward": 0.5, "lidar_min_m": 9.0,
+        "caption": ""})
+    episodes = pd.DataFrame({"trial": np.arange(trials), "seed": seed_base + np.arange(trials),
+                             "steps": STEPS_PER_TRIAL, "return": 10.0, "departed": departed,
+                             "collided": False, "completion": [0.5 if d else 1.0 for d in departed],
+                             "end_reason": ["lane_departure" if d else "time_limit" for d in departed]})
+    steps_log.to_parquet(folder / f"eval_steps{suffix}.parquet")
+    episodes.to_parquet(folder / f"eval_episodes{suffix}.parquet")
+    metrics = compute_metrics(steps_log, episodes, LANE_M, 20.0)
+    (folder / f"eval{suffix}.json").write_text(json.dumps({
+        **metrics, "method": method, "seed": seed, "budget": budget, "steps_trained": steps if method != "pid" else 0,
+        "trained_on": trained_on or scenario, "scenario": scenario, "trials": trials, "eval_seed_base": seed_base,
+        "lane_width_m": LANE_M, "target_speed_kmh": 20.0}))
+    return folder
+
+
+def groups_of(*folders):
+    evaluations, left = read_evaluations(folders)
+    groups, more = group_evaluations(evaluations)
+    return {(g.method, g.scenario): g for g in groups}, left + more
+
+
+def test_constant_offsets_aggregate_to_known_answers(tmp_path):
+    a = fake_run(tmp_path, "a", seed=0, offsets=[0.1] * 4)
+    b = fake_run(tmp_path, "b", seed=1, offsets=[0.3] * 4, departed=[True, False, False, False])
+    groups, left = groups_of(a, b)
+    assert left == []
+    agg = aggregate(groups[("ppo", "curved-traffic")])
+    assert agg.mean["rmse_m"] == pytest.approx(0.2) and agg.mean["std_m"] == pytest.approx(0.0)
+    assert agg.mean["nrmse"] == pytest.approx(0.2 / LANE_M)
+    assert agg.mean["departure_rate"] == pytest.approx(0.125) and agg.per_seed["rmse_m"] == pytest.approx([0.1, 0.3])
+    # Seeds are resampled: the interval spans the two seeds' values and holds the mean.
+    low, high = agg.ci95["rmse_m"]
+    assert low == pytest.approx(0.1) and high == pytest.approx(0.3)
+    assert agg.iqm is None  # IQM needs 3 seeds
+
+
+def test_interval_holds_the_mean_and_shrinks_with_more_trials(tmp_path):
+    rng = np.random.default_rng(0)
+    widths = []
+    for trials in (8, 128):
+        folders = [fake_run(tmp_path / str(trials), f"s{s}", seed=s, offsets=rng.uniform(0, 0.5, trials))
+                   for s in range(3)]
+        agg = aggregate(groups_of(*folders)[0][("ppo", "curved-traffic")])
+        low, high = agg.ci95["rmse_m"]
+        assert low <= agg.mean["rmse_m"] <= high
+        widths.append(high - low)
+        assert agg.iqm is not None and agg.iqm_ci95["rmse_m"][0] <= agg.iqm["rmse_m"] <= agg.iqm_ci95["rmse_m"][1]
+    assert widths[1] < widths[0] / 2
+
+
+def test_one_seed_gets_the_interval_over_its_trials(tmp_path):
+    agg = aggregate(groups_of(fake_run(tmp_path, "a", offsets=[0.0, 0.0, 1.0, 1.0]))[0][("ppo", "curved-traffic")])
+    low, high = agg.ci95["rmse_m"]
+    assert 0.0 <= low < agg.mean["rmse_m"] < high <= 1.0
+
+
+@pytest.mark.parametrize("change, reason", [
+    ({"budget": "smoke"}, "budget smoke, not quick"),
+    ({"seed_base": 5000}, "evaluation seeds from 5000, not 1000000"),
+    ({"steps": 4096}, "4096 training steps, not 8192"),
+    ({"offsets": [0.1] * 3}, "3 trials, not 2"),
+])
+def test_runs_under_another_protocol_are_left_out_with_the_reason(tmp_path, change, reason):
+    kept = [fake_run(tmp_path, f"k{s}", seed=s) for s in range(2)] + [fake_run(tmp_path, "pid", method="pid")]
+    odd = fake_run(tmp_path, "odd", seed=7, **change)
+    groups, left = groups_of(*kept, odd)
+    assert groups[("ppo", "curved-traffic")].seeds == [0, 1] and ("pid", "curved-traffic") in groups
+    assert len(left) == 1 and reason in left[0].reason and "odd" in left[0].what
+
+
+def test_a_seed_counted_twice_and_unfinished_runs_are_left_out(tmp_path):
+    fake_run(tmp_path, "a", seed=0)
+    fake_run(tmp_path, "b", seed=0)
+    fake_run(tmp_path, "c", seed=1, state="interrupted")
+    folders, unfinished = find_run_folders([tmp_path])
+    assert [f.name for f in folders] == ["a", "b"]
+    assert "not a finished run (state: interrupted)" in unfinished[0].reason
+    groups, left = groups_of(*folders)
+    assert groups[("ppo", "curved-traffic")].seeds == [0] and "seed 0 of ppo already counted" in left[0].reason
+
+
+def test_bad_paths_and_nothing_to_compare_are_input_errors(tmp_path):
+    with pytest.raises(CompareInputError, match="no such folder"):
+        compare([tmp_path / "missing"], tmp_path / "out")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CompareInputError, match="not a run folder and holds none"):
+        compare([tmp_path / "empty"], tmp_path / "out")
+    fake_run(tmp_path / "runs", "a", state="running")
+    with pytest.raises(CompareInputError, match=r"nothing to compare: .*state: running"):
+        compare([tmp_path / "runs"], tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def _markdown_rows(text):
+    lines = [line for line in text.splitlines() if line.startswith("|")]
+    return [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[2:]]
+
+
+def _full_comparison(tmp_path):
+    runs = tmp_path / "runs"
+    for method in ("blip-fuseppo", "ppo-pid", "ppo", "blip-fuseppo-linear", "ddpg", "vl-safe"):
+        for seed in range(2):
+            fake_run(runs, f"{method}-{seed}", method=method, seed=seed, offsets=[0.1 + 0.05 * seed] * 2)
+            fake_run(runs, f"{method}-{seed}", method=method, seed=seed, offsets=[0.4] * 2, scenario="night-rain",
+                     trained_on="curved-traffic", suffix="-night-rain", departed=[True, False])
+    fake_run(runs, "pid-0", method="pid", offsets=[0.01, 0.01])
+    return compare([runs], tmp_path / "out", command=("lkbench", "compare", "runs", "--out", "out"))
+
+
+def test_every_table_format_parses_back_to_the_aggregates(tmp_path):
+    report = _full_comparison(tmp_path)
+    out = report.out
+    home = {a.group.method: a for a in report.aggregates if a.group.scenario == "curved-traffic"}
+    csv = pd.read_csv(out / "table_curved-traffic.csv")
+    measured = csv[csv.source == "measured"].set_index("method")
+    assert list(measured.index) == ["blip-fuseppo", "ppo-pid", "ppo", "blip-fuseppo-linear", "ddpg", "vl-safe", "pid"]
+    assert measured.loc["ppo", "rmse_m"] == pytest.approx(0.125) and measured.loc["pid", "seeds"] == 1
+    assert measured.loc["ddpg", "rmse_m_low"] == pytest.approx(home["ddpg"].ci95["rmse_m"][0])
+    paper = csv[csv.source == "paper"]
+    assert len(paper) == 3 and paper.rmse_m.tolist() == [v["rmse_m"] for _, v in PAPER_REPORTED.values()]
+    assert all("reported by the paper, not measured here" in m for m in paper.method)
+
+    rows = _markdown_rows((out / "table_curved-traffic.md").read_text())
+    assert len(rows) == 10 and rows[2][0] == "ppo" and rows[2][3].startswith("0.125 [")
+    assert rows[-1][0].startswith("BLIP-FusePPO (reported") and rows[-1][3] == "0.110" and rows[-1][6] == "-"
+
+    tex = (out / "table_curved-traffic.tex").read_text()
+    assert tex.count("\\begin{tabular}") == 1 and tex.rstrip().endswith("\\end{table}")
+    body = [line for line in tex.splitlines() if line.endswith("\\\\")]
+    cells = [line[:-2].split(" & ") for line in body]
+    assert len(cells) == 11 and {len(c) for c in cells} == {len(cells[0])}
+    assert cells[3][0] == "ppo" and cells[3][3].startswith("0.125") and "blip-fuseppo-linear" in tex
+
+    matrix = _markdown_rows((out / "generalisation_curved-traffic.md").read_text())
+    assert matrix[0] == ["blip-fuseppo", "0.125 m / 0.00", "0.400 m / 0.50"] and matrix[-1][-1] == "-"
+    general = pd.read_csv(out / "generalisation_curved-traffic.csv")
+    assert set(general.scenario) == {"curved-traffic", "night-rain"} and len(general) == 13
+
+
+def test_every_figure_is_written_and_the_summary_links_them(tmp_path):
+    report = _full_comparison(tmp_path)
+    pngs = sorted(p.name for p in report.written if p.suffix == ".png")
+    assert pngs == sorted(f"{n}_curved-traffic.png" for n in (
+        "training_curves", "pid_ablation", "reward_ablation", "steering", "safety", "generalisation"))
+    for name in pngs:
+        data = (report.out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    summary = (report.out / "summary.md").read_text()
+    assert all(f"]({name})" in summary for name in pngs)
+    assert "budget `quick`, 8192 training steps, seeds [0, 1], 2 trials" in summary
+    assert "lkbench eval" in summary and "lkbench run --method ddpg" in summary
+    assert not list(report.out.glob("*.tmp*"))
+
+
+def test_cli_compare_json_and_exit_codes(tmp_path):
+    fake_run(tmp_path / "runs", "a", seed=0)
+    fake_run(tmp_path / "runs", "b", seed=1, budget="smoke")
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "lkbench.cli", "compare", *args], capture_output=True, text=True)
+
+    done = cli(str(tmp_path / "runs"), "--out", str(tmp_path / "out"), "--json")
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert {"out", "groups", "left_out", "written"} <= set(report)
+    assert report["groups"][0]["seeds"] == [0] and "budget smoke, not quick" in report["left_out"][0]["reason"]
+    bad = cli(str(tmp_path / "nope"), "--out", str(tmp_path / "out"))
+    assert bad.returncode == 2 and "no such folder" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_compare_reads_real_run_folders(tmp_path):
+    from lkbench.runner import evaluate_run, execute_run, plan_run
+    from lkbench.scenario import scenario_from_dict
+
+    torch.set_num_threads(1)
+    tiny = scenario_from_dict({"name": "tiny", "road": {"segments": [{"straight": {"length_m": 60}}]},
+                               "traffic": {"vehicles": 1}, "episode": {"duration_s": 3.0}, "lidar": {"beams": 30}})
+    for method, seed in (("ppo", 0), ("ppo", 1), ("pid", 0)):
+        plan = plan_run(method, tiny, steps=32, seed=seed, device="cpu", eval_trials=2,
+                        overrides=["n_steps=32", "batch_size=32", "n_epochs=1"] if method == "ppo" else [])
+        execute_run(plan, tmp_path / "runs" / f"{method}-{seed}", show_progress=False)
+    evaluate_run(tmp_path / "runs" / "ppo-0", trials=1, other=scenario_from_dict({**tiny.to_dict(), "name": "tiny-b"}))
+    report = compare([tmp_path / "runs"], tmp_path / "out")
+    found = {(a.group.method, a.group.scenario): a.group.seeds for a in report.aggregates}
+    assert found == {("ppo", "tiny"): [0, 1], ("pid", "tiny"): [0], ("ppo", "tiny-b"): [0]} and report.left_out == []
+    assert (tmp_path / "out" / "generalisation_tiny.png").is_file()

@@ -1,0 +1,148 @@
+"""`lkbench sweep`: validation, one folder per run, skip / resume / fail alone, locks, SIGKILL, Ray = local."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from lkbench.runner import run_state
+from lkbench.sweep import (RAY_INSTALL, SweepError, _exclusive, _RayBackend, load_sweep, plan_tasks, run_sweep,
+                           run_task, sweep_from_dict)
+
+TINY = """name: tiny
+road:
+  segments:
+    - straight: {length_m: 60}
+traffic: {vehicles: 1}
+episode: {duration_s: 3.0}
+lidar: {beams: 30}
+"""
+BROKEN = "name: broken\nroad:\n  lanes: -3\n  segments: [{straight: {length_m: 50}}]\n"
+
+
+@pytest.fixture
+def scenarios(tmp_path):
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    (tmp_path / "broken.yaml").write_text(BROKEN)
+    return tmp_path
+
+
+def spec(tmp_path, **fields):
+    return sweep_from_dict({"methods": ["pid"], "scenarios": [str(tmp_path / "tiny.yaml")], "seeds": [0],
+                            "trials": 1, "out": str(tmp_path / "out"), **fields}, "test")
+
+
+def cli(*args, **kwargs):
+    return subprocess.run([sys.executable, "-m", "lkbench.cli", "sweep", *args], capture_output=True, text=True,
+                          **kwargs)
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"methods": ["ppo", "dqn"]}, r"test: methods: .*unknown method\(s\) dqn \(allowed: blip-fuseppo"),
+    ({"seeds": [1_000_000]}, r"test: seeds: .*seed\(s\) \[1000000\] \(allowed: 0\.\.999999"),
+    ({"budget": "huge"}, r"test: budget: .*'huge' \(allowed: smoke, quick, paper\)"),
+    ({"scenarios": ["nowhere"]}, r"test: scenarios: .*no scenario file or shipped scenario nowhere"),
+    ({"workers": 0}, r"test: workers: 0 is out of range"),
+    ({"backend": "slurm"}, r"test: backend: "),
+    ({"wrokers": 2}, r"test: wrokers: unknown key .*did you mean 'workers'"),
+])
+def test_bad_sweeps_name_the_field_and_what_is_allowed(tmp_path, scenarios, fields, message):
+    with pytest.raises(SweepError, match=message):
+        spec(tmp_path, **fields)
+
+
+def test_sweep_file_errors_exit_2_without_a_traceback(tmp_path):
+    (tmp_path / "bad.yaml").write_text("methods: [ppo]\nseeds: [0]\nout: x\nscenarios: [curved-traffic]\nworkers: many\n")
+    result = cli(str(tmp_path / "bad.yaml"))
+    assert result.returncode == 2 and "bad.yaml: workers:" in result.stderr and "Traceback" not in result.stderr
+    (tmp_path / "list.yaml").write_text("- ppo\n")
+    assert "a sweep file is a mapping" in cli(str(tmp_path / "list.yaml")).stderr
+    assert "file not found" in cli(str(tmp_path / "none.yaml")).stderr
+    missing = cli("--methods", "pid", "--seeds", "0,x")
+    assert missing.returncode == 2 and "--seeds: '0,x' is not a comma-separated list" in missing.stderr
+
+
+def test_options_override_the_file_and_name_one_folder_per_run(tmp_path, scenarios):
+    (tmp_path / "sweep.yaml").write_text(f"methods: [ppo, pid]\nscenarios: [{tmp_path / 'tiny.yaml'}]\n"
+                                         f"seeds: [0, 1]\nout: {tmp_path / 'out'}\nworkers: 2\n")
+    loaded = load_sweep(tmp_path / "sweep.yaml", {"seeds": [3]})
+    names = [task.name for task in plan_tasks(loaded)]
+    assert loaded.workers == 2 and names == ["tiny__ppo__seed3", "tiny__pid__seed3"]
+
+
+def test_finished_runs_are_skipped_and_a_broken_scenario_fails_alone(tmp_path, scenarios):
+    sweep = spec(tmp_path, methods=["pid"], seeds=[0, 1], scenarios=[str(tmp_path / "broken.yaml"),
+                                                                     str(tmp_path / "tiny.yaml")],
+                 eval_scenarios=[str(tmp_path / "tiny.yaml")])
+    first = {os.path.basename(o.folder): o for o in run_sweep(sweep, show=False)}
+    assert {k: o.state for k, o in first.items()} == {"broken__pid__seed0": "failed", "broken__pid__seed1": "failed",
+                                                      "tiny__pid__seed0": "done", "tiny__pid__seed1": "done"}
+    status = json.loads((tmp_path / "out" / "broken__pid__seed0" / "status.json").read_text())
+    assert status["state"] == "failed" and "road.lanes: -3 is out of range" in status["error"]
+    assert "Traceback" in status["traceback"]
+    assert (tmp_path / "out" / "tiny__pid__seed0" / "eval_episodes-tiny.parquet").is_file()
+    finished = (tmp_path / "out" / "tiny__pid__seed0" / "status.json").read_text()
+    again = {os.path.basename(o.folder): o.state for o in run_sweep(sweep, show=False)}
+    assert again["tiny__pid__seed0"] == "skipped" and again["broken__pid__seed0"] == "failed"
+    assert (tmp_path / "out" / "tiny__pid__seed0" / "status.json").read_text() == finished
+    record = json.loads((tmp_path / "out" / "sweep.json").read_text())
+    assert len(record["outcomes"]) == 4 and record["spec"]["methods"] == ["pid"]
+
+
+def test_two_sweeps_on_one_folder_refuse_and_a_locked_run_is_not_touched(tmp_path, scenarios):
+    sweep = spec(tmp_path)
+    with _exclusive(tmp_path / "out" / ".locks" / "sweep.lock") as mine:
+        assert mine
+        with pytest.raises(SweepError, match=r"is in use by another sweep \(process \d+\)"):
+            run_sweep(sweep, show=False)
+    task = plan_tasks(sweep)[0]
+    with _exclusive(tmp_path / "out" / ".locks" / f"{task.name}.lock"):
+        assert run_task(task).state == "locked"
+    assert not (tmp_path / "out" / task.name).exists()
+    assert run_task(task).state == "done" and run_state(tmp_path / "out" / task.name) == "complete"
+
+
+def test_a_sweep_killed_halfway_finishes_on_rerun_without_redoing_finished_runs(tmp_path, scenarios):
+    args = ["--methods", "pid,ppo", "--scenarios", str(tmp_path / "tiny.yaml"), "--seeds", "0", "--trials", "1",
+            "--out", str(tmp_path / "out"), "--no-compare"]
+    process = subprocess.Popen([sys.executable, "-m", "lkbench.cli", "sweep", *args], start_new_session=True,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ppo = tmp_path / "out" / "tiny__ppo__seed0"
+    deadline = time.time() + 120
+    while not list((ppo / "checkpoints").glob("model_*_steps.zip")) and time.time() < deadline:
+        time.sleep(0.1)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    assert run_state(tmp_path / "out" / "tiny__pid__seed0") == "complete"
+    assert run_state(ppo) == "running" and not (ppo / "model.zip").exists()  # half-written: not taken as finished
+    finished = (tmp_path / "out" / "tiny__pid__seed0" / "status.json").read_text()
+    rerun = cli(*args)
+    assert rerun.returncode == 0, rerun.stderr
+    assert "1 done, 1 skipped, 0 failed" in rerun.stdout
+    assert (tmp_path / "out" / "tiny__pid__seed0" / "status.json").read_text() == finished
+    status = json.loads((ppo / "status.json").read_text())
+    assert status["state"] == "complete" and status["resumed_from_step"] > 0
+
+
+def test_ray_and_local_backends_make_the_same_run_folders(tmp_path, scenarios):
+    pytest.importorskip("ray")
+    folders = {}
+    for backend in ("local", "ray"):
+        sweep = spec(tmp_path, methods=["pid", "ppo"], seeds=[0], backend=backend, workers=2,
+                     out=str(tmp_path / backend))
+        outcomes = run_sweep(sweep, show=False)
+        assert {o.state for o in outcomes} == {"done"}
+        folders[backend] = {p.name: sorted(f.name for f in p.iterdir()) for p in (tmp_path / backend).iterdir()
+                            if p.is_dir() and not p.name.startswith(".")}
+    assert folders["ray"] == folders["local"] and set(folders["ray"]) == {"tiny__pid__seed0", "tiny__ppo__seed0"}
+
+
+def test_ray_missing_names_the_install_command(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(SweepError, match=r"Ray is not installed \(install it with: pip install 'lkbench\[ray\]'\)"):
+        _RayBackend(1, None)
+    assert RAY_INSTALL == "pip install 'lkbench[ray]'"
