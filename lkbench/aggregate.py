@@ -63,6 +63,7 @@ class Evaluation:
     target_speed_kmh: float
     metrics: dict
     command: tuple[str, ...] = ()
+    machine: str = "not recorded"
 
     @property
     def label(self) -> str:
@@ -97,6 +98,12 @@ def find_run_folders(paths: Iterable[Path]) -> tuple[list[Path], list[LeftOut]]:
     return folders, left_out
 
 
+def _machine(recorded: Optional[dict]) -> str:
+    if not recorded:
+        return "not recorded"
+    return f"{recorded['platform']}, {recorded['processor']}, {recorded['cpus']} CPUs, {recorded['torch_threads']} torch thread(s)"
+
+
 def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[LeftOut]]:
     """Every evaluation (``eval.json``, ``eval-NAME.json``) of the finished runs in ``folders``."""
     evaluations: list[Evaluation] = []
@@ -115,7 +122,8 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                 steps_trained=int(data["steps_trained"]), trained_on=data.get("trained_on", data["scenario"]),
                 scenario=data["scenario"], trials=int(data["trials"]), eval_seed_base=int(data["eval_seed_base"]),
                 lane_width_m=float(data["lane_width_m"]), target_speed_kmh=float(data["target_speed_kmh"]),
-                metrics={k: data[k] for k in METRIC_KEYS}, command=tuple(config.get("command") or ())))
+                metrics={k: data[k] for k in METRIC_KEYS}, command=tuple(config.get("command") or ()),
+                machine=_machine(config.get("machine"))))
     return evaluations, left_out
 
 

@@ -134,13 +134,18 @@ def _cmd_run(args) -> int:
 def _resume_run(args) -> int:
     from lkbench.runner import RunInputError, execute_run, last_checkpoint, plan_from_folder, run_state
 
+    from lkbench.sweep import run_lock
+
     out = Path(args.resume)
     try:
         plan = plan_from_folder(out)
         _, steps = last_checkpoint(out)
-        if not args.json and run_state(out) != "complete":
-            print(f"resuming {out} from step {steps} of {plan.steps}", file=sys.stderr)
-        result = execute_run(plan, out, show_progress=not args.json, resume=True)
+        with run_lock(out) as mine:
+            if not mine:
+                raise RunInputError(f"--resume: {out} is being run by another process (a sweep); wait for it")
+            if not args.json and run_state(out) != "complete":
+                print(f"resuming {out} from step {steps} of {plan.steps}", file=sys.stderr)
+            result = execute_run(plan, out, show_progress=not args.json, resume=True)
     except RunInputError as exc:
         raise UsageError(str(exc)) from None
     if args.json:

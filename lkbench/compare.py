@@ -31,7 +31,8 @@ __all__ = ["compare", "CompareReport", "CompareInputError", "read_run", "metrics
 FIGURES = {
     "training_curves": (("ddpg", "vl-safe", "blip-fuseppo"), "DDPG, VL-SAFE and BLIP-FusePPO during training"),
     "pid_ablation": (("blip-fuseppo", "ppo-pid", "ppo"), "effect of the PID feature (and of the captions)"),
-    "reward_ablation": (("blip-fuseppo", "blip-fuseppo-linear"), "non-linear (paper) against linear reward"),
+    "reward_ablation": (("blip-fuseppo", "blip-fuseppo-linear"),
+                        "non-linear (paper) against linear reward; each return on its own reward"),
 }
 """Training-curve figures: name -> (methods, what it shows); drawn where two of its methods are present."""
 
@@ -83,9 +84,11 @@ def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list
     caption = (f"Lane keeping on {trained_on}: mean over seeds [95 % bootstrap interval]; the last rows are "
                f"{tables.PAPER_LABEL}")
     _write_text(out / f"{stem}.tex", tables.to_latex(frame, caption, f"tab:{trained_on}"), written)
+    iqm_note = (f" IQM: rliable's interquartile mean over seeds, for methods with {IQM_MIN_SEEDS} or more."
+                if any(a.iqm is not None for a in home) else "")
     lines += ["", f"Mean over seeds, [95 % interval]: a two-level bootstrap ({N_BOOT} resamples) that resamples seeds "
               "and, within each, its trials. The paper's rows are its own figures (its simulator, its budget): "
-              f"{tables.PAPER_LABEL}." + (f" IQM (rliable) where a method has {IQM_MIN_SEEDS} or more seeds." ), "",
+              f"{tables.PAPER_LABEL}.{iqm_note}", "",
               tables.to_markdown(frame),
               f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv), [{stem}.tex]({stem}.tex).", ""]
 
@@ -153,7 +156,9 @@ def _wall_times(aggs: list[Aggregate]) -> list[str]:
             status = json.loads((e.folder / "status.json").read_text())
             walls.append(status.get("wall_s", float("nan")))
         lines.append(f"| {agg.group.method} | {len(walls)} | {np.nanmean(walls):.0f} | {np.nansum(walls):.0f} |")
-    return ["| method | runs | mean wall s per run (train + evaluation) | total s |", "|---|---|---|---|"] + lines
+    machines = sorted({e.machine for a in aggs for e in a.group.evaluations})
+    return (["| method | runs | mean wall s per run (train + evaluation) | total s |", "|---|---|---|---|"] + lines
+            + ["", "Runs made on: " + "; ".join(machines) + "."])
 
 
 def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> CompareReport:

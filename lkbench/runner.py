@@ -113,13 +113,12 @@ def parse_overrides(pairs: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
 
 
 def _resolve_device(device: str) -> str:
-    import torch
+    from lkbench.device import resolve_device
 
-    if device not in ("auto", "cpu", "cuda"):
-        raise RunInputError(f"--device: {device!r} (allowed: auto, cpu, cuda)")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise RunInputError("--device: cuda was asked for but no CUDA device is available (allowed here: auto, cpu)")
-    return "cuda" if device == "auto" and torch.cuda.is_available() else ("cpu" if device == "auto" else device)
+    try:
+        return resolve_device(device)
+    except ValueError as exc:
+        raise RunInputError(f"--device: {exc}") from None
 
 
 def plan_run(

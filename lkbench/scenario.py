@@ -16,6 +16,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 __all__ = [
+    "InputProblems",
     "Scenario",
     "ScenarioError",
     "load_scenario",
@@ -33,12 +34,16 @@ PAPER_M_PER_PX = 5.0 / 235.0
 """The paper's own pixel-to-metre factor (a 5 m lane spans 235 px), used to convert its thresholds."""
 
 
-class ScenarioError(ValueError):
-    """A scenario could not be loaded; ``problems`` holds one contract-formatted line per problem."""
+class InputProblems(ValueError):
+    """Input that cannot be used; ``problems`` holds one ``SOURCE: field: problem (allowed)`` line each."""
 
     def __init__(self, problems: list[str]):
         super().__init__("\n".join(problems))
         self.problems = problems
+
+
+class ScenarioError(InputProblems):
+    """A scenario could not be loaded."""
 
 
 class _Strict(BaseModel):

@@ -27,20 +27,16 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from baselines.registry import METHODS
 from lkbench.atomic import write_json
 from lkbench.runner import BUDGETS, EVAL_SEED_BASE, run_state
-from lkbench.scenario import SCENARIO_DIR, format_errors
+from lkbench.scenario import SCENARIO_DIR, InputProblems, format_errors
 
 __all__ = ["SweepSpec", "SweepError", "Task", "Outcome", "load_sweep", "sweep_from_dict", "plan_tasks", "run_task",
-           "run_sweep", "RAY_INSTALL"]
+           "run_lock", "run_sweep", "RAY_INSTALL"]
 
 RAY_INSTALL = "pip install 'lkbench[ray]'"
 
 
-class SweepError(ValueError):
-    """A sweep that cannot start (exit 2): one line per problem in ``problems``."""
-
-    def __init__(self, problems: list[str]):
-        super().__init__("\n".join(problems))
-        self.problems = problems
+class SweepError(InputProblems):
+    """A sweep that cannot start (exit 2)."""
 
 
 class SweepSpec(BaseModel):
@@ -184,6 +180,12 @@ def _exclusive(lock_path: Path) -> Iterator[bool]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
+def run_lock(folder: Path):
+    """The lock a run folder is worked on under (``PARENT/.locks/NAME.lock``), by sweeps and ``run --resume``."""
+    folder = Path(folder).resolve()
+    return _exclusive(folder.parent / ".locks" / f"{folder.name}.lock")
+
+
 def _train_or_resume(task: Task, folder: Path) -> str:
     from lkbench.runner import execute_run, plan_from_folder, plan_run
     from lkbench.scenario import load_scenario
@@ -197,11 +199,14 @@ def _train_or_resume(task: Task, folder: Path) -> str:
         return "done"
     if folder.exists():
         shutil.rmtree(folder)  # failed, or never got its config: start again
+    command = ["lkbench", "run", "--method", task.method, "--scenario", task.scenario, "--budget", task.budget,
+               "--seed", str(task.seed), "--out", str(folder)]
+    command += ["--steps", str(task.steps)] * (task.steps is not None) + ["--trials", str(task.trials)] * (
+        task.trials is not None) + [part for pair in task.overrides for part in ("--set", pair)]
     try:
         plan = plan_run(task.method, load_scenario(task.scenario), steps=task.steps, seed=task.seed,
                         budget=task.budget, overrides=list(task.overrides), eval_trials=task.trials,
-                        command=("lkbench", "run", "--method", task.method, "--scenario", task.scenario,
-                                 "--budget", task.budget, "--seed", str(task.seed), "--out", str(folder)))
+                        command=tuple(command))
     except Exception as exc:
         # The run cannot even start (a broken scenario, bad settings): record it in its own folder.
         folder.mkdir(parents=True, exist_ok=True)
@@ -226,7 +231,7 @@ def run_task(task: Task) -> Outcome:
     torch.set_num_threads(1)
     folder = Path(task.folder)
     started = time.perf_counter()
-    with _exclusive(folder.parent / ".locks" / f"{task.name}.lock") as mine:
+    with run_lock(folder) as mine:
         if not mine:
             return Outcome(task.folder, "locked", 0.0, "another process is running this folder")
         try:
@@ -361,7 +366,10 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True) -> l
                     running[backend.submit(task)] = task
                 for handle in backend.wait(list(running), progress_s):
                     task = running.pop(handle)
-                    outcome = backend.result(handle)
+                    try:
+                        outcome = backend.result(handle)
+                    except Exception as exc:  # noqa: BLE001 - the worker itself died (killed, out of memory)
+                        outcome = Outcome(task.folder, "failed", 0.0, f"worker lost: {type(exc).__name__}: {exc}")
                     progress.outcomes.append(outcome)
                     if show:
                         note = f": {outcome.detail}" if outcome.detail else ""

@@ -10,8 +10,8 @@ import time
 import pytest
 
 from lkbench.runner import run_state
-from lkbench.sweep import (RAY_INSTALL, SweepError, _exclusive, _RayBackend, load_sweep, plan_tasks, run_sweep,
-                           run_task, sweep_from_dict)
+from lkbench.sweep import (RAY_INSTALL, SweepError, _exclusive, _RayBackend, load_sweep, plan_tasks, run_lock,
+                           run_sweep, run_task, sweep_from_dict)
 
 TINY = """name: tiny
 road:
@@ -100,10 +100,15 @@ def test_two_sweeps_on_one_folder_refuse_and_a_locked_run_is_not_touched(tmp_pat
         with pytest.raises(SweepError, match=r"is in use by another sweep \(process \d+\)"):
             run_sweep(sweep, show=False)
     task = plan_tasks(sweep)[0]
-    with _exclusive(tmp_path / "out" / ".locks" / f"{task.name}.lock"):
+    with run_lock(task.folder):
         assert run_task(task).state == "locked"
     assert not (tmp_path / "out" / task.name).exists()
     assert run_task(task).state == "done" and run_state(tmp_path / "out" / task.name) == "complete"
+    (tmp_path / "out" / task.name / "status.json").write_text('{"state": "interrupted"}')
+    with run_lock(task.folder):
+        resumed = subprocess.run([sys.executable, "-m", "lkbench.cli", "run", "--resume", task.folder],
+                                 capture_output=True, text=True)
+    assert resumed.returncode == 2 and "is being run by another process" in resumed.stderr
 
 
 def test_a_sweep_killed_halfway_finishes_on_rerun_without_redoing_finished_runs(tmp_path, scenarios):

@@ -37,14 +37,13 @@ class ModelUnavailableError(ScenarioError):
 
 
 def resolve_device(device: str, source: str = "<dict>") -> str:
-    """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``; ``cuda`` without a GPU is an error."""
-    import torch
+    """``semantic.device`` resolved by :func:`lkbench.device.resolve_device`; a bad one is a ModelUnavailableError."""
+    from lkbench import device as devices
 
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ModelUnavailableError([f"{source}: semantic.device: 'cuda' but torch sees no GPU (allowed here: auto, cpu)"])
-    return device
+    try:
+        return devices.resolve_device(device)
+    except ValueError as exc:
+        raise ModelUnavailableError([f"{source}: semantic.device: {exc}"]) from None
 
 
 def _unavailable(name: str, field: str, source: str, why: str) -> ModelUnavailableError:
