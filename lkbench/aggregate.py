@@ -33,6 +33,11 @@ IQM_MIN_SEEDS = 3
 INTERVAL_METRICS = tuple(k for k in METRIC_KEYS if k not in ("episodes", "steps"))
 
 
+REQUIRED_KEYS = frozenset(METRIC_KEYS) | {"method", "seed", "budget", "steps_trained", "scenario", "trials",
+                                          "eval_seed_base", "lane_width_m", "target_speed_kmh"}
+"""Keys an ``eval*.json`` needs to be compared (``trained_on`` defaults to ``scenario``)."""
+
+
 class CompareInputError(ValueError):
     """Bad input to ``lkbench compare`` (exit 2): a path that is missing or holds no run folder."""
 
@@ -112,11 +117,15 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
         config = yaml.safe_load((folder / "config.yaml").read_text())
         for path in sorted(folder.glob("eval*.json")):
             suffix = path.stem[len("eval"):]
-            if not (folder / f"eval_episodes{suffix}.parquet").is_file():
-                left_out.append(LeftOut(str(path), "no per-trial log eval_episodes*.parquet (written by an older "
-                                                   f"lkbench): rerun `lkbench eval {folder}` to make it"))
-                continue
             data = json.loads(path.read_text())
+            missing = sorted(REQUIRED_KEYS - set(data))
+            if not (folder / f"eval_episodes{suffix}.parquet").is_file():
+                missing.append(f"eval_episodes{suffix}.parquet")
+            if missing:
+                again = f" --scenario {data.get('scenario')}" if suffix else ""
+                left_out.append(LeftOut(str(path), f"written by an older lkbench, without {', '.join(missing)}: "
+                                                   f"rerun `lkbench eval {folder}{again}` to make them"))
+                continue
             evaluations.append(Evaluation(
                 folder=folder, suffix=suffix, method=data["method"], seed=int(data["seed"]), budget=data["budget"],
                 steps_trained=int(data["steps_trained"]), trained_on=data.get("trained_on", data["scenario"]),

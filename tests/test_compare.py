@@ -120,6 +120,19 @@ def test_a_seed_counted_twice_and_unfinished_runs_are_left_out(tmp_path):
     assert groups[("ppo", "curved-traffic")].seeds == [0] and "seed 0 of ppo already counted" in left[0].reason
 
 
+def test_an_evaluation_from_an_older_lkbench_is_left_out_with_the_command_that_remakes_it(tmp_path):
+    old = fake_run(tmp_path, "old")
+    fake_run(tmp_path, "old", scenario="night-rain", trained_on="curved-traffic", suffix="-night-rain")
+    (old / "eval_episodes.parquet").unlink()
+    data = json.loads((old / "eval-night-rain.json").read_text())
+    del data["lane_width_m"]
+    (old / "eval-night-rain.json").write_text(json.dumps(data))
+    evaluations, left = read_evaluations([old])
+    assert evaluations == [] and len(left) == 2
+    assert f"without eval_episodes.parquet: rerun `lkbench eval {old}`" in left[1].reason
+    assert f"without lane_width_m: rerun `lkbench eval {old} --scenario night-rain`" in left[0].reason
+
+
 def test_bad_paths_and_nothing_to_compare_are_input_errors(tmp_path):
     with pytest.raises(CompareInputError, match="no such folder"):
         compare([tmp_path / "missing"], tmp_path / "out")
