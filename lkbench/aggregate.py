@@ -69,6 +69,7 @@ class Evaluation:
     metrics: dict
     command: tuple[str, ...] = ()
     machine: str = "not recorded"
+    wall_s: float = float("nan")
 
     @property
     def label(self) -> str:
@@ -132,7 +133,7 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                 scenario=data["scenario"], trials=int(data["trials"]), eval_seed_base=int(data["eval_seed_base"]),
                 lane_width_m=float(data["lane_width_m"]), target_speed_kmh=float(data["target_speed_kmh"]),
                 metrics={k: data[k] for k in METRIC_KEYS}, command=tuple(config.get("command") or ()),
-                machine=_machine(config.get("machine"))))
+                machine=_machine(config.get("machine")), wall_s=float(data.get("wall_s", "nan"))))
     return evaluations, left_out
 
 

@@ -6,6 +6,7 @@ process and reported as ratios beside the absolute figures.
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Callable
 
@@ -320,24 +321,31 @@ def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) 
     return result
 
 
-def bench_sweep(scenario: Scenario, method: str = "blip-fuseppo", runs: int = 4) -> dict:
+BENCH_SWEEP_TRIALS = 6
+"""Evaluation trials per bench-sweep run: with them a smoke run lasts about 10 s, so per-task overheads stay small."""
+
+
+def bench_sweep(scenario: Scenario, method: str = "blip-fuseppo", runs: int = 8) -> dict:
     """Throughput of the same ``runs`` smoke runs with 1 and 2 workers, on the local and the Ray backend.
 
-    Each sweep is timed whole, pool or Ray start-up included, as a user would wait for it; the
-    speed-up is runs per second with 2 workers over runs per second with 1.
+    The speed-up is runs per second with 2 workers over runs per second with 1, timed from the
+    first task submitted to the last result (``tasks_wall_s``: workers' imports included, the
+    backend's own start and shutdown not); ``*_with_startup`` times the whole sweep call, as a
+    user waits for it, which for runs this short is dominated by Ray's start of several seconds.
     """
     import tempfile
     from pathlib import Path
 
     from lkbench.sweep import SweepError, run_sweep, sweep_from_dict
 
-    result: dict = {"method": method, "scenario": scenario.name, "runs": runs, "budget": "smoke"}
+    result: dict = {"method": method, "scenario": scenario.name, "runs": runs, "budget": "smoke",
+                    "trials": BENCH_SWEEP_TRIALS}
     with tempfile.TemporaryDirectory() as folder:
         for backend in ("local", "ray"):
             walls = {}
             for workers in (1, 2):
                 spec = sweep_from_dict({"methods": [method], "scenarios": [scenario.source], "seeds": list(range(runs)),
-                                        "budget": "smoke", "trials": 2, "workers": workers, "backend": backend,
+                                        "budget": "smoke", "trials": BENCH_SWEEP_TRIALS, "workers": workers, "backend": backend,
                                         "compare": False, "out": str(Path(folder) / f"{backend}-{workers}")}, "bench")
                 started = time.perf_counter()
                 try:
@@ -346,13 +354,16 @@ def bench_sweep(scenario: Scenario, method: str = "blip-fuseppo", runs: int = 4)
                     result[f"{backend}_speedup_2_workers"] = None
                     result[f"{backend}_note"] = str(exc)
                     break
-                walls[workers] = time.perf_counter() - started
+                whole = time.perf_counter() - started
                 failed = [o for o in outcomes if o.state != "done"]
                 if failed:
                     raise RuntimeError(f"bench sweep: {failed[0].folder} {failed[0].state}: {failed[0].detail}")
-                result[f"{backend}_{workers}_worker_wall_s"] = walls[workers]
+                walls[workers] = (json.loads((Path(spec.out) / "sweep.json").read_text())["tasks_wall_s"], whole)
+                result[f"{backend}_{workers}_worker_tasks_wall_s"] = walls[workers][0]
+                result[f"{backend}_{workers}_worker_whole_wall_s"] = whole
             if len(walls) == 2:
-                result[f"{backend}_speedup_2_workers"] = walls[1] / walls[2]
+                result[f"{backend}_speedup_2_workers"] = walls[1][0] / walls[2][0]
+                result[f"{backend}_speedup_2_workers_with_startup"] = walls[1][1] / walls[2][1]
     return result
 
 

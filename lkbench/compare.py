@@ -147,18 +147,23 @@ def _commands(aggs: list[Aggregate]) -> list[str]:
 
 
 def _wall_times(aggs: list[Aggregate]) -> list[str]:
+    elsewhere: dict[Path, float] = {}
+    for agg in aggs:
+        for e in agg.group.evaluations:
+            if e.suffix:
+                elsewhere[e.folder] = elsewhere.get(e.folder, 0.0) + e.wall_s
     lines = []
     for agg in aggs:
         if agg.group.scenario != agg.group.trained_on:
             continue
-        walls = []
-        for e in agg.group.evaluations:
-            status = json.loads((e.folder / "status.json").read_text())
-            walls.append(status.get("wall_s", float("nan")))
-        lines.append(f"| {agg.group.method} | {len(walls)} | {np.nanmean(walls):.0f} | {np.nansum(walls):.0f} |")
+        walls = [json.loads((e.folder / "status.json").read_text()).get("wall_s", float("nan"))
+                 for e in agg.group.evaluations]
+        others = [elsewhere.get(e.folder, 0.0) for e in agg.group.evaluations]
+        lines.append(f"| {agg.group.method} | {len(walls)} | {np.nanmean(walls):.0f} | {np.mean(others):.0f} | "
+                     f"{np.nansum(walls) + sum(others):.0f} |")
     machines = sorted({e.machine for a in aggs for e in a.group.evaluations})
-    return (["| method | runs | mean wall s per run (train + evaluation) | total s |", "|---|---|---|---|"] + lines
-            + ["", "Runs made on: " + "; ".join(machines) + "."])
+    return (["| method | runs | mean s per run: train + evaluation | mean s per run: other scenarios | total s |",
+             "|---|---|---|---|---|"] + lines + ["", "Runs made on: " + "; ".join(machines) + "."])
 
 
 def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> CompareReport:

@@ -83,9 +83,9 @@ def steering_boxes(steering_deg: dict[str, np.ndarray], path: Path, title: str) 
     ax.boxplot(list(steering_deg.values()), whis=(5, 95), showfliers=False)
     ax.set_xticks(range(1, len(steering_deg) + 1), list(steering_deg), rotation=20, ha="right")
     ax.axhline(0.0, color="grey", linewidth=0.8, linestyle="--")
-    ax.set_ylabel("steering angle (deg), box 25-75 %, whiskers 5-95 %")
+    ax.set_ylabel("steering angle (deg)")
     ax.grid(axis="y", alpha=0.3)
-    ax.set_title(title)
+    ax.set_title(f"{title}\nbox 25-75 %, line median, whiskers 5-95 %", fontsize=10)
     _save(fig, path)
 
 
@@ -126,7 +126,9 @@ def generalisation_heatmap(frame: pd.DataFrame, methods: list[str], scenarios: l
         for (i, j), v in np.ndenumerate(values):
             ax.text(j, i, "not run" if np.isnan(v) else fmt.format(v), ha="center", va="center", fontsize=8,
                     color="white" if not np.isnan(v) and image.norm(v) > 0.5 else "black")
-        ax.set_xticks(range(len(scenarios)), scenarios, rotation=20, ha="right")
+        trials = [int(frame[frame.scenario == s].trials.max()) for s in scenarios]
+        ax.set_xticks(range(len(scenarios)), [f"{s}\n({n} trials)" for s, n in zip(scenarios, trials)],
+                      rotation=20, ha="right")
         ax.set_yticks(range(len(methods)), methods)
         ax.set_xlabel("evaluated on")
         ax.set_title(label)

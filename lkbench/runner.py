@@ -382,10 +382,13 @@ def evaluate_run(folder: Path, trials: int = 100, other: Optional[Scenario] = No
     from baselines.agents import policy_controller
     from baselines.classical import LaneKeepingAssistant
 
+    import torch
+
     folder = Path(folder)
     if trials < 1:
         raise RunInputError(f"--trials: {trials} (allowed: >= 1)")
     require_complete(folder)
+    torch.set_num_threads(1)  # as the run's own evaluation: results depend on the thread count
     config = yaml.safe_load((folder / "config.yaml").read_text())
     method = get_method(config["method"])
     scenario = scenario_from_dict(config["scenario"], source=str(folder / "config.yaml"))

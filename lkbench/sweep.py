@@ -359,11 +359,13 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True) -> l
         backend = _backend(spec)
         progress = _Progress(len(tasks), spec.workers)
         queue, running = list(tasks), {}
+        first_submit = last_outcome = time.perf_counter()
         try:
             while queue or running:
                 while queue and len(running) < spec.workers:
                     task = queue.pop(0)
                     running[backend.submit(task)] = task
+                    first_submit = first_submit if len(queue) < len(tasks) - 1 else time.perf_counter()
                 for handle in backend.wait(list(running), progress_s):
                     task = running.pop(handle)
                     try:
@@ -371,6 +373,7 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True) -> l
                     except Exception as exc:  # noqa: BLE001 - the worker itself died (killed, out of memory)
                         outcome = Outcome(task.folder, "failed", 0.0, f"worker lost: {type(exc).__name__}: {exc}")
                     progress.outcomes.append(outcome)
+                    last_outcome = time.perf_counter()
                     if show:
                         note = f": {outcome.detail}" if outcome.detail else ""
                         print(f"{outcome.state} {task.name} ({outcome.wall_s:.0f} s){note}", file=sys.stderr)
@@ -378,5 +381,7 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True) -> l
                     print(progress.line(list(running.values())), file=sys.stderr)
         finally:
             backend.close()
-        write_json(out / "sweep.json", {"spec": spec.model_dump(), "outcomes": [asdict(o) for o in progress.outcomes]})
+        # tasks_wall_s: first submission to last outcome, the backend's start and shutdown left out.
+        write_json(out / "sweep.json", {"spec": spec.model_dump(), "tasks_wall_s": last_outcome - first_submit,
+                                        "outcomes": [asdict(o) for o in progress.outcomes]})
     return progress.outcomes
