@@ -321,6 +321,8 @@ def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) 
     return result
 
 
+SETTLE_S = 5.0
+"""Pause before each measured sweep: a Ray instance just shut down still tears its processes down."""
 BENCH_SWEEP_TRIALS = 6
 """Evaluation trials per bench-sweep run: with them a smoke run lasts about 10 s, so per-task overheads stay small."""
 
@@ -347,6 +349,7 @@ def bench_sweep(scenario: Scenario, method: str = "blip-fuseppo", runs: int = 8)
                 spec = sweep_from_dict({"methods": [method], "scenarios": [scenario.source], "seeds": list(range(runs)),
                                         "budget": "smoke", "trials": BENCH_SWEEP_TRIALS, "workers": workers, "backend": backend,
                                         "compare": False, "out": str(Path(folder) / f"{backend}-{workers}")}, "bench")
+                time.sleep(SETTLE_S)
                 started = time.perf_counter()
                 try:
                     outcomes = run_sweep(spec, show=False)
