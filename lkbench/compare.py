@@ -138,8 +138,10 @@ def _commands(aggs: list[Aggregate]) -> list[str]:
     seen, lines = set(), []
     for agg in aggs:
         for e in agg.group.evaluations:
-            command = (shlex.join(e.command) if e.command else f"(not recorded: {e.folder}/config.yaml)") if not e.suffix \
-                else f"lkbench eval {e.folder} --scenario {e.scenario} --trials {e.trials}"
+            if e.suffix:  # evaluations elsewhere record no command; these are their only parameters
+                command = f"lkbench eval {e.folder} --scenario {e.scenario} --trials {e.trials}"
+            else:
+                command = shlex.join(e.command) if e.command else f"(not recorded: {e.folder}/config.yaml)"
             if command not in seen:
                 seen.add(command)
                 lines.append(command)

@@ -25,16 +25,19 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from baselines.registry import METHODS, Method, get_method
+from baselines.registry import Method, get_method
 from lkbench.atomic import write_json, write_with, write_yaml
-from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
+from lkbench.scenario import Scenario, deep_merge, format_errors, scenario_from_dict
 
 __all__ = ["Budget", "BUDGETS", "RunPlan", "RunInputError", "plan_run", "plan_from_folder", "execute_run",
            "last_checkpoint", "evaluate_run", "run_state", "require_complete", "EVAL_SEED_BASE",
-           "method_env", "load_policy"]
+           "TORCH_THREADS", "method_env", "load_policy"]
 
 EVAL_SEED_BASE = 1_000_000
 """Evaluation trial i resets with seed EVAL_SEED_BASE + i; training seeds must stay below it."""
+TORCH_THREADS = 1
+"""Torch threads of a run and of its evaluations: on 2 cores a second thread slows small networks and
+BLIP down, and results depend on the thread count, so every run and evaluation uses the same."""
 
 
 @dataclass(frozen=True)
@@ -121,6 +124,12 @@ def _resolve_device(device: str) -> str:
         raise RunInputError(f"--device: {exc}") from None
 
 
+def _checked_trials(trials: int) -> int:
+    if trials < 1:
+        raise RunInputError(f"--trials: {trials} (allowed: >= 1)")
+    return trials
+
+
 def plan_run(
     method: str,
     scenario: Scenario,
@@ -148,9 +157,7 @@ def plan_run(
     steps = preset.steps if steps is None else steps
     if steps < 1:
         raise RunInputError(f"--steps: {steps} (allowed: >= 1)")
-    eval_trials = preset.eval_trials if eval_trials is None else eval_trials
-    if eval_trials < 1:
-        raise RunInputError(f"--trials: {eval_trials} (allowed: >= 1)")
+    eval_trials = _checked_trials(preset.eval_trials if eval_trials is None else eval_trials)
     if n_envs < 1 or n_envs > 64:
         raise RunInputError(f"--n-envs: {n_envs} (allowed: 1..64)")
     if seed is None:
@@ -237,7 +244,7 @@ def _config(plan: RunPlan) -> dict[str, Any]:
         "command": list(plan.command),
         "versions": _versions(),
         "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-                    "cpus": os.cpu_count(), "torch_threads": 1},
+                    "cpus": os.cpu_count(), "torch_threads": TORCH_THREADS},
     }
 
 
@@ -337,11 +344,12 @@ def _callback(log: _TrainLog, checkpoint_dir: Path, every_steps: int):
     return RunCallback()
 
 
-def load_policy(method: Method, model_path: Path, device: str = "cpu"):
-    """Load a saved model of ``method`` (the registry knows its class)."""
+def load_policy(method: Method, model_path: Path, device: str = "cpu", **kwargs):
+    """Load a saved model of ``method`` (the registry knows its class); ``kwargs`` go to SB3's ``load``
+    (``env=`` and ``tensorboard_log=`` to train on)."""
     from baselines.agents import model_class
 
-    return model_class(method).load(model_path, device=device)
+    return model_class(method).load(model_path, device=device, **kwargs)
 
 
 def _evaluate(method: Method, scenario: Scenario, controller, trials: int, out: Path, suffix: str,
@@ -379,16 +387,15 @@ def evaluate_run(folder: Path, trials: int = 100, other: Optional[Scenario] = No
     supplies the road, traffic, ego, episode and conditions; the run keeps its sensing, reward and
     termination settings (:data:`SENSING_SECTIONS`) because its model was trained on them.
     """
+    import torch
+
     from baselines.agents import policy_controller
     from baselines.classical import LaneKeepingAssistant
 
-    import torch
-
     folder = Path(folder)
-    if trials < 1:
-        raise RunInputError(f"--trials: {trials} (allowed: >= 1)")
+    _checked_trials(trials)
     require_complete(folder)
-    torch.set_num_threads(1)  # as the run's own evaluation: results depend on the thread count
+    torch.set_num_threads(TORCH_THREADS)
     config = yaml.safe_load((folder / "config.yaml").read_text())
     method = get_method(config["method"])
     scenario = scenario_from_dict(config["scenario"], source=str(folder / "config.yaml"))
@@ -440,7 +447,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     """
     import torch
 
-    from baselines.agents import build_model, model_class, policy_controller
+    from baselines.agents import build_model, policy_controller
     from baselines.classical import LaneKeepingAssistant
 
     out = Path(out)
@@ -458,8 +465,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     write_json(status, {"state": "running", "started_unix": started, "resumed_from_step": done_steps})
     if not resume:
         write_yaml(out / "config.yaml", _config(plan))
-    # One thread per run: on 2 cores a second torch thread slows small networks and BLIP down.
-    torch.set_num_threads(1)
+    torch.set_num_threads(TORCH_THREADS)
     torch.manual_seed(plan.seed)
     np.random.seed(plan.seed % 2**32)
     log = None
@@ -474,8 +480,8 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                 model = build_model(plan.method, vec_env, plan.settings, plan.seed, plan.device, str(out / "tb"),
                                     plan.steps)
             else:
-                model = model_class(plan.method).load(checkpoint, env=vec_env, device=plan.device,
-                                                      tensorboard_log=str(out / "tb"))
+                model = load_policy(plan.method, checkpoint, plan.device, env=vec_env,
+                                    tensorboard_log=str(out / "tb"))
             log = _TrainLog(out / "train.csv", plan.steps, plan.n_envs, show_progress, resume_from=done_steps)
             every = max(plan.steps // plan.budget.checkpoints, 1)
             model.learn(plan.steps - done_steps, callback=_callback(log, out / "checkpoints", every), tb_log_name="run",

@@ -223,12 +223,9 @@ def run_task(task: Task) -> Outcome:
     Never raises: a failure is recorded in the folder's ``status.json`` (error and traceback) and
     returned as a ``failed`` outcome, so it does not stop the other tasks.
     """
-    import torch
-
-    from lkbench.runner import evaluate_run
+    from lkbench.runner import evaluate_run  # it and execute_run set the run's torch threads
     from lkbench.scenario import load_scenario
 
-    torch.set_num_threads(1)
     folder = Path(task.folder)
     started = time.perf_counter()
     with run_lock(folder) as mine:
@@ -359,13 +356,12 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True) -> l
         backend = _backend(spec)
         progress = _Progress(len(tasks), spec.workers)
         queue, running = list(tasks), {}
-        first_submit = last_outcome = time.perf_counter()
+        first_submit = last_outcome = time.perf_counter()  # the loop submits its first tasks at once
         try:
             while queue or running:
                 while queue and len(running) < spec.workers:
                     task = queue.pop(0)
                     running[backend.submit(task)] = task
-                    first_submit = first_submit if len(queue) < len(tasks) - 1 else time.perf_counter()
                 for handle in backend.wait(list(running), progress_s):
                     task = running.pop(handle)
                     try:
