@@ -321,56 +321,70 @@ def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) 
     return result
 
 
-SETTLE_S = 5.0
-"""Pause before each measured sweep: a Ray instance just shut down still tears its processes down."""
 BENCH_SWEEP_TRIALS = 6
-"""Evaluation trials per bench-sweep run: with them a smoke run lasts about 10 s, so per-task overheads stay small."""
+"""Evaluation trials per bench-sweep run: with them a smoke run lasts about 5 s, so per-task overheads stay small."""
+BENCH_SWEEP_REPEATS = 3
+"""Pairs of sweeps (1 and 2 workers) per backend: one pair alone moved by +-0.15 on this machine."""
 
 
-def bench_sweep(scenario: Scenario, method: str = "blip-fuseppo", runs: int = 8) -> dict:
+def bench_sweep(scenario: Scenario, method: str = "blip-fuseppo", runs: int = 8,
+                repeats: int = BENCH_SWEEP_REPEATS) -> dict:
     """Throughput of the same ``runs`` smoke runs with 1 and 2 workers, on the local and the Ray backend.
 
-    The speed-up is runs per second with 2 workers over runs per second with 1, timed from the
-    first task submitted to the last result (``tasks_wall_s``: workers' imports included, the
-    backend's own start and shutdown not); ``*_with_startup`` times the whole sweep call, as a
-    user waits for it, which for runs this short is dominated by Ray's start of several seconds.
+    Each backend is opened once with 2 workers (a local pool; a local Ray instance) and warmed up
+    by an untimed sweep of two runs, so that every worker has imported lkbench and built its first
+    environment, as in a long sweep; "1 worker" is one run in flight on it. Then ``repeats`` pairs
+    of sweeps, 1 and 2 workers, the order flipped every other pair so that a machine that drifts
+    does not favour one side. The speed-up is the median of the pairs' ratios of ``tasks_wall_s``
+    (first run submitted to last result), every ratio beside it; ``*_warm_up_s`` is the opening
+    and the warm-up, which a user waits for once per sweep.
     """
     import tempfile
     from pathlib import Path
 
-    from lkbench.sweep import SweepError, run_sweep, sweep_from_dict
+    from lkbench.sweep import SweepError, open_backend, run_sweep, sweep_from_dict
 
     result: dict = {"method": method, "scenario": scenario.name, "runs": runs, "budget": "smoke",
-                    "trials": BENCH_SWEEP_TRIALS}
+                    "trials": BENCH_SWEEP_TRIALS, "repeats": repeats}
     with tempfile.TemporaryDirectory() as folder:
+
+        def tasks_wall_s(pool, backend: str, workers: int, name: str, seeds: list[int]) -> float:
+            spec = sweep_from_dict({"methods": [method], "scenarios": [scenario.source], "seeds": seeds,
+                                    "budget": "smoke", "trials": BENCH_SWEEP_TRIALS, "workers": workers,
+                                    "backend": backend, "compare": False, "out": str(Path(folder) / name)}, "bench")
+            failed = [o for o in run_sweep(spec, show=False, backend=pool) if o.state != "done"]
+            if failed:
+                raise RuntimeError(f"bench sweep: {failed[0].folder} {failed[0].state}: {failed[0].detail}")
+            return json.loads((Path(spec.out) / "sweep.json").read_text())["tasks_wall_s"]
+
         for backend in ("local", "ray"):
-            walls = {}
-            for workers in (1, 2):
-                spec = sweep_from_dict({"methods": [method], "scenarios": [scenario.source], "seeds": list(range(runs)),
-                                        "budget": "smoke", "trials": BENCH_SWEEP_TRIALS, "workers": workers, "backend": backend,
-                                        "compare": False, "out": str(Path(folder) / f"{backend}-{workers}")}, "bench")
-                time.sleep(SETTLE_S)
-                started = time.perf_counter()
-                try:
-                    outcomes = run_sweep(spec, show=False)
-                except SweepError as exc:
-                    result[f"{backend}_speedup_2_workers"] = None
-                    result[f"{backend}_note"] = str(exc)
-                    break
-                whole = time.perf_counter() - started
-                failed = [o for o in outcomes if o.state != "done"]
-                if failed:
-                    raise RuntimeError(f"bench sweep: {failed[0].folder} {failed[0].state}: {failed[0].detail}")
-                walls[workers] = (json.loads((Path(spec.out) / "sweep.json").read_text())["tasks_wall_s"], whole)
-                result[f"{backend}_{workers}_worker_tasks_wall_s"] = walls[workers][0]
-                result[f"{backend}_{workers}_worker_whole_wall_s"] = whole
-            if len(walls) == 2:
-                result[f"{backend}_speedup_2_workers"] = walls[1][0] / walls[2][0]
-                result[f"{backend}_speedup_2_workers_with_startup"] = walls[1][1] / walls[2][1]
+            started = time.perf_counter()
+            try:
+                pool = open_backend(backend, 2)
+            except SweepError as exc:
+                result[f"{backend}_speedup_2_workers"] = None
+                result[f"{backend}_note"] = str(exc)
+                continue
+            try:
+                tasks_wall_s(pool, backend, 2, f"{backend}-warm-up", [runs, runs + 1])
+                result[f"{backend}_warm_up_s"] = time.perf_counter() - started
+                walls: dict[int, list[float]] = {1: [], 2: []}
+                for pair in range(repeats):
+                    for workers in ((1, 2) if pair % 2 == 0 else (2, 1)):
+                        walls[workers].append(tasks_wall_s(pool, backend, workers, f"{backend}-{workers}-{pair}",
+                                                           list(range(runs))))
+            finally:
+                pool.close()
+            ratios = [one / two for one, two in zip(walls[1], walls[2])]
+            result[f"{backend}_1_worker_tasks_wall_s"] = walls[1]
+            result[f"{backend}_2_workers_tasks_wall_s"] = walls[2]
+            result[f"{backend}_speedups"] = ratios
+            result[f"{backend}_speedup_2_workers"] = float(np.median(ratios))
     return result
 
 
-def run(what: str, scenario: Scenario, seconds: float = 5.0, method: str = "blip-fuseppo") -> dict:
+def run(what: str, scenario: Scenario, seconds: float = 5.0, method: str = "blip-fuseppo",
+        repeats: int = BENCH_SWEEP_REPEATS) -> dict:
     """Dispatch ``lkbench bench WHAT``."""
     if what == "env":
         return bench_env(scenario, seconds)
@@ -381,5 +395,5 @@ def run(what: str, scenario: Scenario, seconds: float = 5.0, method: str = "blip
     if what == "semantic":
         return bench_semantic(scenario, seconds)
     if what == "sweep":
-        return bench_sweep(scenario, method)
+        return bench_sweep(scenario, method, repeats=repeats)
     raise ValueError(f"bench: unknown measurement {what!r} (allowed: env, lane-detector, train, semantic, sweep)")

@@ -257,11 +257,16 @@ def _cmd_sweep(args) -> int:
 def _cmd_bench(args) -> int:
     from lkbench import bench
 
-    result = bench.run(args.what, scenario=load_scenario(args.scenario), seconds=args.seconds, method=args.method)
+    if args.repeats < 1:
+        raise UsageError(f"--repeats: {args.repeats} (allowed: >= 1)")
+    result = bench.run(args.what, scenario=load_scenario(args.scenario), seconds=args.seconds, method=args.method,
+                       repeats=args.repeats)
     if args.json:
         print(json.dumps(result))
     else:
         for key, value in result.items():
+            if isinstance(value, list):
+                value = ", ".join(f"{v:.4g}" for v in value)
             print(f"{key:<28} {value:.4g}" if isinstance(value, float) else f"{key:<28} {value}")
     return 0
 
@@ -358,6 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--method", default="blip-fuseppo", help="the method `bench train` and `bench sweep` train")
     bench.add_argument("--scenario", default="curved-traffic", metavar="FILE")
     bench.add_argument("--seconds", type=float, default=5.0, help="time spent on each measured side")
+    bench.add_argument("--repeats", type=int, default=3, help="`bench sweep`: pairs of sweeps (1, 2 workers) per backend")
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(func=_cmd_bench)
     return parser

@@ -30,7 +30,8 @@ from lkbench.runner import BUDGETS, EVAL_SEED_BASE, run_state
 from lkbench.scenario import SCENARIO_DIR, InputProblems, format_errors
 
 __all__ = ["SweepSpec", "SweepError", "Task", "Outcome", "load_sweep", "sweep_from_dict", "plan_tasks", "run_task",
-           "run_lock", "run_sweep", "RAY_INSTALL"]
+           "run_lock", "run_sweep", "open_backend", "LocalBackend", "RayBackend", "start_local_ray",
+           "RAY_LEAN_ENVIRONMENT", "RAY_INSTALL"]
 
 RAY_INSTALL = "pip install 'lkbench[ray]'"
 
@@ -244,7 +245,7 @@ def run_task(task: Task) -> Outcome:
             return Outcome(task.folder, "failed", time.perf_counter() - started, f"{type(exc).__name__}: {exc}")
 
 
-class _LocalBackend:
+class LocalBackend:
     """Worker processes of a ``concurrent.futures`` pool (spawned: no torch state crosses a fork)."""
 
     def __init__(self, workers: int):
@@ -269,8 +270,34 @@ class _LocalBackend:
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
-class _RayBackend:
-    """Ray tasks of 1 CPU (and 1 GPU where the cluster has GPUs): ``address`` joins a cluster."""
+RAY_LEAN_ENVIRONMENT = {
+    # Ray nices its workers (15 by default): beside any other busy process they would crawl.
+    "RAY_worker_niceness": "0",
+    # Task-event reports, metrics and event statistics cost CPU that a 2-core machine's runs need;
+    # a sweep reads its progress from the run folders, not from Ray's dashboard.
+    "RAY_task_events_report_interval_ms": "0",
+    "RAY_enable_metrics_collection": "0",
+    "RAY_event_stats": "0",
+    "RAY_USAGE_STATS_ENABLED": "0",
+}
+"""Settings for the Ray instance a sweep starts itself; a variable the user has set wins."""
+
+
+def start_local_ray(cpus: int) -> None:
+    """Start a local Ray instance of ``cpus`` CPUs in this process, lean (see ``RAY_LEAN_ENVIRONMENT``)."""
+    import ray
+
+    for name, value in RAY_LEAN_ENVIRONMENT.items():
+        os.environ.setdefault(name, value)
+    ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False, configure_logging=False)
+
+
+class RayBackend:
+    """Ray tasks of 1 CPU (and 1 GPU where the cluster has GPUs).
+
+    ``address`` joins a cluster; without one, a Ray instance this process already runs is used
+    (and left running), else a local one of ``workers`` CPUs is started for the sweep.
+    """
 
     def __init__(self, workers: int, address: Optional[str]):
         try:
@@ -278,11 +305,10 @@ class _RayBackend:
         except ImportError:
             raise SweepError([f"--backend ray: Ray is not installed (install it with: {RAY_INSTALL})"]) from None
         self.ray = ray
-        if address is None:
-            # Ray nices its workers (15 by default): beside any other busy process they would crawl.
-            os.environ.setdefault("RAY_worker_niceness", "0")
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
-        else:
+        self.owned = not ray.is_initialized()
+        if self.owned and address is None:
+            start_local_ray(workers)
+        elif self.owned:
             ray.init(address=address, log_to_driver=False, configure_logging=False)
         gpus = 1 if ray.cluster_resources().get("GPU", 0) >= 1 else 0
         self.remote = ray.remote(num_cpus=1, num_gpus=gpus, max_retries=0)(run_task)
@@ -298,11 +324,18 @@ class _RayBackend:
         return self.ray.get(handle)
 
     def close(self) -> None:
-        self.ray.shutdown()
+        if self.owned:
+            self.ray.shutdown()
 
 
-def _backend(spec: SweepSpec):
-    return _RayBackend(spec.workers, spec.address) if spec.backend == "ray" else _LocalBackend(spec.workers)
+def open_backend(backend: str, workers: int, address: Optional[str] = None) -> LocalBackend | RayBackend:
+    """Start the workers of a sweep: a ``local`` pool of ``workers`` processes, or ``ray`` (``address`` joins).
+
+    ``run_sweep(spec, backend=...)`` runs on an open backend and leaves it open, so that several
+    sweeps share one pool whose workers have already imported lkbench (``lkbench bench sweep``).
+    Close it with ``.close()``. Raises :class:`SweepError` for Ray when Ray is not installed.
+    """
+    return RayBackend(workers, address) if backend == "ray" else LocalBackend(workers)
 
 
 def _steps_trained(folder: Path) -> int:
@@ -338,8 +371,12 @@ class _Progress:
                 f"training steps/s{eta}")
 
 
-def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True) -> list[Outcome]:
+def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True,
+              backend: LocalBackend | RayBackend | None = None) -> list[Outcome]:
     """Run every task of ``spec`` on its backend, at most ``workers`` at a time; returns the outcomes.
+
+    ``backend``: an open one (see :func:`open_backend`) to run on and leave open; by default the
+    sweep opens the backend ``spec`` names and closes it at the end.
 
     Writes ``OUT/sweep.json`` (the spec and every outcome) at the end. Raises :class:`SweepError`
     if another sweep holds ``OUT`` or Ray is asked for and not installed.
@@ -353,7 +390,9 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True) -> l
             holder = (out / ".locks" / "sweep.lock").read_text().strip()
             raise SweepError([f"--out: {out} is in use by another sweep (process {holder}); "
                               "wait for it, or give another --out"])
-        backend = _backend(spec)
+        owned = backend is None
+        if owned:
+            backend = open_backend(spec.backend, spec.workers, spec.address)
         progress = _Progress(len(tasks), spec.workers)
         queue, running = list(tasks), {}
         first_submit = last_outcome = time.perf_counter()  # the loop submits its first tasks at once
@@ -376,7 +415,8 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True) -> l
                 if show:
                     print(progress.line(list(running.values())), file=sys.stderr)
         finally:
-            backend.close()
+            if owned:
+                backend.close()
         # tasks_wall_s: first submission to last outcome, the backend's start and shutdown left out.
         write_json(out / "sweep.json", {"spec": spec.model_dump(), "tasks_wall_s": last_outcome - first_submit,
                                         "outcomes": [asdict(o) for o in progress.outcomes]})

@@ -3,6 +3,7 @@
 import json
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import time
@@ -10,8 +11,8 @@ import time
 import pytest
 
 from lkbench.runner import run_state
-from lkbench.sweep import (RAY_INSTALL, SweepError, _exclusive, _RayBackend, load_sweep, plan_tasks, run_lock,
-                           run_sweep, run_task, sweep_from_dict)
+from lkbench.sweep import (RAY_INSTALL, RAY_LEAN_ENVIRONMENT, SweepError, _exclusive, RayBackend, load_sweep,
+                           plan_tasks, run_lock, run_sweep, run_task, start_local_ray, sweep_from_dict)
 
 TINY = """name: tiny
 road:
@@ -146,8 +147,50 @@ def test_ray_and_local_backends_make_the_same_run_folders(tmp_path, scenarios):
     assert folders["ray"] == folders["local"] and set(folders["ray"]) == {"tiny__pid__seed0", "tiny__ppo__seed0"}
 
 
+def test_ray_backend_uses_the_running_instance_and_leaves_it_running(tmp_path, scenarios):
+    ray = pytest.importorskip("ray")
+    start_local_ray(2)
+    try:
+        outcomes = run_sweep(spec(tmp_path, backend="ray", workers=1), show=False)
+        assert [o.state for o in outcomes] == ["done"]
+        assert ray.is_initialized() and ray.cluster_resources()["CPU"] == 2
+    finally:
+        ray.shutdown()
+
+
+def test_local_ray_is_lean_but_a_variable_the_user_set_wins(monkeypatch):
+    ray = pytest.importorskip("ray")
+    for name in RAY_LEAN_ENVIRONMENT:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("RAY_enable_metrics_collection", "1")
+    calls = []
+    monkeypatch.setattr(ray, "init", lambda **kwargs: calls.append(kwargs))
+    start_local_ray(3)
+    assert os.environ["RAY_enable_metrics_collection"] == "1"
+    assert os.environ["RAY_worker_niceness"] == "0" and os.environ["RAY_USAGE_STATS_ENABLED"] == "0"
+    assert calls == [{"num_cpus": 3, "include_dashboard": False, "log_to_driver": False, "configure_logging": False}]
+
+
+def test_bench_sweep_refuses_zero_repeats():
+    done = subprocess.run([sys.executable, "-m", "lkbench.cli", "bench", "sweep", "--repeats", "0"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "--repeats: 0 (allowed: >= 1)" in done.stderr and "Traceback" not in done.stderr
+
+
+@pytest.mark.expensive
+def test_bench_sweep_times_pairs_on_both_backends(scenarios):
+    pytest.importorskip("ray")
+    from lkbench.bench import bench_sweep
+    from lkbench.scenario import load_scenario
+
+    result = bench_sweep(load_scenario(scenarios / "tiny.yaml"), method="pid", runs=2, repeats=2)
+    for backend in ("local", "ray"):
+        assert len(result[f"{backend}_speedups"]) == 2 and len(result[f"{backend}_2_workers_tasks_wall_s"]) == 2
+        assert result[f"{backend}_speedup_2_workers"] == pytest.approx(statistics.median(result[f"{backend}_speedups"]))
+
+
 def test_ray_missing_names_the_install_command(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(SweepError, match=r"Ray is not installed \(install it with: pip install 'lkbench\[ray\]'\)"):
-        _RayBackend(1, None)
+        RayBackend(1, None)
     assert RAY_INSTALL == "pip install 'lkbench[ray]'"
