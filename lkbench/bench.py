@@ -51,8 +51,11 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
 
     Both sides drive the same scenario with the classical controller, whose own time is outside
     the timers. The bare side runs ``road.act(); road.step(dt)`` for the same substeps. The sensors
-    are then timed one by one on the last pose of the full side.
+    are then timed one by one on the last pose of the full side, and the closest-lane look-up of
+    every vehicle there, lkbench's vectorised one beside highway-env's loop.
     """
+    from highway_env.road.road import RoadNetwork
+
     from baselines.classical import LaneKeepingAssistant
     from lkbench.env import LaneKeepingEnv
 
@@ -100,6 +103,11 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
         "lidar": _timed(lambda: env.lidar.scan(env.lidar_origin(), ego.heading, env.geometry.boundary_segments, boxes)),
         "lane_detector": _timed(lambda: env.lane_detector.detect(image)),
     }, seconds / 5)
+    poses = [(vehicle.position, vehicle.heading) for vehicle in env.road.vehicles]
+    lookup_s = _timed_blocks({
+        "vectorised": _timed(lambda: [env.network.get_closest_lane_index(*pose) for pose in poses]),
+        "highway_env": _timed(lambda: [RoadNetwork.get_closest_lane_index(env.network, *pose) for pose in poses]),
+    }, seconds / 5)
     return {
         "scenario": scenario.name,
         "traffic_vehicles": scenario.traffic.vehicles,
@@ -112,6 +120,10 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
         "camera_ms": 1e3 * sensor_s["camera"],
         "lidar_ms": 1e3 * sensor_s["lidar"],
         "lane_detector_ms": 1e3 * sensor_s["lane_detector"],
+        "lane_pieces": sum(len(lanes) for ends in env.network.graph.values() for lanes in ends.values()),
+        "lane_lookup_us": 1e6 * lookup_s["vectorised"] / len(poses),
+        "highway_env_lane_lookup_us": 1e6 * lookup_s["highway_env"] / len(poses),
+        "lane_lookup_speedup": lookup_s["highway_env"] / lookup_s["vectorised"],
     }
 
 

@@ -15,6 +15,7 @@ from highway_env.road.lane import AbstractLane, CircularLane, LineType, Straight
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 
+from lkbench.lane_lookup import LaneLookupNetwork
 from lkbench.scenario import Scenario, ScenarioError
 
 __all__ = [
@@ -112,8 +113,11 @@ def lane_lateral_m(scenario: Scenario, lane: int) -> float:
 
 
 def build_network(scenario: Scenario) -> RoadNetwork:
-    """The highway-env network: one lane per scenario lane on every piece, outer lines continuous."""
-    network = RoadNetwork()
+    """The highway-env network: one lane per scenario lane on every piece, outer lines continuous.
+
+    Its closest-lane look-up, which every vehicle calls every substep, is vectorised (same answers).
+    """
+    network = LaneLookupNetwork()
     lanes, width = scenario.road.lanes, scenario.road.lane_width_m
     for index, piece in enumerate(_pieces(scenario)):
         start, end = segment_nodes(index)

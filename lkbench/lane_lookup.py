@@ -1,0 +1,135 @@
+"""The lane closest to a pose, over every lane piece at once: highway-env's look-up, vectorised.
+
+highway-env's ``RoadNetwork.get_closest_lane_index`` evaluates ``distance_with_heading`` lane by
+lane in Python, and every vehicle calls it every simulation substep: on ``curved-traffic`` it was
+the largest single cost of an environment step. :class:`LaneLookupNetwork` evaluates the same
+distance for all straight and circular lanes in a few numpy operations and returns the same
+index. Rounding can differ from highway-env's scalar arithmetic in the last bits, so where the
+best lanes are within :data:`TIE_M` of each other, highway-env's own per-lane distance decides
+between them, and the answer is always the one highway-env would give.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+from highway_env.road.lane import AbstractLane, CircularLane, StraightLane
+from highway_env.road.road import LaneIndex, RoadNetwork
+
+__all__ = ["LaneLookupNetwork", "TIE_M", "VECTORISED_FROM_LANES"]
+
+TIE_M = 1e-6
+"""Distances closer than this to the best are re-checked lane by lane (rounding is ~1e-13 m)."""
+VECTORISED_FROM_LANES = 4
+"""Below this many lane pieces highway-env's loop is as fast (measured: 3 lanes 11 us either way, 16 lanes 26 vs 66 us)."""
+
+
+def _wrap_to_pi(angle: np.ndarray) -> np.ndarray:
+    return ((angle + np.pi) % (2 * np.pi)) - np.pi
+
+
+@dataclass(frozen=True)
+class _LaneTable:
+    """Every lane of the network as arrays, in the network's own iteration order."""
+
+    indexes: list[LaneIndex]
+    lanes: list[AbstractLane]
+    length: np.ndarray  # (n,) every lane
+    straight: np.ndarray  # (a,) slots of the straight lanes in ``indexes``
+    start: np.ndarray  # (a, 2)
+    direction: np.ndarray  # (a, 2)
+    direction_lateral: np.ndarray  # (a, 2)
+    straight_heading: np.ndarray  # (a,)
+    circular: np.ndarray  # (b,) slots of the circular lanes
+    center: np.ndarray  # (b, 2)
+    radius: np.ndarray  # (b,)
+    start_phase: np.ndarray  # (b,)
+    turn: np.ndarray  # (b,) +1 clockwise, -1 counter-clockwise
+
+    @classmethod
+    def of(cls, network: RoadNetwork) -> Optional["_LaneTable"]:
+        """The table; None for fewer than VECTORISED_FROM_LANES lanes or a lane neither straight nor circular."""
+        indexes, lanes = [], []
+        for start, ends in network.graph.items():
+            for end, lane_list in ends.items():
+                for lane_id, lane in enumerate(lane_list):
+                    indexes.append((start, end, lane_id))
+                    lanes.append(lane)
+        if len(lanes) < VECTORISED_FROM_LANES or any(type(lane) not in (StraightLane, CircularLane) for lane in lanes):
+            return None
+        straight = [i for i, lane in enumerate(lanes) if type(lane) is StraightLane]
+        circular = [i for i, lane in enumerate(lanes) if type(lane) is CircularLane]
+
+        def stack(slots: list[int], attribute: str) -> np.ndarray:
+            return np.array([getattr(lanes[i], attribute) for i in slots], dtype=float)
+
+        return cls(
+            indexes=indexes, lanes=lanes, length=np.array([lane.length for lane in lanes], dtype=float),
+            straight=np.array(straight, dtype=int), start=stack(straight, "start").reshape(-1, 2),
+            direction=stack(straight, "direction").reshape(-1, 2),
+            direction_lateral=stack(straight, "direction_lateral").reshape(-1, 2),
+            straight_heading=stack(straight, "heading"),
+            circular=np.array(circular, dtype=int), center=stack(circular, "center").reshape(-1, 2),
+            radius=stack(circular, "radius"), start_phase=stack(circular, "start_phase"),
+            turn=stack(circular, "direction"),
+        )
+
+    def distances(self, position: np.ndarray, heading: Optional[float]) -> np.ndarray:
+        """highway-env's ``distance_with_heading`` (weight 1) to every lane, shape (n,)."""
+        x, y = float(position[0]), float(position[1])
+        distance = np.empty(len(self.indexes))
+        if len(self.straight):
+            dx, dy = x - self.start[:, 0], y - self.start[:, 1]
+            along = dx * self.direction[:, 0] + dy * self.direction[:, 1]
+            across = dx * self.direction_lateral[:, 0] + dy * self.direction_lateral[:, 1]
+            distance[self.straight] = self._outside(along, across, self.length[self.straight], heading,
+                                                    self.straight_heading)
+        if len(self.circular):
+            dx, dy = x - self.center[:, 0], y - self.center[:, 1]
+            phase = self.start_phase + _wrap_to_pi(np.arctan2(dy, dx) - self.start_phase)
+            along = self.turn * (phase - self.start_phase) * self.radius
+            across = self.turn * (self.radius - np.hypot(dx, dy))
+            lane_heading = self.turn * along / self.radius + self.start_phase + np.pi / 2 * self.turn
+            distance[self.circular] = self._outside(along, across, self.length[self.circular], heading, lane_heading)
+        return distance
+
+    @staticmethod
+    def _outside(along: np.ndarray, across: np.ndarray, length: np.ndarray, heading: Optional[float],
+                 lane_heading: np.ndarray) -> np.ndarray:
+        # |lateral| + how far before the start or past the end (at most one is positive) + heading error
+        distance = np.abs(across) + np.maximum(np.maximum(along - length, -along), 0.0)
+        if heading is not None:
+            distance += np.abs(_wrap_to_pi(heading - lane_heading))
+        return distance
+
+
+class LaneLookupNetwork(RoadNetwork):
+    """A highway-env ``RoadNetwork`` whose closest-lane look-up is vectorised (same answers).
+
+    The lane table is built on the first look-up after the last ``add_lane``; small networks and
+    those holding other lane types (sine, polyline) use highway-env's own loop.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._table: Optional[_LaneTable] = None
+        self._table_built = False
+
+    def add_lane(self, _from: str, _to: str, lane: AbstractLane) -> None:
+        super().add_lane(_from, _to, lane)
+        self._table_built = False
+
+    def get_closest_lane_index(self, position: np.ndarray, heading: Optional[float] = None) -> LaneIndex:
+        if not self._table_built:
+            self._table, self._table_built = _LaneTable.of(self), True
+        table = self._table
+        if table is None:
+            return super().get_closest_lane_index(position, heading)
+        distance = table.distances(np.asarray(position, dtype=float), heading)
+        near = np.flatnonzero(distance <= distance.min() + TIE_M)
+        if len(near) == 1:
+            return table.indexes[int(near[0])]
+        exact = [table.lanes[i].distance_with_heading(position, heading) for i in near]
+        return table.indexes[int(near[int(np.argmin(exact))])]
