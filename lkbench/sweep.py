@@ -295,8 +295,8 @@ def start_local_ray(cpus: int) -> None:
 class RayBackend:
     """Ray tasks of 1 CPU (and 1 GPU where the cluster has GPUs).
 
-    ``address`` joins a cluster; without one, a Ray instance this process already runs is used
-    (and left running), else a local one of ``workers`` CPUs is started for the sweep.
+    A Ray instance this process already runs is used (and left running); else ``address`` joins
+    a cluster, or without one a local instance of ``workers`` CPUs is started (and shut down).
     """
 
     def __init__(self, workers: int, address: Optional[str]):

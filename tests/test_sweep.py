@@ -11,8 +11,8 @@ import time
 import pytest
 
 from lkbench.runner import run_state
-from lkbench.sweep import (RAY_INSTALL, RAY_LEAN_ENVIRONMENT, SweepError, _exclusive, RayBackend, load_sweep,
-                           plan_tasks, run_lock, run_sweep, run_task, start_local_ray, sweep_from_dict)
+from lkbench.sweep import (RAY_INSTALL, RAY_LEAN_ENVIRONMENT, RayBackend, SweepError, _exclusive, load_sweep,
+                           open_backend, plan_tasks, run_lock, run_sweep, run_task, start_local_ray, sweep_from_dict)
 
 TINY = """name: tiny
 road:
@@ -132,6 +132,18 @@ def test_a_sweep_killed_halfway_finishes_on_rerun_without_redoing_finished_runs(
     assert (tmp_path / "out" / "tiny__pid__seed0" / "status.json").read_text() == finished
     status = json.loads((ppo / "status.json").read_text())
     assert status["state"] == "complete" and status["resumed_from_step"] > 0
+
+
+def test_two_sweeps_share_one_open_pool_of_workers(tmp_path, scenarios):
+    pool = open_backend("local", 1)
+    try:
+        first = run_sweep(spec(tmp_path, out=str(tmp_path / "a")), show=False, backend=pool)
+        # a pool the first sweep had shut down would refuse the second sweep's run
+        second = run_sweep(spec(tmp_path, seeds=[1], out=str(tmp_path / "b")), show=False, backend=pool)
+    finally:
+        pool.close()
+    assert [o.state for o in first + second] == ["done", "done"]
+    assert run_state(tmp_path / "b" / "tiny__pid__seed1") == "complete"
 
 
 def test_ray_and_local_backends_make_the_same_run_folders(tmp_path, scenarios):
