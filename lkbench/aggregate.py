@@ -29,7 +29,8 @@ __all__ = ["Evaluation", "Group", "Aggregate", "LeftOut", "CompareInputError", "
            "read_evaluations", "group_evaluations", "aggregate", "N_BOOT", "IQM_MIN_SEEDS"]
 
 N_BOOT = 2000
-IQM_MIN_SEEDS = 3
+IQM_MIN_SEEDS = 4
+"""Below 4 seeds rliable's 25 % trim at each end (rounded down) removes no seed: the IQM is the mean."""
 INTERVAL_METRICS = tuple(k for k in METRIC_KEYS if k not in ("episodes", "steps"))
 
 

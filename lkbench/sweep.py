@@ -128,6 +128,7 @@ class Task:
     eval_scenarios: tuple[str, ...]
     eval_trials: Optional[int]
     overrides: tuple[str, ...]
+    shown_folder: str = ""  # the folder under --out as the user gave it, for the recorded command
 
     @property
     def name(self) -> str:
@@ -153,9 +154,11 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
     """The sweep's tasks, scenario-major, in the order given."""
     # Absolute folders: a Ray task on another node writes to the same (shared) path.
     out = Path(spec.out).resolve()
-    return [Task(method, scenario, seed, str(out / f"{_scenario_stem(scenario)}__{method}__seed{seed}"),
-                 spec.budget, spec.steps, spec.trials, tuple(spec.eval_scenarios), spec.eval_trials, tuple(spec.set))
-            for scenario in spec.scenarios for method in spec.methods for seed in spec.seeds]
+    names = [(scenario, method, seed, f"{_scenario_stem(scenario)}__{method}__seed{seed}")
+             for scenario in spec.scenarios for method in spec.methods for seed in spec.seeds]
+    return [Task(method, scenario, seed, str(out / name), spec.budget, spec.steps, spec.trials,
+                 tuple(spec.eval_scenarios), spec.eval_trials, tuple(spec.set), str(Path(spec.out) / name))
+            for scenario, method, seed, name in names]
 
 
 @contextmanager
@@ -201,7 +204,7 @@ def _train_or_resume(task: Task, folder: Path) -> str:
     if folder.exists():
         shutil.rmtree(folder)  # failed, or never got its config: start again
     command = ["lkbench", "run", "--method", task.method, "--scenario", task.scenario, "--budget", task.budget,
-               "--seed", str(task.seed), "--out", str(folder)]
+               "--seed", str(task.seed), "--out", task.shown_folder or str(folder)]
     command += ["--steps", str(task.steps)] * (task.steps is not None) + ["--trials", str(task.trials)] * (
         task.trials is not None) + [part for pair in task.overrides for part in ("--set", pair)]
     try:

@@ -72,7 +72,15 @@ def test_constant_offsets_aggregate_to_known_answers(tmp_path):
     # Seeds are resampled: the interval spans the two seeds' values and holds the mean.
     low, high = agg.ci95["rmse_m"]
     assert low == pytest.approx(0.1) and high == pytest.approx(0.3)
-    assert agg.iqm is None  # IQM needs 3 seeds
+    assert agg.iqm is None  # IQM needs 4 seeds
+
+
+def test_iqm_from_four_seeds_drops_the_best_and_the_worst(tmp_path):
+    folders = [fake_run(tmp_path, f"s{seed}", seed=seed, offsets=[offset] * 4)
+               for seed, offset in enumerate([0.1, 0.2, 0.3, 1.0])]
+    agg = aggregate(groups_of(*folders)[0][("ppo", "curved-traffic")])
+    assert agg.mean["rmse_m"] == pytest.approx(0.4) and agg.iqm["rmse_m"] == pytest.approx(0.25)
+    assert aggregate(groups_of(*folders[:3])[0][("ppo", "curved-traffic")]).iqm is None
 
 
 def test_interval_holds_the_mean_and_shrinks_with_more_trials(tmp_path):
@@ -80,7 +88,7 @@ def test_interval_holds_the_mean_and_shrinks_with_more_trials(tmp_path):
     widths = []
     for trials in (8, 128):
         folders = [fake_run(tmp_path / str(trials), f"s{s}", seed=s, offsets=rng.uniform(0, 0.5, trials))
-                   for s in range(3)]
+                   for s in range(4)]
         agg = aggregate(groups_of(*folders)[0][("ppo", "curved-traffic")])
         low, high = agg.ci95["rmse_m"]
         assert low <= agg.mean["rmse_m"] <= high

@@ -75,6 +75,13 @@ def test_options_override_the_file_and_name_one_folder_per_run(tmp_path, scenari
     assert loaded.workers == 2 and names == ["tiny__ppo__seed3", "tiny__pid__seed3"]
 
 
+def test_run_folders_are_absolute_and_recorded_as_given(tmp_path, scenarios, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    task = plan_tasks(spec(tmp_path, out="runs/here"))[0]
+    assert task.folder == str(tmp_path / "runs" / "here" / "tiny__pid__seed0")
+    assert task.shown_folder == "runs/here/tiny__pid__seed0"
+
+
 def test_finished_runs_are_skipped_and_a_broken_scenario_fails_alone(tmp_path, scenarios):
     sweep = spec(tmp_path, methods=["pid"], seeds=[0, 1], scenarios=[str(tmp_path / "broken.yaml"),
                                                                      str(tmp_path / "tiny.yaml")],
