@@ -23,7 +23,7 @@ __all__ = ["LaneLookupNetwork", "TIE_M", "VECTORISED_FROM_LANES"]
 TIE_M = 1e-6
 """Distances closer than this to the best are re-checked lane by lane (rounding is ~1e-13 m)."""
 VECTORISED_FROM_LANES = 4
-"""Below this many lane pieces highway-env's loop is as fast (measured: 3 lanes 11 us either way, 16 lanes 26 vs 66 us)."""
+"""Below this many lane pieces highway-env's loop is as fast (here: 3 pieces 11 us either way, 16 pieces 26 vs 66 us)."""
 
 
 def _wrap_to_pi(angle: np.ndarray) -> np.ndarray:

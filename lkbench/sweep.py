@@ -361,13 +361,14 @@ class _Progress:
     started: float = field(default_factory=time.perf_counter)
     outcomes: list[Outcome] = field(default_factory=list)
 
-    def line(self, running: list[Task]) -> str:
+    def line(self, running: list[Task], queued: list[Task]) -> str:
         counts = {state: sum(o.state == state for o in self.outcomes) for state in ("done", "skipped", "failed", "locked")}
         elapsed = time.perf_counter() - self.started
         steps = sum(_steps_trained(Path(t.folder)) for t in running)
         steps += sum(_steps_trained(Path(o.folder)) for o in self.outcomes if o.state == "done")
         walls = [o.wall_s for o in self.outcomes if o.state == "done"]
-        left = self.total - len(self.outcomes)
+        # Queued runs already finished will be skipped in no time: they add nothing to the time left.
+        left = self.total - len(self.outcomes) - sum(run_state(Path(t.folder)) == "complete" for t in queued)
         eta = f", ~{sum(walls) / len(walls) * left / self.workers / 60:.0f} min left" if walls and left else ""
         return (f"sweep: {len(self.outcomes)}/{self.total} finished ({counts['done']} done, {counts['skipped']} "
                 f"skipped, {counts['failed']} failed, {counts['locked']} locked), {len(running)} running, {steps / max(elapsed, 1e-9):.0f} "
@@ -416,7 +417,7 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True,
                         note = f": {outcome.detail}" if outcome.detail else ""
                         print(f"{outcome.state} {task.name} ({outcome.wall_s:.0f} s){note}", file=sys.stderr)
                 if show:
-                    print(progress.line(list(running.values())), file=sys.stderr)
+                    print(progress.line(list(running.values()), queue), file=sys.stderr)
         finally:
             if owned:
                 backend.close()

@@ -11,8 +11,9 @@ import time
 import pytest
 
 from lkbench.runner import run_state
-from lkbench.sweep import (RAY_INSTALL, RAY_LEAN_ENVIRONMENT, RayBackend, SweepError, _exclusive, load_sweep,
-                           open_backend, plan_tasks, run_lock, run_sweep, run_task, start_local_ray, sweep_from_dict)
+from lkbench.sweep import (RAY_INSTALL, RAY_LEAN_ENVIRONMENT, Outcome, RayBackend, SweepError, _exclusive, _Progress,
+                           load_sweep, open_backend, plan_tasks, run_lock, run_sweep, run_task, start_local_ray,
+                           sweep_from_dict)
 
 TINY = """name: tiny
 road:
@@ -139,6 +140,14 @@ def test_a_sweep_killed_halfway_finishes_on_rerun_without_redoing_finished_runs(
     assert (tmp_path / "out" / "tiny__pid__seed0" / "status.json").read_text() == finished
     status = json.loads((ppo / "status.json").read_text())
     assert status["state"] == "complete" and status["resumed_from_step"] > 0
+
+
+def test_time_left_counts_only_runs_still_to_do(tmp_path, scenarios):
+    sweep = spec(tmp_path, seeds=[0, 1, 2])
+    run_sweep(spec(tmp_path, seeds=[1]), show=False)  # seed 1 finished: a rerun skips it
+    first, finished, last = plan_tasks(sweep)
+    progress = _Progress(total=3, workers=1, outcomes=[Outcome(first.folder, "done", 60.0)])
+    assert progress.line([], [finished, last]).endswith("~1 min left")  # one 60 s run to do, not two
 
 
 def test_two_sweeps_share_one_open_pool_of_workers(tmp_path, scenarios):
