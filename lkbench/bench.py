@@ -215,6 +215,7 @@ class _TimedSensor:
 
     def __init__(self, sensor):
         self.sensor, self.key, self.seconds = sensor, sensor.key, 0.0
+        self.reads_scene = getattr(sensor, "reads_scene", False)
 
     def space(self):
         return self.sensor.space()

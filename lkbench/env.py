@@ -39,6 +39,7 @@ from lkbench.sensors.suite import (
     default_sensors,
     observation_space,
     observe,
+    reads_scene,
     reset_sensors,
     sensor_info,
 )
@@ -141,6 +142,7 @@ class LaneKeepingEnv(AbstractEnv):
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         sc = self.scenario
         self.sensors = list(sensors) if sensors is not None else default_sensors(sc)
+        self._reads_scene = reads_scene(self.sensors)
         self.network = roads.build_network(sc)
         self.geometry = roads.build_geometry(sc)
         self.pieces = len(self.network.graph)
@@ -278,7 +280,7 @@ class LaneKeepingEnv(AbstractEnv):
             lane=estimate,
             pid_u=self.pid.step(pid_error),
             pid_u_max=sc.pid.u_max,
-            scene=self._scene_facts(state, boxes, float(lidar_m.min())),
+            scene=self._scene_facts(state, boxes, float(lidar_m.min())) if self._reads_scene else None,
         )
         return observe(self.sensors, state, self.measurements)
 

@@ -109,17 +109,41 @@ def test_caption_is_empty_without_a_semantic_sensor():
     assert info["caption"] == "" and "safety_p" not in info
 
 
+class SceneReader:
+    """A sensor that only asks for the scene facts."""
+
+    key = None
+    reads_scene = True
+
+    def space(self):
+        return None
+
+    def observe(self, ego, measured):
+        return None
+
+
+def test_scene_facts_are_built_only_for_a_sensor_that_reads_them():
+    straight = scenario_from_dict(STRAIGHT)
+    env = LaneKeepingEnv(straight)
+    env.reset(seed=0)
+    assert env.measurements.scene is None
+    env = LaneKeepingEnv(straight, sensors=[*default_sensors(straight), SceneReader()])
+    env.reset(seed=0)
+    assert env.measurements.scene.step == 0
+
+
 def test_scene_facts_of_the_env():
     left = scenario_from_dict({"name": "l", "road": {"segments": [{"arc": {"radius_m": 50, "angle_deg": 90,
                                                                                  "direction": "left"}}]}})
-    env = LaneKeepingEnv(left)
+    env = LaneKeepingEnv(left, sensors=[*default_sensors(left), SceneReader()])
     env.reset(seed=0)
     facts = env.measurements.scene
     assert facts.curvature_ahead_1pm == pytest.approx(-1 / 50, rel=0.02)
     assert facts.mirrored().curvature_ahead_1pm == pytest.approx(1 / 50, rel=0.02)
     assert (facts.lanes, facts.lane_width_m, facts.step) == (2, 4.0, 0)
 
-    env = LaneKeepingEnv(scenario_from_dict(STRAIGHT))
+    straight = scenario_from_dict(STRAIGHT)
+    env = LaneKeepingEnv(straight, sensors=[*default_sensors(straight), SceneReader()])
     env.reset(seed=0)
     ego = env.vehicle
     lane = env.network.get_lane(ego.lane_index)

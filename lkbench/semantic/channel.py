@@ -220,6 +220,8 @@ class SemanticSensor:
     ``captions`` lists this episode's ``(step, caption)`` refreshes; ``counts`` all refreshes so far.
     """
 
+    reads_scene = True
+
     def __init__(self, captioner: Captioner, encoding: Encoding, every_k_steps: int, cache: LruCache,
                  mirrored: bool = False):
         self.key = SEMANTIC_MIRROR_KEY if mirrored else SEMANTIC_KEY

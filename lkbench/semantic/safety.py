@@ -162,6 +162,7 @@ class SafetySensor:
     """
 
     key: Optional[str] = None
+    reads_scene = True
 
     def __init__(self, scorer: SafetyScorer, every_k_steps: int, cache_size: int):
         self.scorer = scorer

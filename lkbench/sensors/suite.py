@@ -6,7 +6,8 @@ readings whatever the policy observes. A :class:`Sensor` then turns the ego stat
 measurements into one entry of the observation ``Dict``. The built-in sensors are ``image``,
 ``lidar`` and ``pid``; to add one of your own, pass any object with the :class:`Sensor` methods in
 ``LaneKeepingEnv(..., sensors=[...])``; to drop one, leave it out of that list. The semantic
-channel's sensors (:mod:`lkbench.semantic`) also read :class:`SceneFacts`, the scene's ground truth.
+channel's sensors (:mod:`lkbench.semantic`) also read :class:`SceneFacts`, the scene's ground truth:
+a sensor that does says so with ``reads_scene = True``, and without one the facts are not built.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ __all__ = [
     "default_sensors",
     "observation_space",
     "observe",
+    "reads_scene",
     "reset_sensors",
     "sensor_info",
 ]
@@ -105,7 +107,7 @@ class Measurements:
     lane: LaneEstimate  # Hough estimate of the offset from the camera image
     pid_u: float  # PID lateral correction (an observation feature, never applied)
     pid_u_max: float
-    scene: SceneFacts
+    scene: Optional[SceneFacts]  # None unless a sensor has ``reads_scene = True``
 
 
 @runtime_checkable
@@ -115,7 +117,8 @@ class Sensor(Protocol):
     ``key`` None makes a sensor that adds no observation entry and reports only through ``info()``
     (the safety scorer). Two optional hooks are called when present: ``reset()`` at every reset,
     before the first observation of the episode, and ``info() -> dict`` after every observation,
-    whose entries are merged into the step's ``info``.
+    whose entries are merged into the step's ``info``. A sensor that reads ``measured.scene`` sets
+    the class attribute ``reads_scene = True`` (see :func:`reads_scene`).
     """
 
     key: Optional[str]
@@ -186,6 +189,11 @@ def observation_space(sensors: Sequence[Sensor]) -> spaces.Dict:
     if duplicated:
         raise ValueError(f"sensors: duplicate observation keys {duplicated} (allowed: one sensor per key)")
     return spaces.Dict({sensor.key: sensor.space() for sensor in sensors if sensor.key is not None})
+
+
+def reads_scene(sensors: Sequence[Sensor]) -> bool:
+    """Whether a sensor reads :class:`SceneFacts`: the environment builds them each step only then."""
+    return any(getattr(sensor, "reads_scene", False) for sensor in sensors)
 
 
 def observe(sensors: Sequence[Sensor], ego: EgoState, measured: Measurements) -> dict[str, np.ndarray]:
