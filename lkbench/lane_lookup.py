@@ -36,13 +36,14 @@ class _LaneTable:
 
     indexes: list[LaneIndex]
     lanes: list[AbstractLane]
-    length: np.ndarray  # (n,) every lane
     straight: np.ndarray  # (a,) slots of the straight lanes in ``indexes``
+    straight_length: np.ndarray  # (a,)
     start: np.ndarray  # (a, 2)
     direction: np.ndarray  # (a, 2)
     direction_lateral: np.ndarray  # (a, 2)
     straight_heading: np.ndarray  # (a,)
     circular: np.ndarray  # (b,) slots of the circular lanes
+    circular_length: np.ndarray  # (b,)
     center: np.ndarray  # (b, 2)
     radius: np.ndarray  # (b,)
     start_phase: np.ndarray  # (b,)
@@ -66,13 +67,14 @@ class _LaneTable:
             return np.array([getattr(lanes[i], attribute) for i in slots], dtype=float)
 
         return cls(
-            indexes=indexes, lanes=lanes, length=np.array([lane.length for lane in lanes], dtype=float),
-            straight=np.array(straight, dtype=int), start=stack(straight, "start").reshape(-1, 2),
-            direction=stack(straight, "direction").reshape(-1, 2),
+            indexes=indexes, lanes=lanes,
+            straight=np.array(straight, dtype=int), straight_length=stack(straight, "length"),
+            start=stack(straight, "start").reshape(-1, 2), direction=stack(straight, "direction").reshape(-1, 2),
             direction_lateral=stack(straight, "direction_lateral").reshape(-1, 2),
             straight_heading=stack(straight, "heading"),
-            circular=np.array(circular, dtype=int), center=stack(circular, "center").reshape(-1, 2),
-            radius=stack(circular, "radius"), start_phase=stack(circular, "start_phase"),
+            circular=np.array(circular, dtype=int), circular_length=stack(circular, "length"),
+            center=stack(circular, "center").reshape(-1, 2), radius=stack(circular, "radius"),
+            start_phase=stack(circular, "start_phase"),
             turn=stack(circular, "direction"),
         )
 
@@ -84,7 +86,7 @@ class _LaneTable:
             dx, dy = x - self.start[:, 0], y - self.start[:, 1]
             along = dx * self.direction[:, 0] + dy * self.direction[:, 1]
             across = dx * self.direction_lateral[:, 0] + dy * self.direction_lateral[:, 1]
-            distance[self.straight] = self._outside(along, across, self.length[self.straight], heading,
+            distance[self.straight] = self._outside(along, across, self.straight_length, heading,
                                                     self.straight_heading)
         if len(self.circular):
             dx, dy = x - self.center[:, 0], y - self.center[:, 1]
@@ -92,7 +94,7 @@ class _LaneTable:
             along = self.turn * (phase - self.start_phase) * self.radius
             across = self.turn * (self.radius - np.hypot(dx, dy))
             lane_heading = self.turn * along / self.radius + self.start_phase + np.pi / 2 * self.turn
-            distance[self.circular] = self._outside(along, across, self.length[self.circular], heading, lane_heading)
+            distance[self.circular] = self._outside(along, across, self.circular_length, heading, lane_heading)
         return distance
 
     @staticmethod

@@ -189,8 +189,7 @@ def bootstrap_ci(
     level: float = 0.95,
 ) -> dict[str, tuple[float, float]]:
     """Percentile bootstrap intervals (over trials, see :func:`bootstrap_draws`) for every metric
-    but ``episodes`` and ``steps``; ``level`` is the central coverage, e.g. 0.95 for [2.5 %, 97.5 %]."""
-    if not 0.0 < level < 1.0:
-        raise ValueError(f"level: {level!r} is out of range (allowed: 0 < level < 1)")
+    but ``episodes`` and ``steps``; ``level`` is the central coverage, e.g. 0.95 for [2.5 %, 97.5 %]
+    (:func:`percentile_interval` checks it)."""
     draws = bootstrap_draws(steps, episodes, lane_width_m, target_speed_kmh, n_boot, seed)
     return {name: percentile_interval(values, level) for name, values in draws.items()}

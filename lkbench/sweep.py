@@ -128,7 +128,7 @@ class Task:
     eval_scenarios: tuple[str, ...]
     eval_trials: Optional[int]
     overrides: tuple[str, ...]
-    shown_folder: str = ""  # the folder under --out as the user gave it, for the recorded command
+    shown_folder: str  # the folder under --out as the user gave it, for the recorded command
 
     @property
     def name(self) -> str:
@@ -204,7 +204,7 @@ def _train_or_resume(task: Task, folder: Path) -> str:
     if folder.exists():
         shutil.rmtree(folder)  # failed, or never got its config: start again
     command = ["lkbench", "run", "--method", task.method, "--scenario", task.scenario, "--budget", task.budget,
-               "--seed", str(task.seed), "--out", task.shown_folder or str(folder)]
+               "--seed", str(task.seed), "--out", task.shown_folder]
     command += ["--steps", str(task.steps)] * (task.steps is not None) + ["--trials", str(task.trials)] * (
         task.trials is not None) + [part for pair in task.overrides for part in ("--set", pair)]
     try:
