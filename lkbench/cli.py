@@ -28,6 +28,8 @@ def _print_metrics(title: str, metrics: dict) -> None:
 
 
 def _cmd_validate(args) -> int:
+    from lkbench.reward_profile import off_centre_warnings
+
     problems = []
     for file in args.files:
         try:
@@ -36,6 +38,9 @@ def _cmd_validate(args) -> int:
                   f"{scenario.traffic.vehicles} vehicles)")
         except ScenarioError as exc:
             problems.extend(exc.problems)
+            continue
+        for line in off_centre_warnings(scenario, file):
+            print(line, file=sys.stderr)
     for line in problems:
         print(line, file=sys.stderr)
     return 2 if problems else 0
@@ -46,6 +51,24 @@ def _cmd_preview(args) -> int:
 
     scenario = load_scenario(args.file)
     out = draw_preview(scenario, Path(args.output), seed=args.seed)
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_reward_profile(args) -> int:
+    from lkbench.reward_profile import draw_reward_profile, profile_summary, reward_profile
+
+    scenario = load_scenario(args.file)
+    profiles = reward_profile(scenario)
+    out = draw_reward_profile(scenario, profiles, Path(args.output))
+    summary = profile_summary(profiles)
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    for lane, facts in summary["lanes"].items():
+        print(f"lane {lane}: best offset {facts['best_offset_m']:+.2f} m ({facts['robust_best_offset_m']:+.2f} m for a "
+              f"car wandering +-{summary['wander_std_m']:g} m), reward {facts['best_reward']:.3f} at best, "
+              f"{facts['centre_reward']:.3f} on the centre, LiDAR minimum {facts['centre_lidar_min_m']:.2f} m there")
     print(f"wrote {out}")
     return 0
 
@@ -286,6 +309,11 @@ def build_parser() -> argparse.ArgumentParser:
     preview.add_argument("-o", "--output", required=True, metavar="OUT.png")
     preview.add_argument("--seed", type=int, default=0, help="seed of the traffic drawn")
     preview.set_defaults(func=_cmd_preview)
+    profile = scenario_cmds.add_parser("reward-profile", help="plot the reward and its terms against lateral offset, per lane")
+    profile.add_argument("file", metavar="FILE")
+    profile.add_argument("-o", "--output", required=True, metavar="OUT.png")
+    profile.add_argument("--json", action="store_true", help="print one JSON object: each lane's best offset")
+    profile.set_defaults(func=_cmd_reward_profile)
 
     listing = commands.add_parser("scenarios", help="list the shipped scenarios")
     listing.set_defaults(func=_cmd_scenarios)

@@ -50,9 +50,9 @@ ENV_ID = "lkbench/LaneKeeping-v0"
 SPEED_GAIN_PER_S = 1 / 0.6
 """Proportional gain of the speed controller (highway-env's ControlledVehicle uses the same)."""
 MAX_ACCELERATION_MS2 = 5.0
-END_REASONS = ("collision", "off_road", "lane_departure", "lidar_proximity", "duration", "end_of_road")
-"""Values of ``info['end_reason']`` (None while the episode goes on). The first four are failures."""
-FAILURES = frozenset(END_REASONS[:4])
+END_REASONS = ("collision", "off_road", "lane_departure", "lidar_proximity", "stalled", "duration", "end_of_road")
+"""Values of ``info['end_reason']`` (None while the episode goes on). The first five are failures."""
+FAILURES = frozenset(END_REASONS[:5])
 LOOKAHEAD_M = 30.0
 """Stretch of road ahead of the ego over which ``SceneFacts.curvature_ahead_1pm`` is averaged."""
 LEADER_RANGE_M = 60.0
@@ -215,6 +215,7 @@ class LaneKeepingEnv(AbstractEnv):
         self.route_start_m = self.route_position_m(ego.position, ego.heading)
         self.route_end_m = float(self.lane_starts_m[start.lane, -1])
         self._lidar_violations = 0
+        self._stalled_steps = 0
         self.end_reason: Optional[str] = None
         self.lane_detector.reset()
         self.pid.reset()
@@ -350,6 +351,7 @@ class LaneKeepingEnv(AbstractEnv):
         state = self.ego_state
         lidar_min = float(self.measurements.lidar_m.min())
         self._lidar_violations = self._lidar_violations + 1 if lidar_min < sc.termination.d_fail_m else 0
+        self._stalled_steps = self._stalled_steps + 1 if state.speed_kmh < sc.termination.stall_speed_kmh else 0
         lateral_from_centre = roads.lane_lateral_m(sc, self.ego_lane) + state.offset_m
         if self.vehicle.crashed:
             return "collision"
@@ -359,6 +361,8 @@ class LaneKeepingEnv(AbstractEnv):
             return "lane_departure"
         if self._lidar_violations >= sc.termination.fail_repeats:
             return "lidar_proximity"
+        if self._stalled_steps >= max(1, round(sc.termination.stall_s * sc.episode.policy_hz)):
+            return "stalled"
         last_piece = int(self._ego_lane_index[0]) == self.pieces - 1
         if last_piece and self._ego_lane_s >= self.network.get_lane(self._ego_lane_index).length - self.vehicle.LENGTH / 2:
             return "end_of_road"

@@ -90,8 +90,12 @@ class Road(_Strict):
     lanes: int = Field(default=2, ge=1, le=6)
     lane_width_m: float = Field(default=4.0, ge=2.5, le=6.0)
     guardrails: bool = False
-    shoulder_m: float = Field(default=1.0, ge=0.0, le=5.0)
-    """Paved strip beyond each outer marking; the kerb or guardrail stands at its outer edge."""
+    shoulder_m: float = Field(default=1.5, ge=0.0, le=5.0)
+    """Paved strip beyond each outer marking; the kerb or guardrail stands at its outer edge.
+
+    1.5 m puts the kerb 3.5 m from a 4 m lane's centre, the middle of the paper's LiDAR bonus band
+    [3, 4] m, so the reward peaks on the centre (`lkbench scenario reward-profile`); 1 m put it at
+    the band's edge and the learners 0.15-0.2 m inwards."""
     speed_limit_kmh: float = Field(default=30.0, gt=0, le=200)
     segments: list[Segment] = Field(min_length=1)
 
@@ -244,6 +248,15 @@ class Termination(_Strict):
     d_fail_m: float = Field(default=2.0, ge=0)
     fail_repeats: int = Field(default=3, ge=1)
     """Consecutive steps with LiDAR minimum under d_fail_m that end the episode."""
+    stall_speed_kmh: float = Field(default=3.0, ge=0)
+    """A car slower than this (walking pace) is stalling; 0 switches the stall rule off. Crawling above it
+    still earns clearly less than driving: the speed term costs 0.11 a step at 5 km/h."""
+    stall_s: float = Field(default=5.0, gt=0, le=3600)
+    """Seconds of stalling in a row that end the episode as ``stalled`` (a failure: reward -r_fail).
+
+    Without it a stopped, centred car earns 0.25 a step for the whole episode (lane and LiDAR terms,
+    minus the speed term at 0 km/h) and never risks the failure penalty: more than half of what
+    driving well earns, and a local optimum that learners find."""
 
 
 class Semantic(_Strict):

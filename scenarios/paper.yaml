@@ -5,6 +5,7 @@ road:
   lanes: 2
   lane_width_m: 5.0
   guardrails: true
+  shoulder_m: 1.0   # the guardrail 2.5 + 1 = 3.5 m from a lane centre: the middle of the LiDAR bonus band
   speed_limit_kmh: 30
   segments:
     - straight: {length_m: 50}

@@ -71,14 +71,14 @@ def test_lane_centres_and_radii_follow_the_lane_width():
 def test_geometry_markings_boundaries_and_wear():
     sc = scenario([{"straight": {"length_m": 90}}], lanes=3, width=4.0)
     geometry = roads.build_geometry(sc)
-    assert geometry.road_half_width_m == pytest.approx(3 * 4.0 / 2 + 1.0)
+    assert geometry.road_half_width_m == pytest.approx(3 * 4.0 / 2 + 1.5)  # the default 1.5 m shoulder
     continuous = geometry.marking_segments[geometry.marking_continuous]
     striped = geometry.marking_segments[~geometry.marking_continuous]
     assert set(np.round(continuous[:, 1], 6)) == {-6.0, 6.0}  # outer lines at the road edges
     assert set(np.round(striped[:, 1], 6)) == {-2.0, 2.0}  # dashes between lanes
     dash_lengths = np.hypot(striped[:, 2] - striped[:, 0], striped[:, 3] - striped[:, 1])
     assert np.allclose(dash_lengths, roads.DASH_ON_M) and len(striped) == 2 * 10
-    assert set(np.round(geometry.boundary_segments[:, 1], 6)) == {-7.0, 7.0}
+    assert set(np.round(geometry.boundary_segments[:, 1], 6)) == {-7.5, 7.5}
     worn = roads.build_geometry(scenario([{"straight": {"length_m": 90}}], lanes=3,
                                          conditions={"marking_wear": 0.5}), wear_seed=1)
     assert 0.3 < len(worn.marking_segments) / len(geometry.marking_segments) < 0.7
