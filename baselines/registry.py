@@ -127,10 +127,11 @@ class UnknownMethod(ValueError):
     """A method name that is not in :data:`METHODS`."""
 
 
-def get_method(name: str) -> Method:
-    """The method called ``name``; the error lists the allowed names and the closest one."""
-    if name in METHODS:
+def get_method(name: str, where: str = "--method") -> Method:
+    """The method called ``name``; the error, led by ``where`` (the flag or file field that named it),
+    lists the allowed names and the closest one."""
+    if isinstance(name, str) and name in METHODS:
         return METHODS[name]
-    hint = difflib.get_close_matches(name, METHODS, n=1)
+    hint = difflib.get_close_matches(name, METHODS, n=1) if isinstance(name, str) else []
     did_you_mean = f"; did you mean '{hint[0]}'?" if hint else ""
-    raise UnknownMethod(f"--method: {name!r} is not a method (allowed: {', '.join(METHODS)}){did_you_mean}")
+    raise UnknownMethod(f"{where}: {name!r} is not a method (allowed: {', '.join(METHODS)}){did_you_mean}")

@@ -23,7 +23,7 @@ import pandas as pd
 import yaml
 
 from lkbench.metrics import METRIC_KEYS, bootstrap_draws, percentile_interval
-from lkbench.runner import run_state
+from lkbench.runner import RunInputError, read_json_file, run_state
 
 __all__ = ["Evaluation", "Group", "Aggregate", "LeftOut", "CompareInputError", "find_run_folders",
            "read_evaluations", "group_evaluations", "aggregate", "N_BOOT", "IQM_MIN_SEEDS"]
@@ -97,7 +97,11 @@ def find_run_folders(paths: Iterable[Path]) -> tuple[list[Path], list[LeftOut]]:
         if not candidates:
             raise CompareInputError(f"{path}: not a run folder and holds none (a run folder has a status.json)")
         for folder in candidates:
-            state = run_state(folder)
+            try:
+                state = run_state(folder)
+            except RunInputError as exc:
+                left_out.append(LeftOut(str(folder), str(exc)))
+                continue
             if state == "complete":
                 folders.append(folder)
             else:
@@ -116,10 +120,18 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
     evaluations: list[Evaluation] = []
     left_out: list[LeftOut] = []
     for folder in folders:
-        config = yaml.safe_load((folder / "config.yaml").read_text())
+        try:
+            config = _readable_run(folder)
+        except RunInputError as exc:
+            left_out.append(LeftOut(str(folder), str(exc)))
+            continue
         for path in sorted(folder.glob("eval*.json")):
             suffix = path.stem[len("eval"):]
-            data = json.loads(path.read_text())
+            try:
+                data = read_json_file(path)
+            except RunInputError as exc:
+                left_out.append(LeftOut(str(path), str(exc).removeprefix(f"{path}: ")))
+                continue
             missing = sorted(REQUIRED_KEYS - set(data))
             if not (folder / f"eval_episodes{suffix}.parquet").is_file():
                 missing.append(f"eval_episodes{suffix}.parquet")
@@ -128,14 +140,49 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                 left_out.append(LeftOut(str(path), f"written by an older lkbench, without {', '.join(missing)}: "
                                                    f"rerun `lkbench eval {folder}{again}` to make them"))
                 continue
-            evaluations.append(Evaluation(
-                folder=folder, suffix=suffix, method=data["method"], seed=int(data["seed"]), budget=data["budget"],
-                steps_trained=int(data["steps_trained"]), trained_on=data.get("trained_on", data["scenario"]),
-                scenario=data["scenario"], trials=int(data["trials"]), eval_seed_base=int(data["eval_seed_base"]),
-                lane_width_m=float(data["lane_width_m"]), target_speed_kmh=float(data["target_speed_kmh"]),
-                metrics={k: data[k] for k in METRIC_KEYS}, command=tuple(config.get("command") or ()),
-                machine=_machine(config.get("machine")), wall_s=float(data.get("wall_s", "nan"))))
+            try:
+                for log in (f"eval_steps{suffix}.parquet", f"eval_episodes{suffix}.parquet"):
+                    _check_parquet(folder / log)
+                evaluations.append(Evaluation(
+                    folder=folder, suffix=suffix, method=str(data["method"]), seed=int(data["seed"]),
+                    budget=str(data["budget"]), steps_trained=int(data["steps_trained"]),
+                    trained_on=str(data.get("trained_on", data["scenario"])), scenario=str(data["scenario"]),
+                    trials=int(data["trials"]), eval_seed_base=int(data["eval_seed_base"]),
+                    lane_width_m=float(data["lane_width_m"]), target_speed_kmh=float(data["target_speed_kmh"]),
+                    metrics={k: float(data[k]) for k in METRIC_KEYS}, command=tuple(config.get("command") or ()),
+                    machine=_machine(config.get("machine")), wall_s=float(data.get("wall_s", "nan"))))
+            except RunInputError as exc:
+                left_out.append(LeftOut(str(path), str(exc)))
+            except (TypeError, ValueError) as exc:
+                left_out.append(LeftOut(str(path), f"a value is not as lkbench wrote it ({exc})"))
     return evaluations, left_out
+
+
+def _readable_run(folder: Path) -> dict:
+    """The run's ``config.yaml``, having checked that it and ``train.csv`` can be read."""
+    path = folder / "config.yaml"
+    try:
+        config = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise RunInputError(f"{path}: not readable YAML ({' '.join(str(exc).split())})") from None
+    if not isinstance(config, dict):
+        raise RunInputError(f"{path}: not a mapping (allowed: the file as lkbench run wrote it)")
+    try:
+        header = pd.read_csv(folder / "train.csv", nrows=0).columns
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise RunInputError(f"{folder / 'train.csv'}: not readable CSV ({exc})") from None
+    if not {"timestep", "return"} <= set(header):
+        raise RunInputError(f"{folder / 'train.csv'}: no timestep and return columns (found: {', '.join(header)})")
+    return config
+
+
+def _check_parquet(path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    try:
+        pq.read_metadata(path)
+    except (OSError, ValueError) as exc:
+        raise RunInputError(f"{path}: not a readable parquet file ({exc})") from None
 
 
 @dataclass

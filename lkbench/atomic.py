@@ -19,6 +19,13 @@ import yaml
 __all__ = ["atomic_path", "write_json", "write_yaml", "write_with"]
 
 
+def _umask() -> int:
+    # The only way to read the umask is to set it; set it straight back.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
     """A temporary path beside ``path``; on a clean exit it is renamed to ``path``, else removed."""
@@ -28,6 +35,8 @@ def atomic_path(path: Path) -> Iterator[Path]:
     os.close(handle)
     try:
         yield Path(temporary)
+        # mkstemp makes the file 0600; a result gets the mode any new file of the user's would get.
+        os.chmod(temporary, 0o666 & ~_umask())
         os.replace(temporary, path)
     finally:
         if os.path.exists(temporary):

@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
-from lkbench.scenario import ScenarioError, load_scenario, shipped_scenarios
+from lkbench.scenario import InputProblems, ScenarioError, load_scenario, shipped_scenarios
 
 __all__ = ["main"]
 
@@ -92,6 +94,8 @@ def _cmd_drive(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.episodes < 1:
         raise UsageError(f"--episodes: {args.episodes} (allowed: >= 1)")
+    if args.video:
+        _check_video_path(Path(args.video))
     env = LaneKeepingEnv(scenario, render_mode="rgb_array" if args.video else None)
     recorder = None
     if args.video:
@@ -112,6 +116,18 @@ def _cmd_drive(args) -> int:
         if recorder:
             print(f"wrote {recorder.path} ({recorder.frames} frames of episode 0)")
     return 0
+
+
+def _check_video_path(path: Path) -> None:
+    """Refuse a video path before any driving: the wrong suffix, or a folder that cannot be made."""
+    if path.suffix.lower() != ".mp4":
+        raise UsageError(f"--video: {path} (allowed: a file ending in .mp4)")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--video: cannot create {path.parent} ({exc.strerror or exc}) (allowed: a folder you can write)") from None
+    if path.is_dir():
+        raise UsageError(f"--video: {path} is a folder (allowed: a file ending in .mp4)")
 
 
 def _cmd_methods(args) -> int:
@@ -246,7 +262,7 @@ def _split(text: Optional[str], cast=str, option: str = "") -> Optional[list]:
 
 def _cmd_sweep(args) -> int:
     from lkbench.compare import CompareInputError, compare
-    from lkbench.sweep import SweepError, load_sweep, run_sweep, sweep_from_dict
+    from lkbench.sweep import load_sweep, run_sweep, sweep_from_dict
 
     given = {
         "methods": _split(args.methods), "scenarios": _split(args.scenarios),
@@ -256,11 +272,8 @@ def _cmd_sweep(args) -> int:
         "compare": False if args.no_compare else None, "set": args.set or None,
     }
     given = {key: value for key, value in given.items() if value is not None}
-    try:
-        spec = load_sweep(Path(args.file), given) if args.file else sweep_from_dict(given, "lkbench sweep")
-        outcomes = run_sweep(spec)
-    except SweepError as exc:
-        raise UsageError(str(exc)) from None
+    spec = load_sweep(Path(args.file), given) if args.file else sweep_from_dict(given, "lkbench sweep")
+    outcomes = run_sweep(spec)
     by_state = {state: [o for o in outcomes if o.state == state] for state in ("done", "skipped", "failed", "locked")}
     print(", ".join(f"{len(items)} {state}" for state, items in by_state.items()) + f" of {len(outcomes)} runs")
     for outcome in by_state["failed"]:
@@ -280,8 +293,18 @@ def _cmd_sweep(args) -> int:
 def _cmd_bench(args) -> int:
     from lkbench import bench
 
+    from baselines.registry import UnknownMethod, get_method
+
     if args.repeats < 1:
         raise UsageError(f"--repeats: {args.repeats} (allowed: >= 1)")
+    if not args.seconds > 0:
+        raise UsageError(f"--seconds: {args.seconds:g} (allowed: > 0)")
+    try:
+        method = get_method(args.method)
+    except UnknownMethod as exc:
+        raise UsageError(str(exc)) from None
+    if args.what in ("train", "sweep") and not method.trains:
+        raise UsageError(f"--method: {method.name} does not train (allowed: a method that trains, e.g. blip-fuseppo)")
     result = bench.run(args.what, scenario=load_scenario(args.scenario), seconds=args.seconds, method=args.method,
                        repeats=args.repeats)
     if args.json:
@@ -357,7 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--json", action="store_true")
     evaluate.set_defaults(func=_cmd_eval)
 
-    show = commands.add_parser("show", help="the metrics of finished run folders side by side (95% intervals)")
+    show = commands.add_parser("show", help="the metrics of finished run folders side by side (95%% intervals)")
     show.add_argument("runs", nargs="+", metavar="DIR")
     show.set_defaults(func=_cmd_show)
 
@@ -400,9 +423,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of the ``lkbench`` console script."""
     args = build_parser().parse_args(argv)
+    # A polite kill (SIGTERM) ends a command as Ctrl-C does: runs marked interrupted, workers stopped.
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _interrupt) if in_main_thread else None
     try:
         return args.func(args)
-    except ScenarioError as exc:
+    except InputProblems as exc:
         for line in exc.problems:
             print(line, file=sys.stderr)
         return 2
@@ -412,6 +438,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from lkbench.aggregate import (IQM_MIN_SEEDS, N_BOOT, Aggregate, CompareInputErr
                                find_run_folders, group_evaluations, read_evaluations)
 from lkbench.atomic import write_with
 from lkbench.metrics import METRIC_KEYS
-from lkbench.runner import require_complete
+from lkbench.runner import RunInputError, read_json_file, require_complete
 
 __all__ = ["compare", "CompareReport", "CompareInputError", "read_run", "metrics_table", "FIGURES"]
 
@@ -176,6 +176,10 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise CompareInputError(f"--out: {out} is a file (allowed: a folder)")
+    for folder in (out.resolve(), *out.resolve().parents):
+        if (folder / "status.json").is_file():
+            raise CompareInputError(f"--out: {out} is inside the run folder {folder} (allowed: a folder outside "
+                                    "every run folder, e.g. beside them)")
     folders, left_out = find_run_folders(paths)
     evaluations, skipped = read_evaluations(folders)
     left_out += skipped
@@ -186,7 +190,12 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
     left_out += skipped
     groups.sort(key=lambda g: (g.trained_on, g.scenario != g.trained_on, g.scenario, _method_order(g.method)))
     aggregates = [aggregate(g) for g in groups]
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CompareInputError(f"--out: cannot create {out} ({exc.strerror or exc}) (allowed: a folder you can write)") from None
+    # summary.md is written last: an interrupted compare leaves none, never an old one beside new tables.
+    (out / "summary.md").unlink(missing_ok=True)
     written: list[Path] = []
 
     lines = ["# lkbench comparison", "",
@@ -210,7 +219,13 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
 def read_run(folder: Path) -> dict:
     """The ``eval.json`` of a finished run folder; a folder that is not finished is refused."""
     require_complete(folder)
-    return json.loads((Path(folder) / "eval.json").read_text())
+    path = Path(folder) / "eval.json"
+    data = read_json_file(path)
+    missing = [key for key in ("method", "seed", "budget", "steps_trained", *METRIC_KEYS) if key not in data]
+    if missing:
+        raise RunInputError(f"{path}: missing {', '.join(missing)} (allowed: the file as lkbench wrote it; "
+                            f"remake it with `lkbench eval {folder}`)")
+    return data
 
 
 def metrics_table(folders: list[Path]) -> str:

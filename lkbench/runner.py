@@ -27,7 +27,7 @@ from pydantic import BaseModel, ValidationError
 
 from baselines.registry import Method, get_method
 from lkbench.atomic import write_json, write_with, write_yaml
-from lkbench.scenario import Scenario, deep_merge, format_errors, scenario_from_dict
+from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
 
 __all__ = ["Budget", "BUDGETS", "RunPlan", "RunInputError", "plan_run", "plan_from_folder", "execute_run",
            "last_checkpoint", "evaluate_run", "run_state", "require_complete", "EVAL_SEED_BASE",
@@ -102,7 +102,7 @@ def parse_overrides(pairs: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
     scenario: dict[str, Any] = {}
     for pair in pairs:
         key, sep, text = pair.partition("=")
-        if not sep or not key:
+        if not sep or not all(key.split(".")):
             raise RunInputError(f"--set: {pair!r} is not key=value (allowed: name=value or scenario.section.field=value)")
         if key.startswith("scenario."):
             target = scenario
@@ -160,9 +160,9 @@ def plan_run(
     eval_trials = _checked_trials(preset.eval_trials if eval_trials is None else eval_trials)
     if n_envs < 1 or n_envs > 64:
         raise RunInputError(f"--n-envs: {n_envs} (allowed: 1..64)")
+    drawn = seed is None
     if seed is None:
         seed = int(np.random.default_rng().integers(EVAL_SEED_BASE))
-        print(f"seed: {seed} (drawn at random; pass --seed {seed} to repeat this run)", file=sys.stderr)
     if not 0 <= seed < EVAL_SEED_BASE:
         raise RunInputError(f"--seed: {seed} (allowed: 0..{EVAL_SEED_BASE - 1}; higher seeds are kept for evaluation)")
     method_overrides, scenario_overrides = parse_overrides(overrides or [])
@@ -172,7 +172,12 @@ def plan_run(
     data["camera"] = {**data["camera"], "width_px": view_px, "height_px": view_px, "m_per_px": CAMERA_VIEW_M / view_px}
     data["reward"] = {**data["reward"], "variant": chosen.reward_variant}
     data = deep_merge(data, scenario_overrides)
-    resolved = scenario_from_dict(data, source=scenario.source)
+    try:
+        resolved = scenario_from_dict(data, source=scenario.source)
+    except ScenarioError as exc:
+        # The scenario itself was valid: what is wrong now came from --set.
+        prefix = f"{scenario.source}: "
+        raise ScenarioError([f"--set: scenario.{line.removeprefix(prefix)}" for line in exc.problems]) from None
     if captioner is not None:
         resolved = with_captioner(resolved, captioner)
     check_semantic(resolved, captions=chosen.uses_semantic, safety=chosen.family == "vl-safe")
@@ -196,8 +201,10 @@ def plan_run(
         if settings.batch_size > rollout:
             raise RunInputError(f"--set batch_size: {settings.batch_size} exceeds the rollout of {rollout} steps "
                                 f"(allowed: <= {rollout})")
-    return RunPlan(chosen, resolved, settings, seed, steps, preset, eval_trials, _resolve_device(device),
-                   n_envs, command)
+    plan = RunPlan(chosen, resolved, settings, seed, steps, preset, eval_trials, _resolve_device(device), n_envs, command)
+    if drawn:
+        print(f"seed: {seed} (drawn at random; pass --seed {seed} to repeat this run)", file=sys.stderr)
+    return plan
 
 
 def method_env(method: Method, scenario: Scenario, **kwargs):
@@ -248,25 +255,78 @@ def _config(plan: RunPlan) -> dict[str, Any]:
     }
 
 
+def read_json_file(path: Path) -> dict[str, Any]:
+    """A JSON object from ``path``; :class:`RunInputError` naming the file when it is unreadable or not an object."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunInputError(f"{path}: not readable JSON ({exc}) (allowed: the file as lkbench wrote it)") from None
+    if not isinstance(data, dict):
+        raise RunInputError(f"{path}: a JSON {type(data).__name__}, not an object (allowed: the file as lkbench wrote it)")
+    return data
+
+
+def _require_folder(folder: Path) -> Path:
+    folder = Path(folder)
+    if not folder.is_dir():
+        what = "a file" if folder.exists() else "no such folder"
+        raise RunInputError(f"{folder}: {what} (allowed: a run folder written by lkbench run)")
+    return folder
+
+
 def run_state(folder: Path) -> Optional[str]:
     """The ``state`` in a run folder's ``status.json`` (running, complete, failed, interrupted), or None."""
     status = Path(folder) / "status.json"
-    return json.loads(status.read_text()).get("state") if status.is_file() else None
+    return read_json_file(status).get("state") if status.is_file() else None
 
 
 def require_complete(folder: Path) -> None:
     """Refuse a folder whose run did not finish: only ``complete`` runs are read as results."""
-    state = run_state(folder)
+    state = run_state(_require_folder(folder))
     if state != "complete":
         raise RunInputError(f"{folder}: not a finished run (state: {state or 'no status.json'}) (allowed: a complete run folder)")
 
 
+def read_config(folder: Path) -> tuple[dict[str, Any], Method]:
+    """A run folder's ``config.yaml`` and the method it names; :class:`RunInputError` naming the file
+    (and field) for a missing or unreadable file or an unknown method."""
+    from baselines.registry import UnknownMethod
+
+    path = _require_folder(folder) / "config.yaml"
+    if not path.is_file():
+        raise RunInputError(f"{path}: missing (allowed: a run folder that lkbench run started)")
+    try:
+        config = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise RunInputError(f"{path}: not readable YAML ({' '.join(str(exc).split())})") from None
+    missing = [key for key in CONFIG_KEYS if not isinstance(config, dict) or key not in config]
+    if missing:
+        raise RunInputError(f"{path}: missing {', '.join(missing)} (allowed: the file as lkbench run wrote it)")
+    try:
+        return config, get_method(config["method"], where=f"{path}: method")
+    except UnknownMethod as exc:
+        raise RunInputError(str(exc)) from None
+
+
+CONFIG_KEYS = ("method", "method_settings", "seed", "steps", "budget", "evaluation", "scenario", "device", "n_envs")
+"""Keys of ``config.yaml`` that resuming and re-evaluating a run read."""
+
+
 def _check_out_dir(out: Path) -> None:
+    """Refuse an ``--out`` that is a file, holds something, or cannot be made and written (then make it)."""
     if out.exists() and not out.is_dir():
         raise RunInputError(f"--out: {out} is a file (allowed: a new or empty folder)")
     if out.is_dir() and any(out.iterdir()):
         raise RunInputError(f"--out: {out} already holds a run (state: {run_state(out) or 'unknown'}) "
                             "(allowed: a new or empty folder)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".lkbench-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise RunInputError(f"--out: cannot create or write {out} ({exc.strerror or exc}) "
+                            "(allowed: a folder you can write)") from None
 
 
 class _TrainLog:
@@ -328,28 +388,65 @@ class _TrainLog:
         self.file.close()
 
 
-def _callback(log: _TrainLog, checkpoint_dir: Path, every_steps: int):
+def _callback(log: _TrainLog, checkpoint_dir: Path, every_steps: int, rollout_steps: Optional[int]):
+    """Feeds the train log and saves a checkpoint each time training passes a multiple of ``every_steps``.
+
+    With ``rollout_steps`` (on-policy methods, which learn in whole rollouts) ``every_steps`` is a
+    multiple of it and checkpoints are saved when the next rollout starts, i.e. after the update on
+    the last one: a checkpoint of step N holds what N steps taught, and resuming from it trains the
+    same rollouts an uninterrupted run would (a save at the rollout's last step would lose its update).
+    """
     from stable_baselines3.common.callbacks import BaseCallback
 
     class RunCallback(BaseCallback):
-        """Feeds the train log and saves a checkpoint every ``every_steps`` steps."""
+        def _on_training_start(self) -> None:
+            self.saved_at = self.num_timesteps
+
+        def _checkpoint(self) -> None:
+            if self.num_timesteps // every_steps > self.saved_at // every_steps:
+                path = checkpoint_dir / f"model_{self.num_timesteps}_steps.zip"
+                write_with(path, lambda tmp: self.model.save(tmp))
+                self.saved_at = self.num_timesteps
+
+        def _on_rollout_start(self) -> None:
+            if rollout_steps:
+                self._checkpoint()
 
         def _on_step(self) -> bool:
             log.step(self.num_timesteps, self.locals["rewards"], self.locals["dones"], self.locals["infos"], self.logger)
-            if self.num_timesteps // every_steps > (self.num_timesteps - self.training_env.num_envs) // every_steps:
-                path = checkpoint_dir / f"model_{self.num_timesteps}_steps.zip"
-                write_with(path, lambda tmp: self.model.save(tmp))
+            if not rollout_steps:
+                self._checkpoint()
             return True
 
     return RunCallback()
 
 
+def _checkpoint_every(plan: RunPlan) -> tuple[int, Optional[int]]:
+    """Steps between checkpoints and, for methods that learn in rollouts, the rollout length."""
+    every = max(plan.steps // plan.budget.checkpoints, 1)
+    n_steps = getattr(plan.settings, "n_steps", None)
+    if n_steps is None:
+        return every, None
+    rollout = n_steps * plan.n_envs
+    return max(rollout, every // rollout * rollout), rollout
+
+
 def load_policy(method: Method, model_path: Path, device: str = "cpu", **kwargs):
     """Load a saved model of ``method`` (the registry knows its class); ``kwargs`` go to SB3's ``load``
-    (``env=`` and ``tensorboard_log=`` to train on)."""
+    (``env=`` and ``tensorboard_log=`` to train on). A missing, truncated or foreign file is a
+    :class:`RunInputError` naming it."""
+    import zipfile
+
     from baselines.agents import model_class
 
-    return model_class(method).load(model_path, device=device, **kwargs)
+    if not Path(model_path).is_file():
+        raise RunInputError(f"{model_path}: missing (allowed: the model file lkbench run saved)")
+    try:
+        return model_class(method).load(model_path, device=device, **kwargs)
+    except (zipfile.BadZipFile, EOFError, KeyError, ValueError, RuntimeError, OSError) as exc:
+        raise RunInputError(f"{model_path}: not a readable {method.name} model ({type(exc).__name__}: "
+                            f"{' '.join(str(exc).split())[:200]}) (allowed: the model file lkbench run saved; "
+                            "train it again)") from None
 
 
 def _evaluate(method: Method, scenario: Scenario, controller, trials: int, out: Path, suffix: str,
@@ -396,8 +493,7 @@ def evaluate_run(folder: Path, trials: int = 100, other: Optional[Scenario] = No
     _checked_trials(trials)
     require_complete(folder)
     torch.set_num_threads(TORCH_THREADS)
-    config = yaml.safe_load((folder / "config.yaml").read_text())
-    method = get_method(config["method"])
+    config, method = read_config(folder)
     scenario = scenario_from_dict(config["scenario"], source=str(folder / "config.yaml"))
     suffix = ""
     if other is not None:
@@ -426,16 +522,18 @@ def last_checkpoint(folder: Path) -> tuple[Optional[Path], int]:
 
 def plan_from_folder(folder: Path) -> RunPlan:
     """The plan a run folder was started with, read back from its ``config.yaml`` (for ``--resume``)."""
-    folder = Path(folder)
-    config_path = folder / "config.yaml"
-    if not config_path.is_file():
-        raise RunInputError(f"--resume: {folder} has no config.yaml (allowed: a run folder that lkbench run started)")
-    config = yaml.safe_load(config_path.read_text())
-    method = get_method(config["method"])
-    return RunPlan(method, scenario_from_dict(config["scenario"], source=str(config_path)),
-                   method.resolve_settings(config["method_settings"] or {}), int(config["seed"]), int(config["steps"]),
-                   BUDGETS[config["budget"]], int(config["evaluation"]["trials"]), _resolve_device(config["device"]),
-                   int(config["n_envs"]), tuple(config.get("command") or ()))
+    config, method = read_config(folder)
+    config_path = Path(folder) / "config.yaml"
+    try:
+        settings = method.resolve_settings(config["method_settings"] or {})
+        budget = BUDGETS[config["budget"]]
+        numbers = int(config["seed"]), int(config["steps"]), int(config["evaluation"]["trials"]), int(config["n_envs"])
+    except (ValidationError, KeyError, TypeError, ValueError) as exc:
+        raise RunInputError(f"{config_path}: not as lkbench run wrote it ({type(exc).__name__}: "
+                            f"{' '.join(str(exc).split())[:200]})") from None
+    seed, steps, trials, n_envs = numbers
+    return RunPlan(method, scenario_from_dict(config["scenario"], source=str(config_path)), settings, seed, steps,
+                   budget, trials, _resolve_device(config["device"]), n_envs, tuple(config.get("command") or ()))
 
 
 def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bool = False) -> dict[str, Any]:
@@ -451,15 +549,17 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     from baselines.classical import LaneKeepingAssistant
 
     out = Path(out)
-    checkpoint, done_steps = None, 0
+    checkpoint, done_steps, trained = None, 0, False
     if resume:
         state = run_state(out)
         if state == "complete":
             raise RunInputError(f"--resume: {out} is already complete (allowed: an unfinished run folder)")
-        checkpoint, done_steps = last_checkpoint(out) if plan.method.trains else (None, 0)
+        # model.zip is written once training has ended: then only the evaluation is left to do.
+        trained = plan.method.trains and (out / "model.zip").is_file()
+        checkpoint, done_steps = last_checkpoint(out) if plan.method.trains and not trained else (None, 0)
+        done_steps = plan.steps if trained else done_steps
     else:
         _check_out_dir(out)
-    out.mkdir(parents=True, exist_ok=True)
     status = out / "status.json"
     started = time.time()
     write_json(status, {"state": "running", "started_unix": started, "resumed_from_step": done_steps})
@@ -470,7 +570,9 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     np.random.seed(plan.seed % 2**32)
     log = None
     try:
-        if plan.method.trains:
+        if trained:
+            controller = policy_controller(load_policy(plan.method, out / "model.zip", plan.device))
+        elif plan.method.trains:
             from stable_baselines3.common.env_util import make_vec_env
 
             # A resumed run seeds its environments by the checkpoint's step, not to replay the first episodes.
@@ -483,9 +585,9 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                 model = load_policy(plan.method, checkpoint, plan.device, env=vec_env,
                                     tensorboard_log=str(out / "tb"))
             log = _TrainLog(out / "train.csv", plan.steps, plan.n_envs, show_progress, resume_from=done_steps)
-            every = max(plan.steps // plan.budget.checkpoints, 1)
-            model.learn(plan.steps - done_steps, callback=_callback(log, out / "checkpoints", every), tb_log_name="run",
-                        reset_num_timesteps=checkpoint is None)
+            every, rollout = _checkpoint_every(plan)
+            model.learn(plan.steps - done_steps, callback=_callback(log, out / "checkpoints", every, rollout),
+                        tb_log_name="run", reset_num_timesteps=checkpoint is None)
             log.close()
             write_with(out / "model.zip", lambda tmp: model.save(tmp))
             controller = policy_controller(model)

@@ -84,6 +84,11 @@ class Segment(_Strict):
         return self.arc.radius_m * math.radians(self.arc.angle_deg)
 
 
+MAX_ROAD_LENGTH_M = 10_000.0
+"""Longest road: the camera and LiDAR sample its boundaries every metre (a 10 km road previews in ~7 s);
+a 60 s episode at 30 km/h drives 500 m of it."""
+
+
 class Road(_Strict):
     """Road layout: lanes, markings, guardrails and the chain of segments."""
 
@@ -97,7 +102,9 @@ class Road(_Strict):
     [3, 4] m, so the reward peaks on the centre (`lkbench scenario reward-profile`); 1 m put it at
     the band's edge and the learners 0.15-0.2 m inwards."""
     speed_limit_kmh: float = Field(default=30.0, gt=0, le=200)
-    segments: list[Segment] = Field(min_length=1)
+    segments: list[Segment] = Field(min_length=1, max_length=200)
+    """At most 200: every segment becomes highway-env lane pieces that each step searches and
+    ``preview`` draws (200 arcs take ~4 s to preview on 2 cores, 1,000 over 20 s)."""
 
     @property
     def half_width_m(self) -> float:
@@ -106,6 +113,9 @@ class Road(_Strict):
 
     @model_validator(mode="after")
     def _arcs_fit(self) -> "Road":
+        if self.length_m > MAX_ROAD_LENGTH_M:
+            raise ValueError(f"segments: the road is {self.length_m:.0f} m long (allowed: <= {MAX_ROAD_LENGTH_M:.0f} m "
+                             "in all; the LiDAR, the camera and preview work over the whole road)")
         for i, seg in enumerate(self.segments):
             if seg.arc is not None and seg.arc.radius_m <= self.half_width_m + 1.0:
                 raise ValueError(
@@ -123,7 +133,9 @@ class Road(_Strict):
 class Traffic(_Strict):
     """IDM-driven vehicles sharing the road with the ego car."""
 
-    vehicles: int = Field(default=0, ge=0, le=100)
+    vehicles: int = Field(default=0, ge=0, le=50)
+    """At most 50: highway-env's traffic step is quadratic in vehicles (16 cost ~4 ms a step, 50 ~30 ms,
+    100 ~80 ms: a 100,000-step training run would spend over two hours in traffic alone)."""
     speed_kmh: tuple[float, float] = (15.0, 25.0)
     behavior: Literal["idm", "aggressive", "defensive"] = "idm"
     lane_changes: bool = False
@@ -385,6 +397,8 @@ def _describe(error: dict, root: type[BaseModel]) -> tuple[tuple, str]:
         return loc, f"{value!r} does not match (allowed: {ctx.get('pattern')})"
     if kind == "too_short":
         return loc, f"needs at least {ctx.get('min_length')} item(s)"
+    if kind == "too_long":
+        return loc, f"{ctx.get('actual_length')} items (allowed: at most {ctx.get('max_length')})"
     if kind == "value_error":
         message = str(ctx.get("error", error["msg"]))
         # Cross-field validators name their own sub-path as "path: message".

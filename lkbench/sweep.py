@@ -92,12 +92,33 @@ class SweepSpec(BaseModel):
         return scenarios
 
 
+LISTS = ("methods", "scenarios", "seeds", "eval_scenarios")
+"""The sweep's lists: a name given twice would be run twice into one folder, so repeats are dropped."""
+
+
 def sweep_from_dict(data: dict, source: str) -> SweepSpec:
-    """Validate a sweep; raises :class:`SweepError` with one ``SOURCE: field: problem (allowed)`` line each."""
+    """Validate a sweep; raises :class:`SweepError` with one ``SOURCE: field: problem (allowed)`` line each.
+
+    A method, scenario or seed listed twice is kept once, with a note on stderr.
+    """
+    data = dict(data)
+    for key in LISTS:
+        values = data.get(key)
+        if isinstance(values, list):
+            unique = list(dict.fromkeys(map(_hashable, values)))
+            if len(unique) < len(values):
+                repeated = sorted({str(v) for v in unique if values.count(v) > 1})
+                print(f"{source}: {key}: {', '.join(repeated)} listed more than once; each is run once", file=sys.stderr)
+                data[key] = unique
     try:
         return SweepSpec.model_validate(data)
     except ValidationError as exc:
         raise SweepError(format_errors(exc, source, SweepSpec)) from None
+
+
+def _hashable(value):
+    # YAML may give a mapping or list where a name belongs; validation reports it, dedup must not crash.
+    return value if isinstance(value, (str, int, float, bool, type(None))) else repr(value)
 
 
 def load_sweep(path: Path, overrides: Optional[dict] = None) -> SweepSpec:
@@ -255,7 +276,8 @@ class LocalBackend:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_stop_on_sigterm)
 
     def submit(self, task: Task):
         return self.pool.submit(run_task, task)
@@ -269,9 +291,34 @@ class LocalBackend:
     def result(self, handle) -> Outcome:
         return handle.result()
 
-    def close(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
+    def close(self, interrupted: bool = False) -> None:
+        """Shut the pool down; ``interrupted``: first ask every worker to stop its run (SIGTERM, which
+        each run takes as Ctrl-C: it marks itself ``interrupted``), then wait, so none outlives the sweep."""
+        workers = list((self.pool._processes or {}).values())
+        if interrupted:
+            for process in workers:
+                if process.is_alive():
+                    process.terminate()
+        self.pool.shutdown(wait=not interrupted, cancel_futures=True)
+        for process in workers:
+            process.join(WORKER_STOP_S)
+            if process.is_alive():
+                process.kill()
 
+
+WORKER_STOP_S = 30.0
+"""How long an interrupted sweep waits for a worker to mark its run ``interrupted`` before killing it."""
+
+
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def _stop_on_sigterm() -> None:
+    """Worker set-up: SIGTERM interrupts the run as Ctrl-C does (a background job may ignore SIGINT)."""
+    import signal
+
+    signal.signal(signal.SIGTERM, _raise_interrupt)
 
 RAY_LEAN_ENVIRONMENT = {
     # Ray nices its workers (15 by default): beside any other busy process they would crawl.
@@ -326,7 +373,8 @@ class RayBackend:
     def result(self, handle) -> Outcome:
         return self.ray.get(handle)
 
-    def close(self) -> None:
+    def close(self, interrupted: bool = False) -> None:
+        """Shut a Ray instance this backend started down (its tasks with it: their runs resume later)."""
         if self.owned:
             self.ray.shutdown()
 
@@ -400,6 +448,7 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True,
         progress = _Progress(len(tasks), spec.workers)
         queue, running = list(tasks), {}
         first_submit = last_outcome = time.perf_counter()  # the loop submits its first tasks at once
+        interrupted = True
         try:
             while queue or running:
                 while queue and len(running) < spec.workers:
@@ -418,10 +467,13 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True,
                         print(f"{outcome.state} {task.name} ({outcome.wall_s:.0f} s){note}", file=sys.stderr)
                 if show:
                     print(progress.line(list(running.values()), queue), file=sys.stderr)
+            interrupted = False
         finally:
             if owned:
-                backend.close()
-        # tasks_wall_s: first submission to last outcome, the backend's start and shutdown left out.
-        write_json(out / "sweep.json", {"spec": spec.model_dump(), "tasks_wall_s": last_outcome - first_submit,
-                                        "outcomes": [asdict(o) for o in progress.outcomes]})
+                backend.close(interrupted=interrupted)
+            # tasks_wall_s: first submission to last outcome, the backend's start and shutdown left out.
+            write_json(out / "sweep.json", {
+                "state": "interrupted" if interrupted else "finished", "spec": spec.model_dump(),
+                "tasks_wall_s": last_outcome - first_submit, "outcomes": [asdict(o) for o in progress.outcomes],
+                "unfinished": [t.folder for t in running.values()] + [t.folder for t in queue]})
     return progress.outcomes

@@ -185,18 +185,27 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypat
     monkeypatch.setattr(runner._TrainLog, "step", real_step)
     assert runner.run_state(out) == "interrupted" and not (out / "model.zip").exists()
     checkpoint, steps = runner.last_checkpoint(out)
-    assert steps == 38 and checkpoint.name == "model_38_steps.zip"  # every 96 // 5 = 19 steps
+    # PPO learns in rollouts of 32: checkpoints every whole rollout, saved after its update.
+    assert steps == 32 and checkpoint.name == "model_32_steps.zip"
     logged = pd.read_csv(out / "train.csv")
     with pytest.raises(RunInputError, match="already holds a run"):
         execute_run(plan, out, show_progress=False)
 
     result = execute_run(runner.plan_from_folder(out), out, show_progress=False, resume=True)
     status = json.loads((out / "status.json").read_text())
-    assert status["state"] == "complete" and status["resumed_from_step"] == 38 and result["episodes"] == 1
+    assert status["state"] == "complete" and status["resumed_from_step"] == 32 and result["episodes"] == 1
     model = load_policy(METHODS["ppo"], out / "model.zip")
-    assert model.num_timesteps >= 96  # 38 + whole rollouts of 32
+    assert model.num_timesteps == 96  # exactly the budget: 32 + two rollouts of 32
     resumed = pd.read_csv(out / "train.csv")
-    kept = logged[logged.timestep <= 38]
+    kept = logged[logged.timestep <= 32]
     assert resumed.iloc[:len(kept)].equals(kept) and resumed.timestep.is_monotonic_increasing
+    assert resumed.timestep.max() <= 96
     with pytest.raises(RunInputError, match="already complete"):
         execute_run(runner.plan_from_folder(out), out, show_progress=False, resume=True)
+
+    # Killed after training and evaluation but before its status said so: resuming trains nothing.
+    model_bytes, log_bytes = (out / "model.zip").read_bytes(), (out / "train.csv").read_bytes()
+    (out / "status.json").write_text('{"state": "running"}')
+    execute_run(runner.plan_from_folder(out), out, show_progress=False, resume=True)
+    assert runner.run_state(out) == "complete"
+    assert (out / "model.zip").read_bytes() == model_bytes and (out / "train.csv").read_bytes() == log_bytes

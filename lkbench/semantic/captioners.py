@@ -203,5 +203,6 @@ def with_captioner(scenario: Scenario, captioner: str, model: str | None = None)
     try:
         semantic = Semantic.model_validate({**scenario.semantic.model_dump(), **update})
     except ValidationError as exc:
-        raise ScenarioError(format_errors(exc, "--captioner", Semantic)) from None
+        lines = format_errors(exc, "--captioner", Semantic)
+        raise ScenarioError([line.replace("--captioner: captioner: ", "--captioner: ", 1) for line in lines]) from None
     return scenario.model_copy(update={"semantic": semantic})
