@@ -12,7 +12,6 @@ evaluation noise of each (with one seed it is that run's interval over trials).
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,10 +19,9 @@ from typing import Callable, Iterable, Optional
 
 import numpy as np
 import pandas as pd
-import yaml
 
 from lkbench.metrics import METRIC_KEYS, bootstrap_draws, percentile_interval
-from lkbench.runner import RunInputError, read_json_file, run_state
+from lkbench.runner import RunInputError, read_json_file, read_yaml_file, run_state
 
 __all__ = ["Evaluation", "Group", "Aggregate", "LeftOut", "CompareInputError", "find_run_folders",
            "read_evaluations", "group_evaluations", "aggregate", "N_BOOT", "IQM_MIN_SEEDS"]
@@ -160,13 +158,7 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
 
 def _readable_run(folder: Path) -> dict:
     """The run's ``config.yaml``, having checked that it and ``train.csv`` can be read."""
-    path = folder / "config.yaml"
-    try:
-        config = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise RunInputError(f"{path}: not readable YAML ({' '.join(str(exc).split())})") from None
-    if not isinstance(config, dict):
-        raise RunInputError(f"{path}: not a mapping (allowed: the file as lkbench run wrote it)")
+    config = read_yaml_file(folder / "config.yaml")
     try:
         header = pd.read_csv(folder / "train.csv", nrows=0).columns
     except (OSError, ValueError, UnicodeDecodeError) as exc:

@@ -30,7 +30,8 @@ from lkbench.atomic import write_json, write_with, write_yaml
 from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
 
 __all__ = ["Budget", "BUDGETS", "RunPlan", "RunInputError", "plan_run", "plan_from_folder", "execute_run",
-           "last_checkpoint", "evaluate_run", "run_state", "require_complete", "EVAL_SEED_BASE",
+           "last_checkpoint", "evaluate_run", "run_state", "require_complete", "read_config", "read_json_file",
+           "read_yaml_file", "EVAL_SEED_BASE",
            "TORCH_THREADS", "method_env", "load_policy"]
 
 EVAL_SEED_BASE = 1_000_000
@@ -266,6 +267,17 @@ def read_json_file(path: Path) -> dict[str, Any]:
     return data
 
 
+def read_yaml_file(path: Path) -> dict[str, Any]:
+    """A YAML mapping from ``path``; :class:`RunInputError` naming the file when it is unreadable or not a mapping."""
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise RunInputError(f"{path}: not readable YAML ({' '.join(str(exc).split())})") from None
+    if not isinstance(data, dict):
+        raise RunInputError(f"{path}: not a mapping (allowed: the file as lkbench wrote it)")
+    return data
+
+
 def _require_folder(folder: Path) -> Path:
     folder = Path(folder)
     if not folder.is_dir():
@@ -295,11 +307,8 @@ def read_config(folder: Path) -> tuple[dict[str, Any], Method]:
     path = _require_folder(folder) / "config.yaml"
     if not path.is_file():
         raise RunInputError(f"{path}: missing (allowed: a run folder that lkbench run started)")
-    try:
-        config = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise RunInputError(f"{path}: not readable YAML ({' '.join(str(exc).split())})") from None
-    missing = [key for key in CONFIG_KEYS if not isinstance(config, dict) or key not in config]
+    config = read_yaml_file(path)
+    missing = [key for key in CONFIG_KEYS if key not in config]
     if missing:
         raise RunInputError(f"{path}: missing {', '.join(missing)} (allowed: the file as lkbench run wrote it)")
     try:
