@@ -27,12 +27,14 @@ from stable_baselines3.common.utils import explained_variance
 from torch import nn
 from torch.nn import functional as F
 
+from lkbench.termination import SAFETY_EVENTS
+
 __all__ = ["VLSafePPO", "CostCriticPolicy", "SafetyRolloutBuffer", "gated_advantage", "safety_cost", "gae"]
 
 
 def safety_cost(info: dict, d_crit_m: float) -> float:
     """1.0 on a safety event of this step (collision, lane departure, LiDAR under ``d_crit_m``), else 0.0."""
-    event = info.get("end_reason") in ("collision", "off_road", "lane_departure", "lidar_proximity")
+    event = info.get("end_reason") in SAFETY_EVENTS
     return float(event or info["lidar_min_m"] < d_crit_m)
 
 

@@ -43,6 +43,7 @@ from lkbench.sensors.suite import (
     reset_sensors,
     sensor_info,
 )
+from lkbench.termination import FAILURES, TRUNCATIONS, Counters, EndReason, StepFacts, end_reason
 
 __all__ = ["LaneKeepingEnv", "LaneKeepingVehicle", "END_REASONS", "make_env"]
 
@@ -50,9 +51,8 @@ ENV_ID = "lkbench/LaneKeeping-v0"
 SPEED_GAIN_PER_S = 1 / 0.6
 """Proportional gain of the speed controller (highway-env's ControlledVehicle uses the same)."""
 MAX_ACCELERATION_MS2 = 5.0
-END_REASONS = ("collision", "off_road", "lane_departure", "lidar_proximity", "stalled", "duration", "end_of_road")
-"""Values of ``info['end_reason']`` (None while the episode goes on). The first five are failures."""
-FAILURES = frozenset(END_REASONS[:5])
+END_REASONS = tuple(reason.value for reason in EndReason)
+"""Values of ``info['end_reason']`` (None while the episode goes on); see :mod:`lkbench.termination`."""
 LOOKAHEAD_M = 30.0
 """Stretch of road ahead of the ego over which ``SceneFacts.curvature_ahead_1pm`` is averaged."""
 LEADER_RANGE_M = 60.0
@@ -214,8 +214,8 @@ class LaneKeepingEnv(AbstractEnv):
         self.road.vehicles.extend(roads.add_traffic(self.road, sc, lane_index, local_s, self.np_random))
         self.route_start_m = self.route_position_m(ego.position, ego.heading)
         self.route_end_m = float(self.lane_starts_m[start.lane, -1])
-        self._lidar_violations = 0
-        self._stalled_steps = 0
+        self._end_counters = Counters()
+        self._end_judged_at_s: Optional[float] = None
         self.end_reason: Optional[str] = None
         self.lane_detector.reset()
         self.pid.reset()
@@ -346,38 +346,34 @@ class LaneKeepingEnv(AbstractEnv):
             keep.append(v)
         self.road.vehicles = keep
 
-    def _end_reason(self) -> Optional[str]:
-        sc = self.scenario
-        state = self.ego_state
-        lidar_min = float(self.measurements.lidar_m.min())
-        self._lidar_violations = self._lidar_violations + 1 if lidar_min < sc.termination.d_fail_m else 0
-        self._stalled_steps = self._stalled_steps + 1 if state.speed_kmh < sc.termination.stall_speed_kmh else 0
-        lateral_from_centre = roads.lane_lateral_m(sc, self.ego_lane) + state.offset_m
-        if self.vehicle.crashed:
-            return "collision"
-        if abs(lateral_from_centre) > sc.road.half_width_m:
-            return "off_road"
-        if abs(state.offset_m) > sc.termination.d_reset_m:
-            return "lane_departure"
-        if self._lidar_violations >= sc.termination.fail_repeats:
-            return "lidar_proximity"
-        if self._stalled_steps >= max(1, round(sc.termination.stall_s * sc.episode.policy_hz)):
-            return "stalled"
+    def _judge_end(self) -> Optional[str]:
+        """This step's end reason, worked out once per step whichever hook asks first."""
+        if self._end_judged_at_s == self.time:
+            return self.end_reason
+        self._end_judged_at_s = self.time
+        sc, state = self.scenario, self.ego_state
         last_piece = int(self._ego_lane_index[0]) == self.pieces - 1
-        if last_piece and self._ego_lane_s >= self.network.get_lane(self._ego_lane_index).length - self.vehicle.LENGTH / 2:
-            return "end_of_road"
-        if self.time >= sc.episode.duration_s - 1e-9:
-            return "duration"
-        return None
+        facts = StepFacts(
+            crashed=bool(self.vehicle.crashed),
+            offset_m=state.offset_m,
+            lateral_from_road_centre_m=roads.lane_lateral_m(sc, self.ego_lane) + state.offset_m,
+            lidar_min_m=float(self.measurements.lidar_m.min()),
+            speed_kmh=state.speed_kmh,
+            at_road_end=last_piece and self._ego_lane_s >= (
+                self.network.get_lane(self._ego_lane_index).length - self.vehicle.LENGTH / 2),
+            time_s=float(self.time),
+        )
+        reason = end_reason(facts, self._end_counters, sc.termination, sc.road.half_width_m,
+                            sc.episode.duration_s, sc.episode.policy_hz)
+        self.end_reason = reason.value if reason is not None else None
+        return self.end_reason
 
     def _reward(self, action) -> float:
-        # Called first after observing: settle why (and whether) the episode ends here.
-        self.end_reason = self._end_reason()
         total, self._reward_terms = compute_reward(
             self.ego_state.offset_m,
             self.ego_state.speed_kmh,
             float(self.measurements.lidar_m.min()),
-            self.end_reason in FAILURES,
+            self._judge_end() in FAILURES,
             self.scenario.reward,
         )
         return float(total)
@@ -386,15 +382,15 @@ class LaneKeepingEnv(AbstractEnv):
         return dict(getattr(self, "_reward_terms", {}))
 
     def _is_terminated(self) -> bool:
-        return self.end_reason in FAILURES
+        return self._judge_end() in FAILURES
 
     def _is_truncated(self) -> bool:
-        return self.end_reason in ("duration", "end_of_road")
+        return self._judge_end() in TRUNCATIONS
 
     def completion(self) -> float:
         """Fraction of the episode achieved: of its duration or of the road left at the start, whichever is more."""
         sc = self.scenario
-        if self.end_reason in ("duration", "end_of_road"):
+        if self.end_reason in TRUNCATIONS:
             return 1.0
         road_left = max(self.route_end_m - self.route_start_m, 1e-6)
         driven = self._route_progress_m() - self.route_start_m

@@ -14,10 +14,10 @@ import pandas as pd
 
 from lkbench.env import LaneKeepingEnv
 from lkbench.metrics import compute_metrics
+from lkbench.termination import DEPARTURES, EndReason
 
 __all__ = ["Rollout", "Controller", "run_episodes", "LOGGED_STEP_COLUMNS", "LOGGED_EPISODE_COLUMNS"]
 
-DEPARTURES = ("off_road", "lane_departure")
 Controller = Callable[[Any, LaneKeepingEnv], np.ndarray]
 LOGGED_STEP_COLUMNS = (
     "trial", "t", "offset_m", "speed_kmh", "steering", "reward", "lidar_min_m",
@@ -73,7 +73,7 @@ def run_episodes(
                 on_step(env, info)
         reason = info["end_reason"]
         episode_rows.append((
-            trial, seed + trial, count, total, reason in DEPARTURES, reason == "collision",
+            trial, seed + trial, count, total, reason in DEPARTURES, reason == EndReason.COLLISION,
             info["completion"], reason,
         ))
     return Rollout(
