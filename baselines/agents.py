@@ -5,7 +5,8 @@ Kept apart from :mod:`baselines.registry` so that listing methods imports no tor
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -20,7 +21,7 @@ __all__ = ["build_model", "model_class", "policy_controller", "sensors_for"]
 
 def sensors_for(scenario: Scenario, keys: Sequence[str]) -> list[Sensor]:
     """The sensors that produce observation ``keys`` (an empty list is allowed: the classical driver)."""
-    makers = {
+    makers: dict[str, Callable[[], list[Sensor]]] = {
         "image": lambda: [ImageSensor(scenario.camera.height_px, scenario.camera.width_px)],
         "lidar": lambda: [LidarSensor(scenario.lidar.beams)],
         "pid": lambda: [PidSensor()],
@@ -54,22 +55,40 @@ def _ppo_kwargs(settings: PPOSettings) -> dict[str, Any]:
     return settings.model_dump(include=set(PPOSettings.model_fields) - {"mirror"})
 
 
-def build_model(method: Method, env, settings, seed: int, device: str, tensorboard_log: str, steps: int):
+def build_model(method: Method, env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
     """A fresh model of ``method`` on the vectorised ``env`` (threads: one per process, set by the caller)."""
     if method.family == "ppo":
         from baselines.fuse_ppo import MirrorPPO, policy_kwargs
 
-        return MirrorPPO("MultiInputPolicy", env, mirror=settings.mirror, policy_kwargs=policy_kwargs(),
-                         tensorboard_log=tensorboard_log, seed=seed, device=device, **_ppo_kwargs(settings))
+        return MirrorPPO(
+            "MultiInputPolicy",
+            env,
+            mirror=settings.mirror,
+            policy_kwargs=policy_kwargs(),
+            tensorboard_log=tensorboard_log,
+            seed=seed,
+            device=device,
+            **_ppo_kwargs(settings),
+        )
     if method.family == "vl-safe":
         from baselines.fuse_ppo import policy_kwargs
         from baselines.vl_safe import CostCriticPolicy, VLSafePPO
 
         scenario_d_crit = env.get_attr("scenario")[0].reward.d_crit_m
-        return VLSafePPO(CostCriticPolicy, env, d_crit_m=scenario_d_crit, cost_gamma=settings.cost_gamma,
-                         lagrangian=settings.lagrangian, cost_limit=settings.cost_limit,
-                         lagrange_lr=settings.lagrange_lr, policy_kwargs=policy_kwargs(),
-                         tensorboard_log=tensorboard_log, seed=seed, device=device, **_ppo_kwargs(settings))
+        return VLSafePPO(
+            CostCriticPolicy,
+            env,
+            d_crit_m=scenario_d_crit,
+            cost_gamma=settings.cost_gamma,
+            lagrangian=settings.lagrangian,
+            cost_limit=settings.cost_limit,
+            lagrange_lr=settings.lagrange_lr,
+            policy_kwargs=policy_kwargs(),
+            tensorboard_log=tensorboard_log,
+            seed=seed,
+            device=device,
+            **_ppo_kwargs(settings),
+        )
     if method.family == "ddpg":
         from baselines.ddpg import build_ddpg
 

@@ -27,7 +27,8 @@ is why the semantic channel provides the mirrored frame's tokens itself; an obse
 
 from __future__ import annotations
 
-from typing import Mapping, TypeVar
+from collections.abc import Mapping
+from typing import TypeVar
 
 import numpy as np
 import torch as th
@@ -41,7 +42,7 @@ SEMANTIC_KEY = "semantic"
 SEMANTIC_MIRROR_KEY = "semantic_mirror"
 """Observation key of the same channel computed on the left-right mirrored frame."""
 
-_SINGLE_SHAPES = {"image": ("C", "H", "W"), "lidar": ("B",), "pid": ("1",)}
+_SINGLE_SHAPES: dict[str, tuple[str, ...]] = {"image": ("C", "H", "W"), "lidar": ("B",), "pid": ("1",)}
 """Axes of one observation of the keys the mirror transforms (a batch adds a leading ``N``)."""
 
 
@@ -52,10 +53,10 @@ def _flip_last_axis(x: Array) -> Array:
     return np.ascontiguousarray(np.flip(x, axis=-1))
 
 
-def _check_layout(obs: Mapping[str, Array], batch: bool) -> None:
+def _check_layout(obs: Mapping[str, np.ndarray | th.Tensor], batch: bool) -> None:
     """Refuse arrays whose number of axes does not match one observation (or one batch of them)."""
     for key, axes in _SINGLE_SHAPES.items():
-        expected = ("N", *axes) if batch else axes
+        expected: tuple[str, ...] = ("N", *axes) if batch else axes
         if key in obs and obs[key].ndim != len(expected):
             raise ValueError(
                 f"mirror_observation: {key!r} has shape {tuple(obs[key].shape)}, expected "
@@ -100,7 +101,9 @@ def mirror_action(actions: Array) -> Array:
     :return: a new array of the same shape and dtype.
     """
     if actions.ndim == 0 or actions.shape[-1] != 2:
-        raise ValueError(f"mirror_action: expected actions of shape (..., 2) [steering, speed], got {tuple(actions.shape)}")
+        raise ValueError(
+            f"mirror_action: expected actions of shape (..., 2) [steering, speed], got {tuple(actions.shape)}"
+        )
     mirrored = actions.clone() if isinstance(actions, th.Tensor) else actions.copy()
     mirrored[..., 0] = -actions[..., 0]
     return mirrored

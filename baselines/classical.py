@@ -27,8 +27,8 @@ class LaneKeepingAssistant:
     :param lateral_gain_per_s: rate at which a lateral offset is closed (Stanley gain) [1/s].
     :param time_headway_s: IDM desired time gap to the leader.
     :param min_gap_m: IDM jam distance (bumper to bumper).
-    :param comfort_acc_ms2: IDM maximum acceleration.
-    :param comfort_dec_ms2: IDM comfortable deceleration (positive).
+    :param comfort_acc_mps2: IDM maximum acceleration.
+    :param comfort_dec_mps2: IDM comfortable deceleration (positive).
     """
 
     def __init__(
@@ -36,14 +36,14 @@ class LaneKeepingAssistant:
         lateral_gain_per_s: float = 1.5,
         time_headway_s: float = 1.5,
         min_gap_m: float = 6.0,
-        comfort_acc_ms2: float = 2.0,
-        comfort_dec_ms2: float = 3.0,
+        comfort_acc_mps2: float = 2.0,
+        comfort_dec_mps2: float = 3.0,
     ):
         self.lateral_gain_per_s = lateral_gain_per_s
         self.time_headway_s = time_headway_s
         self.min_gap_m = min_gap_m
-        self.comfort_acc_ms2 = comfort_acc_ms2
-        self.comfort_dec_ms2 = comfort_dec_ms2
+        self.comfort_acc_mps2 = comfort_acc_mps2
+        self.comfort_dec_mps2 = comfort_dec_mps2
 
     def steering_rad(self, env: LaneKeepingEnv) -> float:
         """Steering angle that points the velocity at the lane tangent corrected for the offset."""
@@ -69,14 +69,18 @@ class LaneKeepingAssistant:
         front, _ = env.road.neighbour_vehicles(ego, lane_index)
         interaction = 0.0
         if front is not None:
-            along = env.route_position_m(front.position, front.heading) - env.route_position_m(ego.position, ego.heading)
+            along = env.route_position_m(front.position, front.heading) - env.route_position_m(
+                ego.position, ego.heading
+            )
             gap = max(along - (ego.LENGTH + front.LENGTH) / 2, 0.1)
             closing = v - front.speed
-            wanted = self.min_gap_m + v * self.time_headway_s + v * closing / (
-                2 * math.sqrt(self.comfort_acc_ms2 * self.comfort_dec_ms2)
+            wanted = (
+                self.min_gap_m
+                + v * self.time_headway_s
+                + v * closing / (2 * math.sqrt(self.comfort_acc_mps2 * self.comfort_dec_mps2))
             )
             interaction = (max(wanted, 0.0) / gap) ** 2
-        acceleration = self.comfort_acc_ms2 * (free - interaction)
+        acceleration = self.comfort_acc_mps2 * (free - interaction)
         # The env's servo accelerates at SPEED_GAIN_PER_S * (target - v): invert it.
         return max(0.0, (v + acceleration / SPEED_GAIN_PER_S) * 3.6)
 

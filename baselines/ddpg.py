@@ -21,12 +21,14 @@ def replay_capacity(observation_space: spaces.Dict, settings: DDPGSettings, step
     """Transitions the buffer keeps: all of the run's if they fit in ``buffer_memory_gb``."""
     if settings.buffer_size is not None:
         return settings.buffer_size
-    bytes_per_obs = sum(int(np.prod(s.shape)) * np.dtype(s.dtype).itemsize for s in observation_space.spaces.values())
+    bytes_per_obs = sum(
+        int(np.prod(s.shape or ())) * np.dtype(s.dtype).itemsize for s in observation_space.spaces.values()
+    )
     fits = int(settings.buffer_memory_gb * 2**30 // (2 * bytes_per_obs))
     return max(min(steps, fits), settings.batch_size)
 
 
-def build_ddpg(env, settings: DDPGSettings, seed: int, device: str, tensorboard_log: str, steps: int) -> DDPG:
+def build_ddpg(env, settings: DDPGSettings, seed: int, device: str, tensorboard_log: str | None, steps: int) -> DDPG:
     """A DDPG model with the fused extractor (image and LiDAR branches) and [64, 64] heads."""
     action_dim = env.action_space.shape[0]
     return DDPG(

@@ -20,7 +20,7 @@ mirror augmentation) is ignored; any other key is refused, so that no sensor is 
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch as th
@@ -44,9 +44,7 @@ def _box(observation_space: spaces.Dict, key: str, ndim: int) -> spaces.Box:
     """The ``Box`` space of ``key``, refusing any other space or number of axes."""
     space = observation_space[key]
     if not isinstance(space, spaces.Box) or len(space.shape) != ndim:
-        raise ValueError(
-            f"FusedExtractor: observation {key!r} must be a {ndim}-D Box, got {space}"
-        )
+        raise ValueError(f"FusedExtractor: observation {key!r} must be a {ndim}-D Box, got {space}")
     return space
 
 

@@ -120,7 +120,9 @@ class MirroredDictRolloutBuffer(DictRolloutBuffer):
             for start in range(0, len(actions), chunk_size):
                 chunk = slice(start, start + chunk_size)
                 obs_tensor = obs_as_tensor({key: value[chunk] for key, value in obs.items()}, self.device)
-                value, log_prob, _ = policy.evaluate_actions(obs_tensor, th.as_tensor(actions[chunk], device=self.device))
+                value, log_prob, _ = policy.evaluate_actions(
+                    obs_tensor, th.as_tensor(actions[chunk], device=self.device)
+                )
                 values.append(value.flatten().cpu().numpy())
                 log_probs.append(log_prob.flatten().cpu().numpy())
         return np.concatenate(values), np.concatenate(log_probs)
@@ -148,12 +150,18 @@ class MirrorPPO(PPO):
     def _setup_model(self) -> None:
         if self.mirror:
             if not isinstance(self.observation_space, spaces.Dict):
-                raise ValueError(f"MirrorPPO(mirror=True): needs a Dict observation space, got {self.observation_space}")
-            if not isinstance(self.action_space, spaces.Box) or self.action_space.shape != (2,):
-                raise ValueError(f"MirrorPPO(mirror=True): needs Box [steering, speed] actions of shape (2,), got {self.action_space}")
-            if not issubclass(self.rollout_buffer_class, MirroredDictRolloutBuffer):
                 raise ValueError(
-                    f"MirrorPPO(mirror=True): rollout_buffer_class {self.rollout_buffer_class.__name__} "
+                    f"MirrorPPO(mirror=True): needs a Dict observation space, got {self.observation_space}"
+                )
+            if not isinstance(self.action_space, spaces.Box) or self.action_space.shape != (2,):
+                raise ValueError(
+                    "MirrorPPO(mirror=True): needs Box [steering, speed] actions of shape (2,), "
+                    f"got {self.action_space}"
+                )
+            buffer_class = self.rollout_buffer_class
+            if buffer_class is None or not issubclass(buffer_class, MirroredDictRolloutBuffer):
+                raise ValueError(
+                    f"MirrorPPO(mirror=True): rollout_buffer_class {getattr(buffer_class, '__name__', None)} "
                     "must subclass MirroredDictRolloutBuffer"
                 )
         super()._setup_model()

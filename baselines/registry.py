@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import difflib
 from dataclasses import dataclass
-from typing import Any, Literal, Optional
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -39,7 +39,7 @@ class DDPGSettings(_Settings):
     """stable-baselines3 DDPG with Gaussian exploration noise."""
 
     learning_rate: float = Field(default=1e-3, gt=0)
-    buffer_size: Optional[int] = Field(default=None, ge=100)
+    buffer_size: int | None = Field(default=None, ge=100)
     """None: as many transitions as fit in ``buffer_memory_gb`` (observations are stored twice)."""
     buffer_memory_gb: float = Field(default=4.0, gt=0)
     learning_starts: int = Field(default=500, ge=0)
@@ -80,7 +80,7 @@ class Method:
     family: Family
     observation: tuple[str, ...]
     reward_variant: str = "hybrid"
-    settings: Optional[type[_Settings]] = None
+    settings: type[_Settings] | None = None
     defaults: tuple[tuple[str, Any], ...] = ()
 
     @property
@@ -105,20 +105,52 @@ FULL = ("image", "lidar", "pid", "semantic")
 METHODS: dict[str, Method] = {
     m.name: m
     for m in [
-        Method("blip-fuseppo", "PPO on image + LiDAR + PID + BLIP caption tokens, hybrid reward, mirror augmentation",
-               "ppo", FULL, settings=PPOSettings),
-        Method("ppo-pid", "the same without the semantic branch (the paper's 'no VLM' ablation)",
-               "ppo", ("image", "lidar", "pid"), settings=PPOSettings),
-        Method("ppo", "the same without semantic and PID branches (the paper's image + LiDAR agent)",
-               "ppo", ("image", "lidar"), settings=PPOSettings),
-        Method("blip-fuseppo-linear", "blip-fuseppo with the linear reward (the paper's reward ablation)",
-               "ppo", FULL, reward_variant="linear", settings=PPOSettings),
-        Method("ddpg", "stable-baselines3 DDPG on image + LiDAR, same reward: the vision-based baseline",
-               "ddpg", ("image", "lidar"), settings=DDPGSettings),
-        Method("vl-safe", "VL-SAFE-style PPO: reward and cost critics, advantage gated by a VLM safety score",
-               "vl-safe", ("image", "lidar"), settings=VLSafeSettings),
-        Method("pid", "the classical lane-keeping assistant on ground truth; no training, same evaluation",
-               "classical", ()),
+        Method(
+            "blip-fuseppo",
+            "PPO on image + LiDAR + PID + BLIP caption tokens, hybrid reward, mirror augmentation",
+            "ppo",
+            FULL,
+            settings=PPOSettings,
+        ),
+        Method(
+            "ppo-pid",
+            "the same without the semantic branch (the paper's 'no VLM' ablation)",
+            "ppo",
+            ("image", "lidar", "pid"),
+            settings=PPOSettings,
+        ),
+        Method(
+            "ppo",
+            "the same without semantic and PID branches (the paper's image + LiDAR agent)",
+            "ppo",
+            ("image", "lidar"),
+            settings=PPOSettings,
+        ),
+        Method(
+            "blip-fuseppo-linear",
+            "blip-fuseppo with the linear reward (the paper's reward ablation)",
+            "ppo",
+            FULL,
+            reward_variant="linear",
+            settings=PPOSettings,
+        ),
+        Method(
+            "ddpg",
+            "stable-baselines3 DDPG on image + LiDAR, same reward: the vision-based baseline",
+            "ddpg",
+            ("image", "lidar"),
+            settings=DDPGSettings,
+        ),
+        Method(
+            "vl-safe",
+            "VL-SAFE-style PPO: reward and cost critics, advantage gated by a VLM safety score",
+            "vl-safe",
+            ("image", "lidar"),
+            settings=VLSafeSettings,
+        ),
+        Method(
+            "pid", "the classical lane-keeping assistant on ground truth; no training, same evaluation", "classical", ()
+        ),
     ]
 }
 

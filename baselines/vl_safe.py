@@ -16,7 +16,8 @@ safe. This agent keeps the gate and drops the rest (no world model, no imaginati
 
 from __future__ import annotations
 
-from typing import NamedTuple, Optional
+from collections.abc import Generator
+from typing import NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -38,7 +39,9 @@ def safety_cost(info: dict, d_crit_m: float) -> float:
     return float(event or info["lidar_min_m"] < d_crit_m)
 
 
-def gated_advantage(adv_reward: np.ndarray, adv_cost: np.ndarray, p_safe: np.ndarray, lagrange: float = 0.0) -> np.ndarray:
+def gated_advantage(
+    adv_reward: np.ndarray, adv_cost: np.ndarray, p_safe: np.ndarray, lagrange: float = 0.0
+) -> np.ndarray:
     """``(p norm(A_r) - (1 - p + lagrange) norm(A_c)) / (1 + lagrange)``, norm over the whole rollout."""
 
     def norm(x: np.ndarray) -> np.ndarray:
@@ -47,8 +50,15 @@ def gated_advantage(adv_reward: np.ndarray, adv_cost: np.ndarray, p_safe: np.nda
     return (p_safe * norm(adv_reward) - (1.0 - p_safe + lagrange) * norm(adv_cost)) / (1.0 + lagrange)
 
 
-def gae(rewards: np.ndarray, values: np.ndarray, last_values: np.ndarray, episode_starts: np.ndarray,
-        last_dones: np.ndarray, gamma: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
+def gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    last_values: np.ndarray,
+    episode_starts: np.ndarray,
+    last_dones: np.ndarray,
+    gamma: float,
+    lam: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Generalised advantage estimates and returns for (T, n_envs) arrays (SB3's buffer layout)."""
     advantages = np.zeros_like(rewards)
     running = np.zeros(rewards.shape[1], dtype=rewards.dtype)
@@ -70,7 +80,7 @@ class CostCriticPolicy(MultiInputActorCriticPolicy):
         super()._build(lr_schedule)
         self.cost_net = nn.Linear(self.mlp_extractor.latent_dim_vf, 1)
         # The parent built its optimiser before the cost head existed.
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 
     def _latents(self, obs):
         features = self.extract_features(obs)
@@ -88,7 +98,12 @@ class CostCriticPolicy(MultiInputActorCriticPolicy):
         """V_r, V_c, log pi(a|s) and the entropy in one forward pass."""
         latent_pi, latent_vf = self._latents(obs)
         distribution = self._get_action_dist_from_latent(latent_pi)
-        return self.value_net(latent_vf), self.cost_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
+        return (
+            self.value_net(latent_vf),
+            self.cost_net(latent_vf),
+            distribution.log_prob(actions),
+            distribution.entropy(),
+        )
 
 
 class SafetySamples(NamedTuple):
@@ -117,15 +132,21 @@ class SafetyRolloutBuffer(DictRolloutBuffer):
         self.safety_p[self.pos] = self.staged_p
         super().add(*args, **kwargs)
 
-    def get(self, batch_size: Optional[int] = None):
+    def get(self, batch_size: int | None = None) -> Generator[SafetySamples, None, None]:  # type: ignore[override]
         if not self.generator_ready:
             self.cost_returns = self.swap_and_flatten(self.cost_returns)
-        return super().get(batch_size)
+        return cast(Generator[SafetySamples, None, None], super().get(batch_size))
 
-    def _get_samples(self, batch_inds: np.ndarray, env=None) -> SafetySamples:
+    def _get_samples(self, batch_inds: np.ndarray, env=None) -> SafetySamples:  # type: ignore[override]
         base = super()._get_samples(batch_inds, env)
-        return SafetySamples(base.observations, base.actions, base.old_log_prob, base.advantages, base.returns,
-                             self.to_torch(self.cost_returns[batch_inds].flatten()))
+        return SafetySamples(
+            base.observations,
+            base.actions,
+            base.old_log_prob,
+            base.advantages,
+            base.returns,
+            self.to_torch(self.cost_returns[batch_inds].flatten()),
+        )
 
 
 class VLSafePPO(PPO):
@@ -137,8 +158,16 @@ class VLSafePPO(PPO):
     :param lagrange_lr: step size of the multiplier per update.
     """
 
-    def __init__(self, *args, d_crit_m: float = 2.8, cost_gamma: float = 0.99, lagrangian: bool = False,
-                 cost_limit: float = 1.0, lagrange_lr: float = 0.05, **kwargs):
+    def __init__(
+        self,
+        *args,
+        d_crit_m: float = 2.8,
+        cost_gamma: float = 0.99,
+        lagrangian: bool = False,
+        cost_limit: float = 1.0,
+        lagrange_lr: float = 0.05,
+        **kwargs,
+    ):
         kwargs["rollout_buffer_class"] = SafetyRolloutBuffer
         self.d_crit_m = d_crit_m
         self.cost_gamma = cost_gamma
@@ -147,10 +176,10 @@ class VLSafePPO(PPO):
         self.lagrange_lr = lagrange_lr
         self.lagrange = 0.0
         self._episode_costs: list[float] = []
-        self._running_cost: Optional[np.ndarray] = None
+        self._running_cost: np.ndarray | None = None
         super().__init__(*args, **kwargs)
 
-    def _update_info_buffer(self, infos: list[dict], dones: Optional[np.ndarray] = None) -> None:
+    def _update_info_buffer(self, infos: list[dict], dones: np.ndarray | None = None) -> None:
         """Called by SB3 once per step, before the buffer's add(): stage that step's cost and score."""
         super()._update_info_buffer(infos, dones)
         if "safety_p" not in infos[0]:
@@ -163,31 +192,48 @@ class VLSafePPO(PPO):
             if done:
                 self._episode_costs.append(float(self._running_cost[i]))
                 self._running_cost[i] = 0.0
-        self.rollout_buffer.staged_cost = costs
-        self.rollout_buffer.staged_p = np.array([info["safety_p"] for info in infos], dtype=np.float32)
+        self._buffer.staged_cost = costs
+        self._buffer.staged_p = np.array([info["safety_p"] for info in infos], dtype=np.float32)
+
+    @property
+    def _buffer(self) -> SafetyRolloutBuffer:
+        """The rollout buffer as the class it is built with (SB3 types it as the base class)."""
+        return cast(SafetyRolloutBuffer, self.rollout_buffer)
+
+    @property
+    def _cost_policy(self) -> CostCriticPolicy:
+        return cast(CostCriticPolicy, self.policy)
 
     def _cost_values(self, observations: dict) -> np.ndarray:
         """V_c over (T, n_envs, ...) observations of the buffer, as (T, n_envs)."""
-        T, n = self.rollout_buffer.buffer_size, self.rollout_buffer.n_envs
-        flat = {k: self.rollout_buffer.to_torch(v.reshape((T * n, *v.shape[2:]))) for k, v in observations.items()}
+        T, n = self._buffer.buffer_size, self._buffer.n_envs
+        flat = {k: self._buffer.to_torch(v.reshape((T * n, *v.shape[2:]))) for k, v in observations.items()}
         with th.no_grad():
-            return self.policy.predict_costs(flat).cpu().numpy().reshape(T, n)
+            return self._cost_policy.predict_costs(flat).cpu().numpy().reshape(T, n)
 
     def _gate_advantages(self) -> None:
-        buffer = self.rollout_buffer
+        buffer = self._buffer
         cost_values = self._cost_values(buffer.observations)
-        last_obs = {k: th.as_tensor(v, device=self.device) for k, v in self._last_obs.items()}
+        last_obs = {k: th.as_tensor(v, device=self.device) for k, v in cast(dict, self._last_obs).items()}
         with th.no_grad():
-            last_cost_values = self.policy.predict_costs(last_obs).cpu().numpy().flatten()
-        cost_adv, buffer.cost_returns = gae(buffer.costs, cost_values, last_cost_values, buffer.episode_starts,
-                                            self._last_episode_starts.astype(np.float32), self.cost_gamma,
-                                            self.gae_lambda)
+            last_cost_values = self._cost_policy.predict_costs(last_obs).cpu().numpy().flatten()
+        cost_adv, buffer.cost_returns = gae(
+            buffer.costs,
+            cost_values,
+            last_cost_values,
+            buffer.episode_starts,
+            cast(np.ndarray, self._last_episode_starts).astype(np.float32),
+            self.cost_gamma,
+            self.gae_lambda,
+        )
         if self.lagrangian and self._episode_costs:
             mean_cost = float(np.mean(self._episode_costs))
             self.lagrange = max(0.0, self.lagrange + self.lagrange_lr * (mean_cost - self.cost_limit))
             self.logger.record("safety/mean_episode_cost", mean_cost)
             self._episode_costs = []
-        buffer.advantages = gated_advantage(buffer.advantages, cost_adv, buffer.safety_p, self.lagrange).astype(np.float32)
+        buffer.advantages = gated_advantage(buffer.advantages, cost_adv, buffer.safety_p, self.lagrange).astype(
+            np.float32
+        )
         self.logger.record("safety/lagrange", self.lagrange)
         self.logger.record("safety/mean_p", float(buffer.safety_p.mean()))
         self.logger.record("safety/cost_rate", float(buffer.costs.mean()))
@@ -197,14 +243,17 @@ class VLSafePPO(PPO):
         self._gate_advantages()
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
-        clip_range = self.clip_range(self._current_progress_remaining)
-        losses = {"policy": [], "value": [], "cost_value": [], "entropy": []}
+        clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]  # a schedule by now
+        losses: dict[str, list[float]] = {"policy": [], "value": [], "cost_value": [], "entropy": []}
         for _ in range(self.n_epochs):
-            for batch in self.rollout_buffer.get(self.batch_size):
-                values, cost_values, log_prob, entropy = self.policy.evaluate_with_cost(batch.observations, batch.actions)
+            for batch in self._buffer.get(self.batch_size):
+                values, cost_values, log_prob, entropy = self._cost_policy.evaluate_with_cost(
+                    batch.observations, batch.actions
+                )
                 ratio = th.exp(log_prob - batch.old_log_prob)
-                surrogate = th.min(batch.advantages * ratio,
-                                   batch.advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range))
+                surrogate = th.min(
+                    batch.advantages * ratio, batch.advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
+                )
                 policy_loss = -surrogate.mean()
                 value_loss = F.mse_loss(batch.returns, values.flatten())
                 cost_value_loss = F.mse_loss(batch.cost_returns, cost_values.flatten())
@@ -219,5 +268,7 @@ class VLSafePPO(PPO):
             self._n_updates += 1
         for key, values in losses.items():
             self.logger.record(f"train/{key}_loss", float(np.mean(values)))
-        self.logger.record("train/explained_variance",
-                           explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten()))
+        self.logger.record(
+            "train/explained_variance",
+            explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten()),
+        )

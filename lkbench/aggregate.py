@@ -13,9 +13,10 @@ evaluation noise of each (with one seed it is that run's interval over trials).
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Optional
+from typing import TypeVar
 
 import numpy as np
 import pandas as pd
@@ -23,8 +24,19 @@ import pandas as pd
 from lkbench.metrics import METRIC_KEYS, bootstrap_draws, percentile_interval
 from lkbench.runner import RunInputError, read_json_file, read_yaml_file, run_state
 
-__all__ = ["Evaluation", "Group", "Aggregate", "LeftOut", "CompareInputError", "find_run_folders",
-           "read_evaluations", "group_evaluations", "aggregate", "N_BOOT", "IQM_MIN_SEEDS"]
+__all__ = [
+    "Evaluation",
+    "Group",
+    "Aggregate",
+    "LeftOut",
+    "CompareInputError",
+    "find_run_folders",
+    "read_evaluations",
+    "group_evaluations",
+    "aggregate",
+    "N_BOOT",
+    "IQM_MIN_SEEDS",
+]
 
 N_BOOT = 2000
 IQM_MIN_SEEDS = 4
@@ -32,8 +44,17 @@ IQM_MIN_SEEDS = 4
 INTERVAL_METRICS = tuple(k for k in METRIC_KEYS if k not in ("episodes", "steps"))
 
 
-REQUIRED_KEYS = frozenset(METRIC_KEYS) | {"method", "seed", "budget", "steps_trained", "scenario", "trials",
-                                          "eval_seed_base", "lane_width_m", "target_speed_kmh"}
+REQUIRED_KEYS = frozenset(METRIC_KEYS) | {
+    "method",
+    "seed",
+    "budget",
+    "steps_trained",
+    "scenario",
+    "trials",
+    "eval_seed_base",
+    "lane_width_m",
+    "target_speed_kmh",
+}
 """Keys an ``eval*.json`` needs to be compared (``trained_on`` defaults to ``scenario``)."""
 
 
@@ -76,8 +97,10 @@ class Evaluation:
 
     def logs(self) -> tuple[pd.DataFrame, pd.DataFrame]:
         """The per-step and per-trial logs of this evaluation."""
-        return (pd.read_parquet(self.folder / f"eval_steps{self.suffix}.parquet"),
-                pd.read_parquet(self.folder / f"eval_episodes{self.suffix}.parquet"))
+        return (
+            pd.read_parquet(self.folder / f"eval_steps{self.suffix}.parquet"),
+            pd.read_parquet(self.folder / f"eval_episodes{self.suffix}.parquet"),
+        )
 
 
 def find_run_folders(paths: Iterable[Path]) -> tuple[list[Path], list[LeftOut]]:
@@ -90,8 +113,11 @@ def find_run_folders(paths: Iterable[Path]) -> tuple[list[Path], list[LeftOut]]:
     for path in map(Path, paths):
         if not path.is_dir():
             raise CompareInputError(f"{path}: no such folder (allowed: run folders, or folders that hold them)")
-        candidates = [path] if (path / "status.json").is_file() else sorted(
-            p for p in path.iterdir() if (p / "status.json").is_file())
+        candidates = (
+            [path]
+            if (path / "status.json").is_file()
+            else sorted(p for p in path.iterdir() if (p / "status.json").is_file())
+        )
         if not candidates:
             raise CompareInputError(f"{path}: not a run folder and holds none (a run folder has a status.json)")
         for folder in candidates:
@@ -107,10 +133,13 @@ def find_run_folders(paths: Iterable[Path]) -> tuple[list[Path], list[LeftOut]]:
     return folders, left_out
 
 
-def _machine(recorded: Optional[dict]) -> str:
+def _machine(recorded: dict | None) -> str:
     if not recorded:
         return "not recorded"
-    return f"{recorded['platform']}, {recorded['processor']}, {recorded['cpus']} CPUs, {recorded['torch_threads']} torch thread(s)"
+    return (
+        f"{recorded['platform']}, {recorded['processor']}, {recorded['cpus']} CPUs, "
+        f"{recorded['torch_threads']} torch thread(s)"
+    )
 
 
 def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[LeftOut]]:
@@ -124,7 +153,7 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
             left_out.append(LeftOut(str(folder), str(exc)))
             continue
         for path in sorted(folder.glob("eval*.json")):
-            suffix = path.stem[len("eval"):]
+            suffix = path.stem[len("eval") :]
             try:
                 data = read_json_file(path)
             except RunInputError as exc:
@@ -135,20 +164,37 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                 missing.append(f"eval_episodes{suffix}.parquet")
             if missing:
                 again = f" --scenario {data.get('scenario')}" if suffix else ""
-                left_out.append(LeftOut(str(path), f"written by an older lkbench, without {', '.join(missing)}: "
-                                                   f"rerun `lkbench eval {folder}{again}` to make them"))
+                left_out.append(
+                    LeftOut(
+                        str(path),
+                        f"written by an older lkbench, without {', '.join(missing)}: "
+                        f"rerun `lkbench eval {folder}{again}` to make them",
+                    )
+                )
                 continue
             try:
                 for log in (f"eval_steps{suffix}.parquet", f"eval_episodes{suffix}.parquet"):
                     _check_parquet(folder / log)
-                evaluations.append(Evaluation(
-                    folder=folder, suffix=suffix, method=str(data["method"]), seed=int(data["seed"]),
-                    budget=str(data["budget"]), steps_trained=int(data["steps_trained"]),
-                    trained_on=str(data.get("trained_on", data["scenario"])), scenario=str(data["scenario"]),
-                    trials=int(data["trials"]), eval_seed_base=int(data["eval_seed_base"]),
-                    lane_width_m=float(data["lane_width_m"]), target_speed_kmh=float(data["target_speed_kmh"]),
-                    metrics={k: float(data[k]) for k in METRIC_KEYS}, command=tuple(config.get("command") or ()),
-                    machine=_machine(config.get("machine")), wall_s=float(data.get("wall_s", "nan"))))
+                evaluations.append(
+                    Evaluation(
+                        folder=folder,
+                        suffix=suffix,
+                        method=str(data["method"]),
+                        seed=int(data["seed"]),
+                        budget=str(data["budget"]),
+                        steps_trained=int(data["steps_trained"]),
+                        trained_on=str(data.get("trained_on", data["scenario"])),
+                        scenario=str(data["scenario"]),
+                        trials=int(data["trials"]),
+                        eval_seed_base=int(data["eval_seed_base"]),
+                        lane_width_m=float(data["lane_width_m"]),
+                        target_speed_kmh=float(data["target_speed_kmh"]),
+                        metrics={k: float(data[k]) for k in METRIC_KEYS},
+                        command=tuple(config.get("command") or ()),
+                        machine=_machine(config.get("machine")),
+                        wall_s=float(data.get("wall_s", "nan")),
+                    )
+                )
             except RunInputError as exc:
                 left_out.append(LeftOut(str(path), str(exc)))
             except (TypeError, ValueError) as exc:
@@ -195,7 +241,10 @@ class Group:
         return self.evaluations[0]
 
 
-def _most_common(values: list) -> object:
+T = TypeVar("T")
+
+
+def _most_common(values: list[T]) -> T:
     # Ties go to the value met first, which is the first folder in sorted order.
     return Counter(values).most_common(1)[0][0]
 
@@ -229,8 +278,13 @@ def group_evaluations(evaluations: list[Evaluation]) -> tuple[list[Group], list[
             if e.steps_trained > 0 and e.steps_trained != steps:
                 mismatch.append(f"{e.steps_trained} training steps, not {steps}")
             if mismatch:
-                left_out.append(LeftOut(e.label, "; ".join(mismatch) + f" (the protocol of {shared} of the "
-                                        f"{len(members)} evaluations trained on {trained_on}, driven on {scenario})"))
+                left_out.append(
+                    LeftOut(
+                        e.label,
+                        "; ".join(mismatch) + f" (the protocol of {shared} of the "
+                        f"{len(members)} evaluations trained on {trained_on}, driven on {scenario})",
+                    )
+                )
                 continue
             group = groups.setdefault((trained_on, scenario, e.method), Group(trained_on, scenario, e.method))
             twin = next((kept for kept in group.evaluations if kept.seed == e.seed), None)
@@ -249,8 +303,8 @@ class Aggregate:
     mean: dict[str, float]
     ci95: dict[str, tuple[float, float]]
     per_seed: dict[str, list[float]]
-    iqm: Optional[dict[str, float]] = None
-    iqm_ci95: Optional[dict[str, tuple[float, float]]] = None
+    iqm: dict[str, float] | None = None
+    iqm_ci95: dict[str, tuple[float, float]] | None = None
 
 
 def _iqm(values: np.ndarray) -> np.ndarray:
@@ -279,8 +333,10 @@ def aggregate(group: Group, n_boot: int = N_BOOT, seed: int = 0) -> Aggregate:
             stacked[k].append(draws[k])
     rng = np.random.default_rng(seed)
     mean = {k: float(np.mean(v)) for k, v in per_seed.items()}
-    ci = {k: percentile_interval(_two_level(np.stack(stacked[k]), lambda x: np.nanmean(x, axis=-1), rng))
-          for k in INTERVAL_METRICS}
+    ci = {
+        k: percentile_interval(_two_level(np.stack(stacked[k]), lambda x: np.nanmean(x, axis=-1), rng))
+        for k in INTERVAL_METRICS
+    }
     iqm = iqm_ci = None
     if len(group.evaluations) >= IQM_MIN_SEEDS:
         iqm = {k: float(_iqm(np.asarray(per_seed[k]))) for k in INTERVAL_METRICS}

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -98,16 +98,24 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
     rng = np.random.default_rng(0)
     size = (ego.LENGTH, ego.WIDTH)
     image = env.camera.render(ego.position, ego.heading, size, boxes, rng)
-    sensor_s = _timed_blocks({
-        "camera": _timed(lambda: env.camera.render(ego.position, ego.heading, size, boxes, rng)),
-        "lidar": _timed(lambda: env.lidar.scan(env.lidar_origin(), ego.heading, env.geometry.boundary_segments, boxes)),
-        "lane_detector": _timed(lambda: env.lane_detector.detect(image)),
-    }, seconds / 5)
+    sensor_s = _timed_blocks(
+        {
+            "camera": _timed(lambda: env.camera.render(ego.position, ego.heading, size, boxes, rng)),
+            "lidar": _timed(
+                lambda: env.lidar.scan(env.lidar_origin(), ego.heading, env.geometry.boundary_segments, boxes)
+            ),
+            "lane_detector": _timed(lambda: env.lane_detector.detect(image)),
+        },
+        seconds / 5,
+    )
     poses = [(vehicle.position, vehicle.heading) for vehicle in env.road.vehicles]
-    lookup_s = _timed_blocks({
-        "vectorised": _timed(lambda: [env.network.get_closest_lane_index(*pose) for pose in poses]),
-        "highway_env": _timed(lambda: [RoadNetwork.get_closest_lane_index(env.network, *pose) for pose in poses]),
-    }, seconds / 5)
+    lookup_s = _timed_blocks(
+        {
+            "vectorised": _timed(lambda: [env.network.get_closest_lane_index(*pose) for pose in poses]),
+            "highway_env": _timed(lambda: [RoadNetwork.get_closest_lane_index(env.network, *pose) for pose in poses]),
+        },
+        seconds / 5,
+    )
     return {
         "scenario": scenario.name,
         "traffic_vehicles": scenario.traffic.vehicles,
@@ -205,9 +213,15 @@ def bench_train(scenario: Scenario, method: str = "blip-fuseppo", budget: str = 
             model.learn(steps)
             elapsed[side] += time.perf_counter() - start
     env_rate, floor_rate = 2 * steps / elapsed["env"], 2 * steps / elapsed["floor"]
-    return {"method": method, "budget": budget, "camera_px": plan.scenario.camera.width_px,
-            "steps_per_side": 2 * steps, "env_steps_per_s": env_rate, "floor_steps_per_s": floor_rate,
-            "ratio": env_rate / floor_rate}
+    return {
+        "method": method,
+        "budget": budget,
+        "camera_px": plan.scenario.camera.width_px,
+        "steps_per_side": 2 * steps,
+        "env_steps_per_s": env_rate,
+        "floor_steps_per_s": floor_rate,
+        "ratio": env_rate / floor_rate,
+    }
 
 
 class _TimedSensor:
@@ -272,7 +286,7 @@ def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) 
     configured = build_captioner(scenario.semantic, scenario.source) if scenario.semantic.captioner == "blip" else None
     template_scenario = with_captioner(scenario, "template")
     semantic = [_TimedSensor(sensor) for sensor in semantic_sensors(template_scenario)]
-    env = LaneKeepingEnv(template_scenario, sensors=default_sensors(template_scenario) + semantic)
+    env = LaneKeepingEnv(template_scenario, sensors=[*default_sensors(template_scenario), *semantic])
     facts_s = [0.0]
     build_facts = env._scene_facts
 
@@ -282,7 +296,7 @@ def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) 
         facts_s[0] += time.perf_counter() - start
         return facts
 
-    env._scene_facts = timed_facts
+    env._scene_facts = timed_facts  # type: ignore[method-assign]  # timed in place for this measurement
     driver = LaneKeepingAssistant()
     counted = replace(semantic[0].sensor.counts)  # from our reset on, not the constructor's
     obs, _ = env.reset(seed=0)
@@ -311,8 +325,11 @@ def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) 
     torch.set_num_threads(1)
     try:
         tiny_ms = _ms_per_caption(tiny, TokenEncoding(tiny.vocabulary, length), frames, scenes, blip_calls)
-        configured_ms = None if configured is None else _ms_per_caption(
-            configured, TokenEncoding(configured.vocabulary, length), frames, scenes, blip_calls)
+        configured_ms = (
+            None
+            if configured is None
+            else _ms_per_caption(configured, TokenEncoding(configured.vocabulary, length), frames, scenes, blip_calls)
+        )
     finally:
         torch.set_num_threads(threads)
     result = {
@@ -340,8 +357,9 @@ BENCH_SWEEP_REPEATS = 3
 """Pairs of sweeps (1 and 2 workers) per backend: one pair alone moved by +-0.15 on this machine."""
 
 
-def bench_sweep(scenario: Scenario, method: str = "blip-fuseppo", runs: int = 8,
-                repeats: int = BENCH_SWEEP_REPEATS) -> dict:
+def bench_sweep(
+    scenario: Scenario, method: str = "blip-fuseppo", runs: int = 8, repeats: int = BENCH_SWEEP_REPEATS
+) -> dict:
     """Throughput of the same ``runs`` smoke runs with 1 and 2 workers, on the local and the Ray backend.
 
     Each backend is opened once with 2 workers (a local pool; a local Ray instance) and warmed up
@@ -357,14 +375,31 @@ def bench_sweep(scenario: Scenario, method: str = "blip-fuseppo", runs: int = 8,
 
     from lkbench.sweep import SweepError, open_backend, run_sweep, sweep_from_dict
 
-    result: dict = {"method": method, "scenario": scenario.name, "runs": runs, "budget": "smoke",
-                    "trials": BENCH_SWEEP_TRIALS, "repeats": repeats}
+    result: dict = {
+        "method": method,
+        "scenario": scenario.name,
+        "runs": runs,
+        "budget": "smoke",
+        "trials": BENCH_SWEEP_TRIALS,
+        "repeats": repeats,
+    }
     with tempfile.TemporaryDirectory() as folder:
 
         def tasks_wall_s(pool, backend: str, workers: int, name: str, seeds: list[int]) -> float:
-            spec = sweep_from_dict({"methods": [method], "scenarios": [scenario.source], "seeds": seeds,
-                                    "budget": "smoke", "trials": BENCH_SWEEP_TRIALS, "workers": workers,
-                                    "backend": backend, "compare": False, "out": str(Path(folder) / name)}, "bench")
+            spec = sweep_from_dict(
+                {
+                    "methods": [method],
+                    "scenarios": [scenario.source],
+                    "seeds": seeds,
+                    "budget": "smoke",
+                    "trials": BENCH_SWEEP_TRIALS,
+                    "workers": workers,
+                    "backend": backend,
+                    "compare": False,
+                    "out": str(Path(folder) / name),
+                },
+                "bench",
+            )
             failed = [o for o in run_sweep(spec, show=False, backend=pool) if o.state != "done"]
             if failed:
                 raise RuntimeError(f"bench sweep: {failed[0].folder} {failed[0].state}: {failed[0].detail}")
@@ -383,9 +418,10 @@ def bench_sweep(scenario: Scenario, method: str = "blip-fuseppo", runs: int = 8,
                 result[f"{backend}_warm_up_s"] = time.perf_counter() - started
                 walls: dict[int, list[float]] = {1: [], 2: []}
                 for pair in range(repeats):
-                    for workers in ((1, 2) if pair % 2 == 0 else (2, 1)):
-                        walls[workers].append(tasks_wall_s(pool, backend, workers, f"{backend}-{workers}-{pair}",
-                                                           list(range(runs))))
+                    for workers in (1, 2) if pair % 2 == 0 else (2, 1):
+                        walls[workers].append(
+                            tasks_wall_s(pool, backend, workers, f"{backend}-{workers}-{pair}", list(range(runs)))
+                        )
             finally:
                 pool.close()
             ratios = [one / two for one, two in zip(walls[1], walls[2])]
@@ -396,8 +432,13 @@ def bench_sweep(scenario: Scenario, method: str = "blip-fuseppo", runs: int = 8,
     return result
 
 
-def run(what: str, scenario: Scenario, seconds: float = 5.0, method: str = "blip-fuseppo",
-        repeats: int = BENCH_SWEEP_REPEATS) -> dict:
+def run(
+    what: str,
+    scenario: Scenario,
+    seconds: float = 5.0,
+    method: str = "blip-fuseppo",
+    repeats: int = BENCH_SWEEP_REPEATS,
+) -> dict:
     """Dispatch ``lkbench bench WHAT``."""
     if what == "env":
         return bench_env(scenario, seconds)

@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import signal
 import sys
 import threading
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Optional, Sequence
 
 from lkbench.scenario import InputProblems, ScenarioError, load_scenario, shipped_scenarios
 
@@ -36,8 +37,10 @@ def _cmd_validate(args) -> int:
     for file in args.files:
         try:
             scenario = load_scenario(file)
-            print(f"{file}: ok ({scenario.name}, {scenario.road.length_m:.0f} m, {scenario.road.lanes} lanes, "
-                  f"{scenario.traffic.vehicles} vehicles)")
+            print(
+                f"{file}: ok ({scenario.name}, {scenario.road.length_m:.0f} m, {scenario.road.lanes} lanes, "
+                f"{scenario.traffic.vehicles} vehicles)"
+            )
         except ScenarioError as exc:
             problems.extend(exc.problems)
             continue
@@ -68,9 +71,11 @@ def _cmd_reward_profile(args) -> int:
         print(json.dumps(summary))
         return 0
     for lane, facts in summary["lanes"].items():
-        print(f"lane {lane}: best offset {facts['best_offset_m']:+.2f} m ({facts['robust_best_offset_m']:+.2f} m for a "
-              f"car wandering +-{summary['wander_std_m']:g} m), reward {facts['best_reward']:.3f} at best, "
-              f"{facts['centre_reward']:.3f} on the centre, LiDAR minimum {facts['centre_lidar_min_m']:.2f} m there")
+        print(
+            f"lane {lane}: best offset {facts['best_offset_m']:+.2f} m ({facts['robust_best_offset_m']:+.2f} m for a "
+            f"car wandering +-{summary['wander_std_m']:g} m), reward {facts['best_reward']:.3f} at best, "
+            f"{facts['centre_reward']:.3f} on the centre, LiDAR minimum {facts['centre_lidar_min_m']:.2f} m there"
+        )
     print(f"wrote {out}")
     return 0
 
@@ -102,8 +107,13 @@ def _cmd_drive(args) -> int:
         from lkbench.video import EpisodeRecorder
 
         recorder = EpisodeRecorder(Path(args.video), fps=scenario.episode.policy_hz)
-    rollout = run_episodes(env, _controller(args.controller, args.seed), args.episodes, args.seed,
-                           on_step=recorder.on_step if recorder else None)
+    rollout = run_episodes(
+        env,
+        _controller(args.controller, args.seed),
+        args.episodes,
+        args.seed,
+        on_step=recorder.on_step if recorder else None,
+    )
     metrics = rollout.metrics()
     if recorder:
         recorder.close()
@@ -125,7 +135,9 @@ def _check_video_path(path: Path) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UsageError(f"--video: cannot create {path.parent} ({exc.strerror or exc}) (allowed: a folder you can write)") from None
+        raise UsageError(
+            f"--video: cannot create {path.parent} ({exc.strerror or exc}) (allowed: a folder you can write)"
+        ) from None
     if path.is_dir():
         raise UsageError(f"--video: {path} is a folder (allowed: a file ending in .mp4)")
 
@@ -150,12 +162,24 @@ def _cmd_run(args) -> int:
         raise UsageError("--method is required (or --resume DIR)")
     scenario = load_scenario(args.scenario)
     try:
-        plan = plan_run(args.method, scenario, steps=args.steps, seed=args.seed, budget=args.budget,
-                        captioner=args.captioner, device=args.device, n_envs=args.n_envs, overrides=args.set,
-                        command=("lkbench", *sys.argv[1:]), eval_trials=args.trials)
+        plan = plan_run(
+            args.method,
+            scenario,
+            steps=args.steps,
+            seed=args.seed,
+            budget=args.budget,
+            captioner=args.captioner,
+            device=args.device,
+            n_envs=args.n_envs,
+            overrides=args.set,
+            command=("lkbench", *sys.argv[1:]),
+            eval_trials=args.trials,
+        )
     except (RunInputError, UnknownMethod) as exc:
         raise UsageError(str(exc)) from None
-    out = Path(args.out or f"runs/{plan.scenario.name}__{plan.method.name}__{plan.seed}__{time.strftime('%Y%m%d-%H%M%S')}")
+    out = Path(
+        args.out or f"runs/{plan.scenario.name}__{plan.method.name}__{plan.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    )
     try:
         result = execute_run(plan, out, show_progress=not args.json)
     except RunInputError as exc:
@@ -164,15 +188,17 @@ def _cmd_run(args) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        _print_metrics(f"{plan.method.name} on {plan.scenario.name}: {plan.steps if plan.method.trains else 0} "
-                       f"training steps, seed {plan.seed}, {plan.eval_trials} evaluation trials", metrics)
+        _print_metrics(
+            f"{plan.method.name} on {plan.scenario.name}: {plan.steps if plan.method.trains else 0} "
+            f"training steps, seed {plan.seed}, {plan.eval_trials} evaluation trials",
+            metrics,
+        )
         print(f"wrote {out}")
     return 0
 
 
 def _resume_run(args) -> int:
     from lkbench.runner import RunInputError, execute_run, last_checkpoint, plan_from_folder, run_state
-
     from lkbench.sweep import run_lock
 
     out = Path(args.resume)
@@ -190,8 +216,10 @@ def _resume_run(args) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        _print_metrics(f"{plan.method.name} on {plan.scenario.name} (resumed from step {steps})",
-                       {k: v for k, v in result.items() if k != "ci95"})
+        _print_metrics(
+            f"{plan.method.name} on {plan.scenario.name} (resumed from step {steps})",
+            {k: v for k, v in result.items() if k != "ci95"},
+        )
         print(f"wrote {out}")
     return 0
 
@@ -208,8 +236,11 @@ def _cmd_eval(args) -> int:
         print(json.dumps(result))
     else:
         metrics = {k: v for k, v in result.items() if k != "ci95"}
-        _print_metrics(f"{result['method']} (trained on {result['trained_on']}) on {result['scenario']}: "
-                       f"{result['trials']} trials", metrics)
+        _print_metrics(
+            f"{result['method']} (trained on {result['trained_on']}) on {result['scenario']}: "
+            f"{result['trials']} trials",
+            metrics,
+        )
     return 0
 
 
@@ -231,27 +262,42 @@ def _cmd_compare(args) -> int:
     except CompareInputError as exc:
         raise UsageError(str(exc)) from None
     if args.json:
-        print(json.dumps({
-            "out": str(report.out),
-            "groups": [{"trained_on": a.group.trained_on, "scenario": a.group.scenario, "method": a.group.method,
-                        "seeds": a.group.seeds, "mean": a.mean, "ci95": a.ci95, "iqm": a.iqm}
-                       for a in report.aggregates],
-            "left_out": [{"what": item.what, "reason": item.reason} for item in report.left_out],
-            "written": [str(p) for p in report.written],
-        }))
+        print(
+            json.dumps(
+                {
+                    "out": str(report.out),
+                    "groups": [
+                        {
+                            "trained_on": a.group.trained_on,
+                            "scenario": a.group.scenario,
+                            "method": a.group.method,
+                            "seeds": a.group.seeds,
+                            "mean": a.mean,
+                            "ci95": a.ci95,
+                            "iqm": a.iqm,
+                        }
+                        for a in report.aggregates
+                    ],
+                    "left_out": [{"what": item.what, "reason": item.reason} for item in report.left_out],
+                    "written": [str(p) for p in report.written],
+                }
+            )
+        )
         return 0
     for agg in report.aggregates:
         g = agg.group
         where = g.scenario if g.scenario == g.trained_on else f"{g.trained_on} -> {g.scenario}"
-        print(f"grouped {g.method} on {where}: seeds {g.seeds}, rmse_m {agg.mean['rmse_m']:.3f} "
-              f"[{agg.ci95['rmse_m'][0]:.3f}, {agg.ci95['rmse_m'][1]:.3f}]")
+        print(
+            f"grouped {g.method} on {where}: seeds {g.seeds}, rmse_m {agg.mean['rmse_m']:.3f} "
+            f"[{agg.ci95['rmse_m'][0]:.3f}, {agg.ci95['rmse_m'][1]:.3f}]"
+        )
     for item in report.left_out:
         print(f"left out {item.what}: {item.reason}")
     print(f"wrote {len(report.written)} files to {report.out} (start with {report.out / 'summary.md'})")
     return 0
 
 
-def _split(text: Optional[str], cast=str, option: str = "") -> Optional[list]:
+def _split(text: str | None, cast=str, option: str = "") -> list | None:
     if text is None:
         return None
     try:
@@ -265,11 +311,20 @@ def _cmd_sweep(args) -> int:
     from lkbench.sweep import load_sweep, run_sweep, sweep_from_dict
 
     given = {
-        "methods": _split(args.methods), "scenarios": _split(args.scenarios),
-        "seeds": _split(args.seeds, int, "--seeds"), "eval_scenarios": _split(args.eval_scenarios),
-        "budget": args.budget, "out": args.out, "steps": args.steps, "trials": args.trials,
-        "eval_trials": args.eval_trials, "workers": args.workers, "backend": args.backend, "address": args.address,
-        "compare": False if args.no_compare else None, "set": args.set or None,
+        "methods": _split(args.methods),
+        "scenarios": _split(args.scenarios),
+        "seeds": _split(args.seeds, int, "--seeds"),
+        "eval_scenarios": _split(args.eval_scenarios),
+        "budget": args.budget,
+        "out": args.out,
+        "steps": args.steps,
+        "trials": args.trials,
+        "eval_trials": args.eval_trials,
+        "workers": args.workers,
+        "backend": args.backend,
+        "address": args.address,
+        "compare": False if args.no_compare else None,
+        "set": args.set or None,
     }
     given = {key: value for key, value in given.items() if value is not None}
     spec = load_sweep(Path(args.file), given) if args.file else sweep_from_dict(given, "lkbench sweep")
@@ -282,8 +337,11 @@ def _cmd_sweep(args) -> int:
         print(f"locked {outcome.folder}: {outcome.detail}")
     if spec.compare and len(outcomes) > len(by_state["failed"]):
         try:
-            report = compare([Path(spec.out)], Path(spec.out) / "comparison", command=("lkbench", "compare", spec.out,
-                                                                                   "--out", f"{spec.out}/comparison"))
+            report = compare(
+                [Path(spec.out)],
+                Path(spec.out) / "comparison",
+                command=("lkbench", "compare", spec.out, "--out", f"{spec.out}/comparison"),
+            )
             print(f"comparison: {report.out / 'summary.md'}")
         except CompareInputError as exc:
             print(f"comparison not made: {exc}")
@@ -291,9 +349,8 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from lkbench import bench
-
     from baselines.registry import UnknownMethod, get_method
+    from lkbench import bench
 
     if args.repeats < 1:
         raise UsageError(f"--repeats: {args.repeats} (allowed: >= 1)")
@@ -305,8 +362,9 @@ def _cmd_bench(args) -> int:
         raise UsageError(str(exc)) from None
     if args.what in ("train", "sweep") and not method.trains:
         raise UsageError(f"--method: {method.name} does not train (allowed: a method that trains, e.g. blip-fuseppo)")
-    result = bench.run(args.what, scenario=load_scenario(args.scenario), seconds=args.seconds, method=args.method,
-                       repeats=args.repeats)
+    result = bench.run(
+        args.what, scenario=load_scenario(args.scenario), seconds=args.seconds, method=args.method, repeats=args.repeats
+    )
     if args.json:
         print(json.dumps(result))
     else:
@@ -332,7 +390,9 @@ def build_parser() -> argparse.ArgumentParser:
     preview.add_argument("-o", "--output", required=True, metavar="OUT.png")
     preview.add_argument("--seed", type=int, default=0, help="seed of the traffic drawn")
     preview.set_defaults(func=_cmd_preview)
-    profile = scenario_cmds.add_parser("reward-profile", help="plot the reward and its terms against lateral offset, per lane")
+    profile = scenario_cmds.add_parser(
+        "reward-profile", help="plot the reward and its terms against lateral offset, per lane"
+    )
     profile.add_argument("file", metavar="FILE")
     profile.add_argument("-o", "--output", required=True, metavar="OUT.png")
     profile.add_argument("--json", action="store_true", help="print one JSON object: each lane's best offset")
@@ -343,8 +403,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     drive = commands.add_parser("drive", help="drive with a non-learning controller and report the metrics")
     drive.add_argument("--controller", choices=["pid", "random"], default="pid")
-    drive.add_argument("--scenario", default="curved-traffic", metavar="FILE",
-                       help="scenario file or shipped name (default curved-traffic)")
+    drive.add_argument(
+        "--scenario",
+        default="curved-traffic",
+        metavar="FILE",
+        help="scenario file or shipped name (default curved-traffic)",
+    )
     drive.add_argument("--episodes", type=int, default=5)
     drive.add_argument("--seed", type=int, default=0)
     drive.add_argument("--json", action="store_true", help="print one JSON object of metrics")
@@ -358,8 +422,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--method", metavar="M", help="see `lkbench methods` (required unless --resume)")
     run.add_argument("--resume", metavar="DIR", help="continue the unfinished run in DIR from its last checkpoint")
     run.add_argument("--scenario", default="curved-traffic", metavar="FILE")
-    run.add_argument("--budget", default="smoke", metavar="smoke|quick|paper",
-                     help="preset of steps, camera size and evaluation trials (default smoke)")
+    run.add_argument(
+        "--budget",
+        default="smoke",
+        metavar="smoke|quick|paper",
+        help="preset of steps, camera size and evaluation trials (default smoke)",
+    )
     run.add_argument("--steps", type=int, help="training steps (default: the budget's)")
     run.add_argument("--seed", type=int, help="training seed (default: drawn and printed)")
     run.add_argument("--out", metavar="DIR", help="run folder (default runs/SCENARIO__METHOD__SEED__TIME)")
@@ -367,16 +435,24 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--device", default="auto", metavar="auto|cpu|cuda")
     run.add_argument("--trials", type=int, help="evaluation trials after training (default: the budget's)")
     run.add_argument("--n-envs", type=int, default=1, dest="n_envs", help="parallel environments")
-    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                     help="override a method setting (learning_rate=1e-4) or a scenario field (scenario.traffic.vehicles=4)")
+    run.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a method setting (learning_rate=1e-4) or a scenario field (scenario.traffic.vehicles=4)",
+    )
     run.add_argument("--json", action="store_true", help="print one JSON object (eval.json) and no progress bar")
     run.set_defaults(func=_cmd_run)
 
     evaluate = commands.add_parser("eval", help="re-evaluate a finished run (on its scenario or another)")
     evaluate.add_argument("run", metavar="DIR")
     evaluate.add_argument("--trials", type=int, default=100)
-    evaluate.add_argument("--scenario", metavar="OTHER", help="drive the trained model on another scenario; "
-                          "results go beside the run's own as eval-NAME.json")
+    evaluate.add_argument(
+        "--scenario",
+        metavar="OTHER",
+        help="drive the trained model on another scenario; results go beside the run's own as eval-NAME.json",
+    )
     evaluate.add_argument("--json", action="store_true")
     evaluate.set_defaults(func=_cmd_eval)
 
@@ -399,8 +475,12 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", metavar="DIR", help="folder of the run folders")
     sweep.add_argument("--steps", type=int, help="training steps (default: the budget's)")
     sweep.add_argument("--trials", type=int, help="evaluation trials (default: the budget's)")
-    sweep.add_argument("--eval-scenarios", dest="eval_scenarios", metavar="LIST",
-                       help="also drive every run on these scenarios (generalisation)")
+    sweep.add_argument(
+        "--eval-scenarios",
+        dest="eval_scenarios",
+        metavar="LIST",
+        help="also drive every run on these scenarios (generalisation)",
+    )
     sweep.add_argument("--eval-trials", dest="eval_trials", type=int, help="trials on --eval-scenarios")
     sweep.add_argument("--workers", type=int, help="runs at a time (default 1; one torch thread each)")
     sweep.add_argument("--backend", metavar="local|ray", help="worker processes here (default) or Ray tasks")
@@ -414,15 +494,34 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--method", default="blip-fuseppo", help="the method `bench train` and `bench sweep` train")
     bench.add_argument("--scenario", default="curved-traffic", metavar="FILE")
     bench.add_argument("--seconds", type=float, default=5.0, help="time spent on each measured side")
-    bench.add_argument("--repeats", type=int, default=3, help="`bench sweep`: pairs of sweeps (1, 2 workers) per backend")
+    bench.add_argument(
+        "--repeats", type=int, default=3, help="`bench sweep`: pairs of sweeps (1, 2 workers) per backend"
+    )
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(func=_cmd_bench)
     return parser
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+class _StderrHandler(logging.Handler):
+    """Log lines as plain messages on the stderr of the moment (tests swap it)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        print(self.format(record), file=sys.stderr)
+
+
+def _show_library_log() -> None:
+    """lkbench's progress and notes (INFO and up) on stderr; other packages' logs untouched."""
+    logger = logging.getLogger("lkbench")
+    if not any(isinstance(handler, _StderrHandler) for handler in logger.handlers):
+        logger.addHandler(_StderrHandler())
+        logger.setLevel(logging.INFO)
+        logger.propagate = False
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``lkbench`` console script."""
     args = build_parser().parse_args(argv)
+    _show_library_log()
     # A polite kill (SIGTERM) ends a command as Ctrl-C does: runs marked interrupted, workers stopped.
     in_main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _interrupt) if in_main_thread else None

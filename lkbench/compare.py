@@ -11,17 +11,27 @@ from __future__ import annotations
 import json
 import shlex
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import pandas as pd
 
 from baselines.registry import METHODS
 from lkbench import plots, tables
-from lkbench.aggregate import (IQM_MIN_SEEDS, N_BOOT, Aggregate, CompareInputError, Group, LeftOut, aggregate,
-                               find_run_folders, group_evaluations, read_evaluations)
+from lkbench.aggregate import (
+    IQM_MIN_SEEDS,
+    N_BOOT,
+    Aggregate,
+    CompareInputError,
+    Group,
+    LeftOut,
+    aggregate,
+    find_run_folders,
+    group_evaluations,
+    read_evaluations,
+)
 from lkbench.atomic import write_with
 from lkbench.metrics import METRIC_KEYS
 from lkbench.runner import RunInputError, read_json_file, require_complete
@@ -31,8 +41,10 @@ __all__ = ["compare", "CompareReport", "CompareInputError", "read_run", "metrics
 FIGURES = {
     "training_curves": (("ddpg", "vl-safe", "blip-fuseppo"), "DDPG, VL-SAFE and BLIP-FusePPO during training"),
     "pid_ablation": (("blip-fuseppo", "ppo-pid", "ppo"), "effect of the PID feature (and of the captions)"),
-    "reward_ablation": (("blip-fuseppo", "blip-fuseppo-linear"),
-                        "non-linear (paper) against linear reward; each return on its own reward"),
+    "reward_ablation": (
+        ("blip-fuseppo", "blip-fuseppo-linear"),
+        "non-linear (paper) against linear reward; each return on its own reward",
+    ),
 }
 """Training-curve figures: name -> (methods, what it shows); drawn where two of its methods are present."""
 
@@ -68,8 +80,10 @@ def _steering_deg(group: Group) -> np.ndarray:
 def _protocol_line(agg: Aggregate) -> str:
     e = agg.group.first
     steps = f"{e.steps_trained} training steps" if e.steps_trained else "no training"
-    return (f"`{agg.group.method}`: budget `{e.budget}`, {steps}, seeds {agg.group.seeds}, {e.trials} trials "
-            f"(seeds {e.eval_seed_base}..{e.eval_seed_base + e.trials - 1})")
+    return (
+        f"`{agg.group.method}`: budget `{e.budget}`, {steps}, seeds {agg.group.seeds}, {e.trials} trials "
+        f"(seeds {e.eval_seed_base}..{e.eval_seed_base + e.trials - 1})"
+    )
 
 
 def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
@@ -81,16 +95,26 @@ def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list
     _write_text(out / f"{stem}.md", tables.to_markdown(frame), written)
     write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
     written.append(out / f"{stem}.csv")
-    caption = (f"Lane keeping on {trained_on}: mean over seeds [95 % bootstrap interval]; the last rows are "
-               f"{tables.PAPER_LABEL}")
+    caption = (
+        f"Lane keeping on {trained_on}: mean over seeds [95 % bootstrap interval]; the last rows are "
+        f"{tables.PAPER_LABEL}"
+    )
     _write_text(out / f"{stem}.tex", tables.to_latex(frame, caption, f"tab:{trained_on}"), written)
-    iqm_note = (f" IQM: rliable's interquartile mean over seeds, for methods with {IQM_MIN_SEEDS} or more."
-                if any(a.iqm is not None for a in home) else "")
-    lines += ["", f"Mean over seeds, [95 % interval]: a two-level bootstrap ({N_BOOT} resamples) that resamples seeds "
-              "and, within each, its trials. The paper's rows are its own figures (its simulator, its budget): "
-              f"{tables.PAPER_LABEL}.{iqm_note}", "",
-              tables.to_markdown(frame),
-              f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv), [{stem}.tex]({stem}.tex).", ""]
+    iqm_note = (
+        f" IQM: rliable's interquartile mean over seeds, for methods with {IQM_MIN_SEEDS} or more."
+        if any(a.iqm is not None for a in home)
+        else ""
+    )
+    lines += [
+        "",
+        f"Mean over seeds, [95 % interval]: a two-level bootstrap ({N_BOOT} resamples) that resamples seeds "
+        "and, within each, its trials. The paper's rows are its own figures (its simulator, its budget): "
+        f"{tables.PAPER_LABEL}.{iqm_note}",
+        "",
+        tables.to_markdown(frame),
+        f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv), [{stem}.tex]({stem}.tex).",
+        "",
+    ]
 
     by_method = {a.group.method: a for a in home}
     learned = [a.group for a in home if a.group.first.steps_trained > 0]
@@ -100,13 +124,15 @@ def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list
             lines.append(f"- `{name}` not drawn: needs two of {', '.join(methods)} (trained).")
             continue
         path = out / f"{name}_{trained_on}.png"
-        plots.training_curves(_train_logs(chosen), chosen[0].first.steps_trained, path,
-                              f"{trained_on}: {what}")
+        plots.training_curves(_train_logs(chosen), chosen[0].first.steps_trained, path, f"{trained_on}: {what}")
         written.append(path)
         lines.append(f"![{name}]({path.name})")
     path = out / f"steering_{trained_on}.png"
-    plots.steering_boxes({m: _steering_deg(a.group) for m, a in by_method.items()}, path,
-                         f"{trained_on}: steering angle during the evaluation trials")
+    plots.steering_boxes(
+        {m: _steering_deg(a.group) for m, a in by_method.items()},
+        path,
+        f"{trained_on}: steering angle during the evaluation trials",
+    )
     written.append(path)
     path_safety = out / f"safety_{trained_on}.png"
     plots.safety_bars(home, path_safety, f"{trained_on}: safety over the evaluation trials (95 % intervals)")
@@ -124,14 +150,27 @@ def _write_generalisation(trained_on: str, aggs: list[Aggregate], out: Path, wri
     written.append(out / f"{stem}.csv")
     matrix = tables.generalisation_markdown(frame, scenarios, methods, trained_on)
     _write_text(out / f"{stem}.md", matrix, written)
-    plots.generalisation_heatmap(frame, methods, scenarios, out / f"{stem}.png",
-                                 f"trained on {trained_on}, driven on each scenario (mean over seeds)")
+    plots.generalisation_heatmap(
+        frame,
+        methods,
+        scenarios,
+        out / f"{stem}.png",
+        f"trained on {trained_on}, driven on each scenario (mean over seeds)",
+    )
     written.append(out / f"{stem}.png")
     trials = ", ".join(f"{s}: {int(frame[frame.scenario == s].trials.iloc[0])}" for s in scenarios)
-    return [f"## Generalisation: trained on `{trained_on}`", "",
-            f"RMSE / departure rate, mean over seeds (trials per scenario: {trials}); the models keep the sensing, "
-            "reward and termination settings they were trained with.", "", matrix,
-            f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).", "", f"![generalisation]({stem}.png)", ""]
+    return [
+        f"## Generalisation: trained on `{trained_on}`",
+        "",
+        f"RMSE / departure rate, mean over seeds (trials per scenario: {trials}); the models keep the sensing, "
+        "reward and termination settings they were trained with.",
+        "",
+        matrix,
+        f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).",
+        "",
+        f"![generalisation]({stem}.png)",
+        "",
+    ]
 
 
 def _commands(aggs: list[Aggregate]) -> list[str]:
@@ -158,14 +197,24 @@ def _wall_times(aggs: list[Aggregate]) -> list[str]:
     for agg in aggs:
         if agg.group.scenario != agg.group.trained_on:
             continue
-        walls = [json.loads((e.folder / "status.json").read_text()).get("wall_s", float("nan"))
-                 for e in agg.group.evaluations]
+        walls = [
+            json.loads((e.folder / "status.json").read_text()).get("wall_s", float("nan"))
+            for e in agg.group.evaluations
+        ]
         others = [elsewhere.get(e.folder, 0.0) for e in agg.group.evaluations]
-        lines.append(f"| {agg.group.method} | {len(walls)} | {np.nanmean(walls):.0f} | {np.mean(others):.0f} | "
-                     f"{np.nansum(walls) + sum(others):.0f} |")
+        lines.append(
+            f"| {agg.group.method} | {len(walls)} | {np.nanmean(walls):.0f} | {np.mean(others):.0f} | "
+            f"{np.nansum(walls) + sum(others):.0f} |"
+        )
     machines = sorted({e.machine for a in aggs for e in a.group.evaluations})
-    return (["| method | runs | mean s per run: train + evaluation | mean s per run: other scenarios | total s |",
-             "|---|---|---|---|---|"] + lines + ["", "Runs made on: " + "; ".join(machines) + "."])
+    return (
+        [
+            "| method | runs | mean s per run: train + evaluation | mean s per run: other scenarios | total s |",
+            "|---|---|---|---|---|",
+        ]
+        + lines
+        + ["", "Runs made on: " + "; ".join(machines) + "."]
+    )
 
 
 def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> CompareReport:
@@ -178,8 +227,10 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
         raise CompareInputError(f"--out: {out} is a file (allowed: a folder)")
     for folder in (out.resolve(), *out.resolve().parents):
         if (folder / "status.json").is_file():
-            raise CompareInputError(f"--out: {out} is inside the run folder {folder} (allowed: a folder outside "
-                                    "every run folder, e.g. beside them)")
+            raise CompareInputError(
+                f"--out: {out} is inside the run folder {folder} (allowed: a folder outside "
+                "every run folder, e.g. beside them)"
+            )
     folders, left_out = find_run_folders(paths)
     evaluations, skipped = read_evaluations(folders)
     left_out += skipped
@@ -193,14 +244,20 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise CompareInputError(f"--out: cannot create {out} ({exc.strerror or exc}) (allowed: a folder you can write)") from None
+        raise CompareInputError(
+            f"--out: cannot create {out} ({exc.strerror or exc}) (allowed: a folder you can write)"
+        ) from None
     # summary.md is written last: an interrupted compare leaves none, never an old one beside new tables.
     (out / "summary.md").unlink(missing_ok=True)
     written: list[Path] = []
 
-    lines = ["# lkbench comparison", "",
-             f"Made by `{shlex.join(command) if command else 'lkbench compare'}` on {time.strftime('%Y-%m-%d %H:%M')}"
-             f" from {len(folders)} finished run folders.", ""]
+    lines = [
+        "# lkbench comparison",
+        "",
+        f"Made by `{shlex.join(command) if command else 'lkbench compare'}` on {time.strftime('%Y-%m-%d %H:%M')}"
+        f" from {len(folders)} finished run folders.",
+        "",
+    ]
     for trained_on in dict.fromkeys(a.group.trained_on for a in aggregates):
         mine = [a for a in aggregates if a.group.trained_on == trained_on]
         home = [a for a in mine if a.group.scenario == trained_on]
@@ -223,13 +280,15 @@ def read_run(folder: Path) -> dict:
     data = read_json_file(path)
     missing = [key for key in ("method", "seed", "budget", "steps_trained", *METRIC_KEYS) if key not in data]
     if missing:
-        raise RunInputError(f"{path}: missing {', '.join(missing)} (allowed: the file as lkbench wrote it; "
-                            f"remake it with `lkbench eval {folder}`)")
+        raise RunInputError(
+            f"{path}: missing {', '.join(missing)} (allowed: the file as lkbench wrote it; "
+            f"remake it with `lkbench eval {folder}`)"
+        )
     return data
 
 
 def metrics_table(folders: list[Path]) -> str:
-    """A Markdown table: one column per run (method, seed, budget), one row per contract metric."""
+    """A Markdown table: one column per run (method, seed, budget), one row per evaluation metric."""
     runs = [read_run(folder) for folder in folders]
     header = ["metric"] + [f"{r['method']} (seed {r['seed']}, {r['budget']}, {r['steps_trained']} steps)" for r in runs]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]

@@ -9,8 +9,9 @@ ground-truth lateral offset; the Hough estimate feeds the PID feature and ``info
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any
 
 import cv2
 import gymnasium as gym
@@ -50,7 +51,7 @@ __all__ = ["LaneKeepingEnv", "LaneKeepingVehicle", "END_REASONS", "make_env"]
 ENV_ID = "lkbench/LaneKeeping-v0"
 SPEED_GAIN_PER_S = 1 / 0.6
 """Proportional gain of the speed controller (highway-env's ControlledVehicle uses the same)."""
-MAX_ACCELERATION_MS2 = 5.0
+MAX_ACCELERATION_MPS2 = 5.0
 END_REASONS = tuple(reason.value for reason in EndReason)
 """Values of ``info['end_reason']`` (None while the episode goes on); see :mod:`lkbench.termination`."""
 LOOKAHEAD_M = 30.0
@@ -67,24 +68,24 @@ class LaneKeepingVehicle(Vehicle):
     def __init__(self, road: Road, position, heading: float = 0.0, speed: float = 0.0):
         super().__init__(road, position, heading, speed)
         self.steering_rad = 0.0
-        self.target_speed_ms = speed
+        self.target_speed_mps = speed
 
-    def act(self, action: Optional[dict] = None) -> None:
+    def act(self, action: dict | None = None) -> None:
         """Called by highway-env every substep: hold the steering, servo the speed."""
-        acceleration = SPEED_GAIN_PER_S * (self.target_speed_ms - self.speed)
+        acceleration = SPEED_GAIN_PER_S * (self.target_speed_mps - self.speed)
         self.action = {
             "steering": self.steering_rad,
-            "acceleration": float(np.clip(acceleration, -MAX_ACCELERATION_MS2, MAX_ACCELERATION_MS2)),
+            "acceleration": float(np.clip(acceleration, -MAX_ACCELERATION_MPS2, MAX_ACCELERATION_MPS2)),
         }
 
 
 class SteeringSpeedAction(ActionType):
     """Box(-1, 1, (2,)): a1 * max steering angle, target speed (a2 + 1) / 2 * v_max."""
 
-    def __init__(self, env: "LaneKeepingEnv", max_steering_rad: float, max_speed_kmh: float):
+    def __init__(self, env: LaneKeepingEnv, max_steering_rad: float, max_speed_kmh: float):
         super().__init__(env)
         self.max_steering_rad = max_steering_rad
-        self.max_speed_ms = max_speed_kmh / 3.6
+        self.max_speed_mps = max_speed_kmh / 3.6
 
     def space(self) -> spaces.Box:
         return spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
@@ -96,12 +97,12 @@ class SteeringSpeedAction(ActionType):
     def act(self, action: np.ndarray) -> None:
         steer, speed = np.clip(np.asarray(action, dtype=float).reshape(2), -1.0, 1.0)
         self.controlled_vehicle.steering_rad = float(steer) * self.max_steering_rad
-        self.controlled_vehicle.target_speed_ms = float(speed + 1.0) / 2.0 * self.max_speed_ms
+        self.controlled_vehicle.target_speed_mps = float(speed + 1.0) / 2.0 * self.max_speed_mps
 
     def to_action(self, steering_rad: float, target_speed_kmh: float) -> np.ndarray:
         """The normalised action that asks for this steering angle and target speed (clipped)."""
         return np.clip(
-            np.array([steering_rad / self.max_steering_rad, 2.0 * target_speed_kmh / 3.6 / self.max_speed_ms - 1.0]),
+            np.array([steering_rad / self.max_steering_rad, 2.0 * target_speed_kmh / 3.6 / self.max_speed_mps - 1.0]),
             -1.0,
             1.0,
         ).astype(np.float32)
@@ -110,7 +111,7 @@ class SteeringSpeedAction(ActionType):
 class SensorObservation(ObservationType):
     """Measures once per step and builds the observation dict from the env's sensor list."""
 
-    def __init__(self, env: "LaneKeepingEnv"):
+    def __init__(self, env: LaneKeepingEnv):
         super().__init__(env)
 
     def space(self) -> spaces.Dict:
@@ -134,8 +135,8 @@ class LaneKeepingEnv(AbstractEnv):
     def __init__(
         self,
         scenario: Scenario | str | Path = "curved-traffic",
-        render_mode: Optional[str] = None,
-        sensors: Optional[Sequence[Sensor]] = None,
+        render_mode: str | None = None,
+        sensors: Sequence[Sensor] | None = None,
     ):
         # OpenCV's thread pool costs more than it saves on images this small (measured: detect 0.45 -> 0.35 ms).
         cv2.setNumThreads(1)
@@ -156,10 +157,10 @@ class LaneKeepingEnv(AbstractEnv):
         self._centre_starts_m = self.lane_starts_m.mean(axis=0)
         self._centre_heading = np.unwrap(self.geometry.centerline_heading)
         self._episode = -1
-        self._start_seed: Optional[int] = None
+        self._start_seed: int | None = None
         self._last_reset_seeded = False
         self._forced_start = None
-        self._render_camera: Optional[CameraRenderer] = None
+        self._render_camera: CameraRenderer | None = None
         super().__init__(
             config={
                 "simulation_frequency": sc.episode.simulation_hz,
@@ -172,13 +173,15 @@ class LaneKeepingEnv(AbstractEnv):
 
     def define_spaces(self) -> None:
         """Our own action and observation types (highway-env's factories know only built-in names)."""
-        self.action_type = SteeringSpeedAction(self, self.scenario.ego.max_steering_rad, self.scenario.ego.max_speed_kmh)
+        self.action_type = SteeringSpeedAction(
+            self, self.scenario.ego.max_steering_rad, self.scenario.ego.max_speed_kmh
+        )
         self.observation_type = SensorObservation(self)
         self.action_space = self.action_type.space()
         self.observation_space = self.observation_type.space()
 
     # --- episode set-up -------------------------------------------------------------------
-    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Reset to a start pose; ``options={'start': StartPose}`` forces one (used by evaluation)."""
         self._forced_start = (options or {}).get("start")
         self._last_reset_seeded = seed is not None
@@ -190,8 +193,12 @@ class LaneKeepingEnv(AbstractEnv):
             self._start_seed = int(self.np_random.integers(2**31))
             self._episode = -1
         self._episode += 1
-        self.road = Road(network=self.network, np_random=self.np_random, record_history=False,
-                         neighbour_vehicles_connected_lanes=True)
+        self.road = Road(
+            network=self.network,
+            np_random=self.np_random,
+            record_history=False,
+            neighbour_vehicles_connected_lanes=True,
+        )
         if self._forced_start is not None:
             start = self._forced_start
         elif sc.ego.start == "cyclic":
@@ -207,7 +214,7 @@ class LaneKeepingEnv(AbstractEnv):
             heading=lane.heading_at(local_s) + start.heading_rad,
             speed=sc.ego.speed_kmh / 3.6,
         )
-        ego.target_speed_ms = sc.ego.speed_kmh / 3.6
+        ego.target_speed_mps = sc.ego.speed_kmh / 3.6
         self.road.vehicles.append(ego)
         self.vehicle = ego
         self.ego_lane = start.lane
@@ -215,8 +222,8 @@ class LaneKeepingEnv(AbstractEnv):
         self.route_start_m = self.route_position_m(ego.position, ego.heading)
         self.route_end_m = float(self.lane_starts_m[start.lane, -1])
         self._end_counters = Counters()
-        self._end_judged_at_s: Optional[float] = None
-        self.end_reason: Optional[str] = None
+        self._end_judged_at_s: float | None = None
+        self.end_reason: str | None = None
         self.lane_detector.reset()
         self.pid.reset()
         reset_sensors(self.sensors)
@@ -302,7 +309,7 @@ class LaneKeepingEnv(AbstractEnv):
         """Ground truth for the semantic channel. Distances are straight lines from the ego's centre."""
         sc, ego = self.scenario, self.vehicle
         others = [v for v in self.road.vehicles if v is not ego]  # the rows of ``boxes``
-        gap_m, closing_ms, left, right = math.inf, 0.0, 0, 0
+        gap_m, closing_mps, left, right = math.inf, 0.0, 0, 0
         if others:
             lanes = np.array([v.lane_index[2] for v in others])
             delta = boxes[:, :2] - ego.position
@@ -312,7 +319,7 @@ class LaneKeepingEnv(AbstractEnv):
             if ahead.any():
                 nearest = int(np.flatnonzero(ahead)[np.argmin(distance[ahead])])
                 gap_m = float(distance[nearest] - (ego.LENGTH + boxes[nearest, 3]) / 2)
-                closing_ms = float(ego.speed - others[nearest].speed)
+                closing_mps = float(ego.speed - others[nearest].speed)
             nearby = (along < NEARBY_AHEAD_M) & (along > -NEARBY_BEHIND_M)
             left = int(np.count_nonzero(nearby & (lanes < self.ego_lane)))
             right = int(np.count_nonzero(nearby & (lanes > self.ego_lane)))
@@ -323,7 +330,7 @@ class LaneKeepingEnv(AbstractEnv):
             ego_lane=self.ego_lane,
             curvature_ahead_1pm=self._curvature_ahead_1pm(),
             leader_gap_m=gap_m,
-            leader_closing_ms=closing_ms,
+            leader_closing_mps=closing_mps,
             cars_left=left,
             cars_right=right,
             guardrails=sc.road.guardrails,
@@ -346,7 +353,7 @@ class LaneKeepingEnv(AbstractEnv):
             keep.append(v)
         self.road.vehicles = keep
 
-    def _judge_end(self) -> Optional[str]:
+    def _judge_end(self) -> str | None:
         """This step's end reason, worked out once per step whichever hook asks first."""
         if self._end_judged_at_s == self.time:
             return self.end_reason
@@ -359,12 +366,13 @@ class LaneKeepingEnv(AbstractEnv):
             lateral_from_road_centre_m=roads.lane_lateral_m(sc, self.ego_lane) + state.offset_m,
             lidar_min_m=float(self.measurements.lidar_m.min()),
             speed_kmh=state.speed_kmh,
-            at_road_end=last_piece and self._ego_lane_s >= (
-                self.network.get_lane(self._ego_lane_index).length - self.vehicle.LENGTH / 2),
+            at_road_end=last_piece
+            and self._ego_lane_s >= (self.network.get_lane(self._ego_lane_index).length - self.vehicle.LENGTH / 2),
             time_s=float(self.time),
         )
-        reason = end_reason(facts, self._end_counters, sc.termination, sc.road.half_width_m,
-                            sc.episode.duration_s, sc.episode.policy_hz)
+        reason = end_reason(
+            facts, self._end_counters, sc.termination, sc.road.half_width_m, sc.episode.duration_s, sc.episode.policy_hz
+        )
         self.end_reason = reason.value if reason is not None else None
         return self.end_reason
 
@@ -417,18 +425,20 @@ class LaneKeepingEnv(AbstractEnv):
         }
 
     # --- rendering --------------------------------------------------------------------------
-    def render(self) -> Optional[np.ndarray]:
+    def render(self) -> np.ndarray | None:
         """The camera drawn at 4x resolution and half the metres per pixel (for videos)."""
         if self.render_mode != "rgb_array":
             return None
         if self._render_camera is None:
             cam = self.scenario.camera
-            big = cam.model_copy(update={"width_px": cam.width_px * 4, "height_px": cam.height_px * 4,
-                                         "m_per_px": cam.m_per_px / 2})
+            big = cam.model_copy(
+                update={"width_px": cam.width_px * 4, "height_px": cam.height_px * 4, "m_per_px": cam.m_per_px / 2}
+            )
             self._render_camera = CameraRenderer(self.geometry, big, self.scenario.conditions)
         ego = self.vehicle
-        return self._render_camera.render(ego.position, ego.heading, (ego.LENGTH, ego.WIDTH), self.traffic_boxes(),
-                                          np.random.default_rng(self.steps))
+        return self._render_camera.render(
+            ego.position, ego.heading, (ego.LENGTH, ego.WIDTH), self.traffic_boxes(), np.random.default_rng(self.steps)
+        )
 
     def close(self) -> None:
         self._render_camera = None

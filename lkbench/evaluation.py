@@ -1,13 +1,14 @@
 """Rollouts: drive episodes with any controller and keep per-step and per-episode logs.
 
 A controller is any callable ``act(obs, env) -> action``; learned policies are wrapped into one
-by the agents. The logs are what :mod:`lkbench.metrics` turns into the contract's metrics.
+by the agents. The logs are what :mod:`lkbench.metrics` turns into the evaluation metrics.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable, Optional
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -20,8 +21,16 @@ __all__ = ["Rollout", "Controller", "run_episodes", "LOGGED_STEP_COLUMNS", "LOGG
 
 Controller = Callable[[Any, LaneKeepingEnv], np.ndarray]
 LOGGED_STEP_COLUMNS = (
-    "trial", "t", "offset_m", "speed_kmh", "steering", "reward", "lidar_min_m",
-    "estimated_offset_m", "lane_found", "caption",
+    "trial",
+    "t",
+    "offset_m",
+    "speed_kmh",
+    "steering",
+    "reward",
+    "lidar_min_m",
+    "estimated_offset_m",
+    "lane_found",
+    "caption",
 )
 LOGGED_EPISODE_COLUMNS = ("trial", "seed", "steps", "return", "departed", "collided", "completion", "end_reason")
 
@@ -36,7 +45,7 @@ class Rollout:
     target_speed_kmh: float
 
     def metrics(self) -> dict[str, float]:
-        """The contract's metrics over these episodes."""
+        """The evaluation metrics over these episodes."""
         return compute_metrics(self.steps, self.episodes, self.lane_width_m, self.target_speed_kmh)
 
 
@@ -45,7 +54,7 @@ def run_episodes(
     act: Controller,
     episodes: int,
     seed: int,
-    on_step: Optional[Callable[[LaneKeepingEnv, dict], None]] = None,
+    on_step: Callable[[LaneKeepingEnv, dict], None] | None = None,
 ) -> Rollout:
     """Drive ``episodes`` episodes, episode ``i`` reset with seed ``seed + i``.
 
@@ -65,17 +74,35 @@ def run_episodes(
             done = terminated or truncated
             total += reward
             count += 1
-            step_rows.append((
-                trial, info["time_s"], info["offset_m"], info["speed_kmh"], info["steering_rad"], reward,
-                info["lidar_min_m"], info["estimated_offset_m"], info["lane_found"], info.get("caption", ""),
-            ))
+            step_rows.append(
+                (
+                    trial,
+                    info["time_s"],
+                    info["offset_m"],
+                    info["speed_kmh"],
+                    info["steering_rad"],
+                    reward,
+                    info["lidar_min_m"],
+                    info["estimated_offset_m"],
+                    info["lane_found"],
+                    info.get("caption", ""),
+                )
+            )
             if on_step:
                 on_step(env, info)
         reason = info["end_reason"]
-        episode_rows.append((
-            trial, seed + trial, count, total, reason in DEPARTURES, reason == EndReason.COLLISION,
-            info["completion"], reason,
-        ))
+        episode_rows.append(
+            (
+                trial,
+                seed + trial,
+                count,
+                total,
+                reason in DEPARTURES,
+                reason == EndReason.COLLISION,
+                info["completion"],
+                reason,
+            )
+        )
     return Rollout(
         steps=pd.DataFrame(step_rows, columns=LOGGED_STEP_COLUMNS),
         episodes=pd.DataFrame(episode_rows, columns=LOGGED_EPISODE_COLUMNS),

@@ -12,7 +12,6 @@ between them, and the answer is always the one highway-env would give.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
 
 import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, StraightLane
@@ -23,7 +22,8 @@ __all__ = ["LaneLookupNetwork", "TIE_M", "VECTORISED_FROM_LANES"]
 TIE_M = 1e-6
 """Distances closer than this to the best are re-checked lane by lane (rounding is ~1e-13 m)."""
 VECTORISED_FROM_LANES = 4
-"""Below this many lane pieces highway-env's loop is as fast (here: 3 pieces 11 us either way, 16 pieces 26 vs 66 us)."""
+"""Below this many lane pieces highway-env's loop is as fast
+(here: 3 pieces 11 us either way, 16 pieces 26 vs 66 us)."""
 
 
 def _wrap_to_pi(angle: np.ndarray) -> np.ndarray:
@@ -50,7 +50,7 @@ class _LaneTable:
     turn: np.ndarray  # (b,) +1 clockwise, -1 counter-clockwise
 
     @classmethod
-    def of(cls, network: RoadNetwork) -> Optional["_LaneTable"]:
+    def of(cls, network: RoadNetwork) -> _LaneTable | None:
         """The table; None for fewer than VECTORISED_FROM_LANES lanes or a lane neither straight nor circular."""
         indexes, lanes = [], []
         for start, ends in network.graph.items():
@@ -67,18 +67,23 @@ class _LaneTable:
             return np.array([getattr(lanes[i], attribute) for i in slots], dtype=float)
 
         return cls(
-            indexes=indexes, lanes=lanes,
-            straight=np.array(straight, dtype=int), straight_length=stack(straight, "length"),
-            start=stack(straight, "start").reshape(-1, 2), direction=stack(straight, "direction").reshape(-1, 2),
+            indexes=indexes,
+            lanes=lanes,
+            straight=np.array(straight, dtype=int),
+            straight_length=stack(straight, "length"),
+            start=stack(straight, "start").reshape(-1, 2),
+            direction=stack(straight, "direction").reshape(-1, 2),
             direction_lateral=stack(straight, "direction_lateral").reshape(-1, 2),
             straight_heading=stack(straight, "heading"),
-            circular=np.array(circular, dtype=int), circular_length=stack(circular, "length"),
-            center=stack(circular, "center").reshape(-1, 2), radius=stack(circular, "radius"),
+            circular=np.array(circular, dtype=int),
+            circular_length=stack(circular, "length"),
+            center=stack(circular, "center").reshape(-1, 2),
+            radius=stack(circular, "radius"),
             start_phase=stack(circular, "start_phase"),
             turn=stack(circular, "direction"),
         )
 
-    def distances(self, position: np.ndarray, heading: Optional[float]) -> np.ndarray:
+    def distances(self, position: np.ndarray, heading: float | None) -> np.ndarray:
         """highway-env's ``distance_with_heading`` (weight 1) to every lane, shape (n,)."""
         x, y = float(position[0]), float(position[1])
         distance = np.empty(len(self.indexes))
@@ -86,8 +91,7 @@ class _LaneTable:
             dx, dy = x - self.start[:, 0], y - self.start[:, 1]
             along = dx * self.direction[:, 0] + dy * self.direction[:, 1]
             across = dx * self.direction_lateral[:, 0] + dy * self.direction_lateral[:, 1]
-            distance[self.straight] = self._outside(along, across, self.straight_length, heading,
-                                                    self.straight_heading)
+            distance[self.straight] = self._outside(along, across, self.straight_length, heading, self.straight_heading)
         if len(self.circular):
             dx, dy = x - self.center[:, 0], y - self.center[:, 1]
             phase = self.start_phase + _wrap_to_pi(np.arctan2(dy, dx) - self.start_phase)
@@ -98,8 +102,9 @@ class _LaneTable:
         return distance
 
     @staticmethod
-    def _outside(along: np.ndarray, across: np.ndarray, length: np.ndarray, heading: Optional[float],
-                 lane_heading: np.ndarray) -> np.ndarray:
+    def _outside(
+        along: np.ndarray, across: np.ndarray, length: np.ndarray, heading: float | None, lane_heading: np.ndarray
+    ) -> np.ndarray:
         # |lateral| + how far before the start or past the end (at most one is positive) + heading error
         distance = np.abs(across) + np.maximum(np.maximum(along - length, -along), 0.0)
         if heading is not None:
@@ -116,14 +121,14 @@ class LaneLookupNetwork(RoadNetwork):
 
     def __init__(self) -> None:
         super().__init__()
-        self._table: Optional[_LaneTable] = None
+        self._table: _LaneTable | None = None
         self._table_built = False
 
     def add_lane(self, _from: str, _to: str, lane: AbstractLane) -> None:
         super().add_lane(_from, _to, lane)
         self._table_built = False
 
-    def get_closest_lane_index(self, position: np.ndarray, heading: Optional[float] = None) -> LaneIndex:
+    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None) -> LaneIndex:
         if not self._table_built:
             self._table, self._table_built = _LaneTable.of(self), True
         table = self._table

@@ -1,4 +1,4 @@
-"""The contract's evaluation metrics from per-step and per-episode logs, with bootstrap intervals.
+"""The evaluation metrics from per-step and per-episode logs, with bootstrap intervals.
 
 Step quantities (offsets, speeds, steering) are pooled over every step of every trial; rates and
 completion are per episode. Both the point estimates and the bootstrap go through the same
@@ -11,8 +11,15 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["METRIC_KEYS", "STEP_COLUMNS", "EPISODE_COLUMNS", "compute_metrics", "bootstrap_draws", "bootstrap_ci",
-           "percentile_interval"]
+__all__ = [
+    "METRIC_KEYS",
+    "STEP_COLUMNS",
+    "EPISODE_COLUMNS",
+    "compute_metrics",
+    "bootstrap_draws",
+    "bootstrap_ci",
+    "percentile_interval",
+]
 
 METRIC_KEYS = (
     "episodes",
@@ -29,7 +36,7 @@ METRIC_KEYS = (
     "steering_std",
     "completion",
 )
-"""The metric names of the contract, in its order."""
+"""The metric names (of every ``--json`` output and ``eval.json``), in their order."""
 
 STEP_COLUMNS = ("trial", "t", "offset_m", "speed_kmh", "steering", "reward", "lidar_min_m")
 """Columns a per-step log must have (``caption`` is optional); ``steering`` is in radians."""
@@ -55,9 +62,7 @@ def _check_columns(frame: pd.DataFrame, required: tuple[str, ...], what: str) ->
         raise ValueError(f"{what} log: no rows (need at least one {what})")
 
 
-def _trial_stats(
-    steps: pd.DataFrame, episodes: pd.DataFrame, target_speed_kmh: float
-) -> tuple[np.ndarray, np.ndarray]:
+def _trial_stats(steps: pd.DataFrame, episodes: pd.DataFrame, target_speed_kmh: float) -> tuple[np.ndarray, np.ndarray]:
     """Per-trial sums (n_trials, len(_SUMS)) and largest |offset| (n_trials,), in the episodes' order."""
     _check_columns(steps, STEP_COLUMNS, "step")
     _check_columns(episodes, EPISODE_COLUMNS, "episode")
@@ -126,7 +131,7 @@ def compute_metrics(
     lane_width_m: float,
     target_speed_kmh: float,
 ) -> dict[str, float]:
-    """The contract's metrics as plain Python numbers, keyed and ordered as :data:`METRIC_KEYS`.
+    """The metrics as plain Python numbers, keyed and ordered as :data:`METRIC_KEYS`.
 
     ``steps`` needs :data:`STEP_COLUMNS` (offset positive right, in metres; steering in radians),
     ``episodes`` one row per trial with :data:`EPISODE_COLUMNS`. Offsets are pooled over all

@@ -20,7 +20,14 @@ import pandas as pd  # noqa: E402
 from lkbench.aggregate import Aggregate  # noqa: E402
 from lkbench.atomic import write_with  # noqa: E402
 
-__all__ = ["CURVE_PANELS", "smoothed_curve", "training_curves", "steering_boxes", "safety_bars", "generalisation_heatmap"]
+__all__ = [
+    "CURVE_PANELS",
+    "smoothed_curve",
+    "training_curves",
+    "steering_boxes",
+    "safety_bars",
+    "generalisation_heatmap",
+]
 
 CURVE_PANELS = {
     "mean_abs_offset_m": "lateral deviation: mean |offset| (m)",
@@ -101,8 +108,15 @@ def safety_bars(aggregates: list[Aggregate], path: Path, title: str) -> None:
         high = np.array([a.ci95[key][1] for a in aggregates])
         x = np.arange(len(methods)) + (i - (len(keys) - 1) / 2) * width
         ax.bar(x, mean, width, label=label)
-        ax.errorbar(x, mean, yerr=[np.maximum(mean - low, 0), np.maximum(high - mean, 0)], fmt="none",
-                    ecolor="black", capsize=3, linewidth=1)
+        ax.errorbar(
+            x,
+            mean,
+            yerr=[np.maximum(mean - low, 0), np.maximum(high - mean, 0)],
+            fmt="none",
+            ecolor="black",
+            capsize=3,
+            linewidth=1,
+        )
     ax.set_xticks(range(len(methods)), methods, rotation=20, ha="right")
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("fraction of evaluation trials")
@@ -112,8 +126,9 @@ def safety_bars(aggregates: list[Aggregate], path: Path, title: str) -> None:
     _save(fig, path)
 
 
-def generalisation_heatmap(frame: pd.DataFrame, methods: list[str], scenarios: list[str], path: Path,
-                           title: str) -> None:
+def generalisation_heatmap(
+    frame: pd.DataFrame, methods: list[str], scenarios: list[str], path: Path, title: str
+) -> None:
     """Two heat maps (RMSE, departure rate): a row per method, a column per evaluation scenario, annotated."""
     panels = {"rmse_m": ("RMSE (m)", "{:.3f}"), "departure_rate": ("departure rate", "{:.2f}")}
     fig, axes = plt.subplots(1, 2, figsize=(2 * (1.6 * len(scenarios) + 2.5), 0.5 * len(methods) + 2.5))
@@ -121,14 +136,27 @@ def generalisation_heatmap(frame: pd.DataFrame, methods: list[str], scenarios: l
         values = np.full((len(methods), len(scenarios)), np.nan)
         for r in frame.itertuples():
             values[methods.index(r.method), scenarios.index(r.scenario)] = getattr(r, key)
-        image = ax.imshow(values, cmap="viridis_r", aspect="auto",
-                          vmin=0 if key == "departure_rate" else None, vmax=1 if key == "departure_rate" else None)
+        image = ax.imshow(
+            values,
+            cmap="viridis_r",
+            aspect="auto",
+            vmin=0 if key == "departure_rate" else None,
+            vmax=1 if key == "departure_rate" else None,
+        )
         for (i, j), v in np.ndenumerate(values):
-            ax.text(j, i, "not run" if np.isnan(v) else fmt.format(v), ha="center", va="center", fontsize=8,
-                    color="white" if not np.isnan(v) and image.norm(v) > 0.5 else "black")
+            ax.text(
+                j,
+                i,
+                "not run" if np.isnan(v) else fmt.format(v),
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="white" if not np.isnan(v) and image.norm(v) > 0.5 else "black",
+            )
         trials = [int(frame[frame.scenario == s].trials.max()) for s in scenarios]
-        ax.set_xticks(range(len(scenarios)), [f"{s}\n({n} trials)" for s, n in zip(scenarios, trials)],
-                      rotation=20, ha="right")
+        ax.set_xticks(
+            range(len(scenarios)), [f"{s}\n({n} trials)" for s, n in zip(scenarios, trials)], rotation=20, ha="right"
+        )
         ax.set_yticks(range(len(methods)), methods)
         ax.set_xlabel("evaluated on")
         ax.set_title(label)

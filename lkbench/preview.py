@@ -52,41 +52,69 @@ def draw_preview(scenario: Scenario, out: Path, seed: int = 0) -> Path:
     ax.add_collection(LineCollection(segments[~geometry.marking_continuous], colors="white", linewidths=0.9))
     boundary = geometry.boundary_segments.reshape(-1, 2, 2)
     if geometry.guardrails:
-        ax.add_collection(LineCollection(boundary, colors="#c9ccd1", linewidths=2.5, label="guardrail"))
+        ax.add_collection(LineCollection(list(boundary), colors="#c9ccd1", linewidths=2.5, label="guardrail"))
     else:
-        ax.add_collection(LineCollection(boundary, colors="#9a8f7a", linewidths=1.0, label="kerb"))
+        ax.add_collection(LineCollection(list(boundary), colors="#9a8f7a", linewidths=1.0, label="kerb"))
 
     def box(x, y, h, length, width, colour, label=None):
         corners = np.array([[length, width], [length, -width], [-length, -width], [-length, width]]) / 2
         rot = np.array([[math.cos(h), -math.sin(h)], [math.sin(h), math.cos(h)]])
-        ax.add_patch(Polygon(corners @ rot.T + [x, y], closed=True, facecolor=colour, edgecolor="black",
-                             linewidth=0.5, label=label))
+        ax.add_patch(
+            Polygon(
+                corners @ rot.T + [x, y], closed=True, facecolor=colour, edgecolor="black", linewidth=0.5, label=label
+            )
+        )
 
-    for i, row in enumerate(env.traffic_boxes()):
-        box(*row, colour="#3c7dd9", label="IDM traffic" if i == 0 else None)
-    poses = roads.start_poses(scenario) if scenario.ego.start == "cyclic" else [
-        roads.random_start(scenario, np.random.default_rng(seed + k)) for k in range(12)
-    ]
+    for i, (x, y, heading, length, width) in enumerate(env.traffic_boxes()):
+        box(x, y, heading, length, width, colour="#3c7dd9", label="IDM traffic" if i == 0 else None)
+    poses = (
+        roads.start_poses(scenario)
+        if scenario.ego.start == "cyclic"
+        else [roads.random_start(scenario, np.random.default_rng(seed + k)) for k in range(12)]
+    )
     for i, pose in enumerate(poses):
         lane_index, s = roads.locate(env.network, pose.s_m, pose.lane)
         lane = env.network.get_lane(lane_index)
         px, py = lane.position(s, pose.lateral_m)
         h = lane.heading_at(s) + pose.heading_rad
-        ax.add_patch(FancyArrow(px, py, 3.5 * math.cos(h), 3.5 * math.sin(h), width=0.35, head_width=1.2,
-                                head_length=1.2, color="#e02020", label=f"ego start ({scenario.ego.start})" if i == 0 else None))
+        ax.add_patch(
+            FancyArrow(
+                px,
+                py,
+                3.5 * math.cos(h),
+                3.5 * math.sin(h),
+                width=0.35,
+                head_width=1.2,
+                head_length=1.2,
+                color="#e02020",
+                label=f"ego start ({scenario.ego.start})" if i == 0 else None,
+            )
+        )
 
     xmin, ymin, xmax, ymax = geometry.bounds(margin_m=8.0)
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymax, ymin)  # highway-env's y axis points down on screen
     ax.set_aspect("equal")
     bar = _scale_bar_m(xmax - xmin)
-    ax.add_artist(AnchoredSizeBar(ax.transData, bar, f"{bar:g} m", "lower left", pad=0.4, borderpad=0.6,
-                                  size_vertical=0.012 * (ymax - ymin), frameon=True, fontproperties={"size": 10}))
+    ax.add_artist(
+        AnchoredSizeBar(
+            ax.transData,
+            bar,
+            f"{bar:g} m",
+            "lower left",
+            pad=0.4,
+            borderpad=0.6,
+            size_vertical=0.012 * (ymax - ymin),
+            frameon=True,
+            fontproperties={"size": 10},
+        )
+    )
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     c = scenario.conditions
     ax.set_title(
-        f"{scenario.name}: {scenario.road.lanes} x {scenario.road.lane_width_m:g} m lanes, {scenario.road.length_m:.0f} m, "
+        f"{scenario.name}: {scenario.road.lanes} x {scenario.road.lane_width_m:g} m lanes, "
+        f"{scenario.road.length_m:.0f} m, "
         f"{scenario.traffic.vehicles} vehicles, {c.lighting}/{c.weather}, wear {c.marking_wear:g}",
         fontsize=10,
     )

@@ -21,8 +21,15 @@ from lkbench.reward import REWARD_TERMS, compute_rewards
 from lkbench.road import StartPose
 from lkbench.scenario import Scenario, scenario_from_dict
 
-__all__ = ["LaneProfile", "CENTRED_WITHIN_M", "WANDER_STD_M", "reward_profile", "off_centre_warnings",
-           "profile_summary", "draw_reward_profile"]
+__all__ = [
+    "LaneProfile",
+    "CENTRED_WITHIN_M",
+    "WANDER_STD_M",
+    "reward_profile",
+    "off_centre_warnings",
+    "profile_summary",
+    "draw_reward_profile",
+]
 
 CENTRED_WITHIN_M = 0.05
 """A lane's reward counts as peaking on its centre when its best offset is at most this far off."""
@@ -103,8 +110,12 @@ def reward_profile(scenario: Scenario, step_m: float = 0.01) -> list[LaneProfile
             _, info = env.reset(seed=0, options={"start": StartPose(lane, STRAIGHT_LENGTH_M / 2, float(offset))})
             lidar_min[i] = info["lidar_min_m"]
         total, terms = compute_rewards(offsets, cfg.v_target_kmh, lidar_min, False, cfg)
-        weights = {"lane": cfg.w_lane, "center": cfg.w_center, "speed": cfg.w_speed,
-                   "lidar": cfg.w_lidar / cfg.lidar_scale}
+        weights = {
+            "lane": cfg.w_lane,
+            "center": cfg.w_center,
+            "speed": cfg.w_speed,
+            "lidar": cfg.w_lidar / cfg.lidar_scale,
+        }
         weighted = {name: weights[name] * terms[name] for name in REWARD_TERMS}
         profiles.append(LaneProfile(lane, offsets, lidar_min, weighted, total))
     env.close()
@@ -117,10 +128,11 @@ def off_centre_warnings(scenario: Scenario, source: str) -> list[str]:
     lines = []
     for profile in reward_profile(scenario):
         worst = max((profile.best_offset_m, profile.robust_best_offset_m), key=abs)
+        wandering = f" for a car wandering +-{WANDER_STD_M:g} m" if worst != profile.best_offset_m else ""
         if abs(worst) > CENTRED_WITHIN_M:
             lines.append(
                 f"{source}: warning: reward: lane {profile.lane}'s reward peaks {worst:+.2f} m from its centre"
-                f"{' for a car wandering +-%g m' % WANDER_STD_M if worst != profile.best_offset_m else ''} (a centred "
+                f"{wandering} (a centred "
                 f"car's LiDAR minimum is {profile.centre_lidar_min_m:.2f} m; the bonus band "
                 f"is {', '.join(f'[{lo:g}, {hi:g}]' for lo, hi in scenario.reward.bonus_ranges_m)} m): learners "
                 f"will drive off-centre; see `lkbench scenario reward-profile`"
@@ -158,12 +170,23 @@ def draw_reward_profile(scenario: Scenario, profiles: list[LaneProfile], out: Pa
         for name, values in p.weighted.items():
             ax.plot(p.offsets_m, values, color=_TERM_COLOURS[name], linewidth=1.0, label=f"{name} (weighted)")
         ax.plot(p.offsets_m, p.total, color="black", linewidth=2.0, label="reward R")
-        ax.plot(p.offsets_m, p.wandering_total(), color="black", linestyle="--", linewidth=1.0,
-                label=f"R for a car wandering +-{WANDER_STD_M:g} m")
+        ax.plot(
+            p.offsets_m,
+            p.wandering_total(),
+            color="black",
+            linestyle="--",
+            linewidth=1.0,
+            label=f"R for a car wandering +-{WANDER_STD_M:g} m",
+        )
         ax.axvline(0.0, color="grey", linewidth=0.8)
         ax.axvline(p.best_offset_m, color="red", linewidth=1.0, label=f"best {p.best_offset_m:+.2f} m")
-        ax.axvline(p.robust_best_offset_m, color="red", linestyle="--", linewidth=1.0,
-                   label=f"best wandering {p.robust_best_offset_m:+.2f} m")
+        ax.axvline(
+            p.robust_best_offset_m,
+            color="red",
+            linestyle="--",
+            linewidth=1.0,
+            label=f"best wandering {p.robust_best_offset_m:+.2f} m",
+        )
         ax.set_xlabel("lateral offset from the lane centre [m] (+ = right)")
         ax.set_title(f"lane {p.lane}: LiDAR minimum {p.centre_lidar_min_m:.2f} m on the centre", fontsize=10)
         ax.grid(alpha=0.3)
@@ -174,9 +197,12 @@ def draw_reward_profile(scenario: Scenario, profiles: list[LaneProfile], out: Pa
     axes[0][0].set_ylabel("reward per step")
     axes[0][0].legend(fontsize=7, loc="lower left")
     road = scenario.road
-    fig.suptitle(f"{scenario.name}: reward against offset on a straight stretch of its cross-section "
-                 f"({road.lanes} x {road.lane_width_m:g} m lanes, {road.shoulder_m:g} m shoulders, "
-                 f"{scenario.reward.v_target_kmh:g} km/h, no traffic)", fontsize=10)
+    fig.suptitle(
+        f"{scenario.name}: reward against offset on a straight stretch of its cross-section "
+        f"({road.lanes} x {road.lane_width_m:g} m lanes, {road.shoulder_m:g} m shoulders, "
+        f"{scenario.reward.v_target_kmh:g} km/h, no traffic)",
+        fontsize=10,
+    )
     fig.tight_layout()
     write_with(Path(out), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)

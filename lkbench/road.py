@@ -87,6 +87,7 @@ def _pieces(scenario: Scenario) -> list[_Piece]:
             parts = [_Piece(xy, heading, segment.straight.length_m)]
         else:
             arc = segment.arc
+            assert arc is not None  # a segment is a straight or an arc (validated)
             count = max(1, math.ceil(arc.angle_deg / MAX_ARC_PIECE_DEG - 1e-9))
             turn = 1 if arc.direction == "right" else -1
             step_m = arc.radius_m * math.radians(arc.angle_deg) / count
@@ -138,7 +139,9 @@ def build_network(scenario: Scenario) -> RoadNetwork:
                 network.add_lane(
                     start,
                     end,
-                    CircularLane(circle, radius, phase0, phase0 + piece.turn * sweep, clockwise=piece.turn > 0, **kwargs),
+                    CircularLane(
+                        circle, radius, phase0, phase0 + piece.turn * sweep, clockwise=piece.turn > 0, **kwargs
+                    ),
                 )
     return network
 
@@ -201,7 +204,7 @@ def build_geometry(scenario: Scenario, wear_seed: int = 0) -> RoadGeometry:
             starts = np.arange(0.0, piece.length_m, CONTINUOUS_PIECE_M if is_edge else DASH_ON_M + DASH_OFF_M)
             # Stripe phase follows the whole road's arc length so dashes do not restart at joints.
             if not is_edge:
-                phase = (offset_s % (DASH_ON_M + DASH_OFF_M))
+                phase = offset_s % (DASH_ON_M + DASH_OFF_M)
                 starts = np.arange(-phase, piece.length_m, DASH_ON_M + DASH_OFF_M)
             ends = np.minimum(starts + (CONTINUOUS_PIECE_M if is_edge else DASH_ON_M), piece.length_m)
             starts = np.maximum(starts, 0.0)
@@ -324,10 +327,13 @@ def add_traffic(
             if all(abs(s - o) >= c for o, c in zip(taken[lane], clearance)):
                 break
         else:
-            raise ScenarioError([
-                f"{scenario.source}: traffic.vehicles: {traffic.vehicles} vehicles do not fit on {route_m:.0f} m of road "
-                f"with {lanes} lane(s) (allowed: fewer vehicles or a longer road)"
-            ])
+            raise ScenarioError(
+                [
+                    f"{scenario.source}: traffic.vehicles: {traffic.vehicles} vehicles do not fit on "
+                    f"{route_m:.0f} m of road "
+                    f"with {lanes} lane(s) (allowed: fewer vehicles or a longer road)"
+                ]
+            )
         taken[lane].append(s)
         lane_index, local_s = locate(road.network, s, lane)
         lane_obj = road.network.get_lane(lane_index)
@@ -354,7 +360,9 @@ def cumulative_lengths_m(network: RoadNetwork, lanes: int) -> np.ndarray:
     Lanes differ in length on curves (the inner one is shorter), so route positions are per lane.
     """
     pieces = len(network.graph)
-    lengths = np.array([[network.get_lane(segment_nodes(i) + (lane,)).length for i in range(pieces)] for lane in range(lanes)])
+    lengths = np.array(
+        [[network.get_lane(segment_nodes(i) + (lane,)).length for i in range(pieces)] for lane in range(lanes)]
+    )
     return np.concatenate([np.zeros((lanes, 1)), np.cumsum(lengths, axis=1)], axis=1)
 
 

@@ -1,15 +1,17 @@
 """One run: resolve the configuration, build env and agent, train, checkpoint, evaluate, write the run folder.
 
-The run folder (the contract's): ``config.yaml``, ``model.zip``, ``train.csv``, ``tb/``,
-``eval.json``, ``eval_steps.parquet``, ``eval_episodes.parquet``, plus ``status.json`` whose ``state`` is ``running`` until
-the last file is in place, then ``complete`` (or ``failed`` / ``interrupted``). Every file is
-written atomically, so a folder whose status is not ``complete`` is never a finished run.
+The run folder: ``config.yaml``, ``model.zip``, ``train.csv``, ``tb/``,
+``eval.json``, ``eval_steps.parquet``, ``eval_episodes.parquet``, plus ``status.json`` whose
+``state`` is ``running`` until the last file is in place, then ``complete`` (or ``failed`` /
+``interrupted``). Every file is written atomically, so a folder whose status is not ``complete``
+is never a finished run.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import logging
 import math
 import os
 import platform
@@ -19,20 +21,38 @@ import traceback
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from baselines.registry import Method, get_method
+from baselines.registry import Method, PPOSettings, get_method
 from lkbench.atomic import write_json, write_with, write_yaml
 from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
 
-__all__ = ["Budget", "BUDGETS", "RunPlan", "RunInputError", "plan_run", "plan_from_folder", "execute_run",
-           "last_checkpoint", "evaluate_run", "run_state", "require_complete", "read_config", "read_json_file",
-           "read_yaml_file", "EVAL_SEED_BASE",
-           "TORCH_THREADS", "method_env", "load_policy"]
+__all__ = [
+    "Budget",
+    "BUDGETS",
+    "RunPlan",
+    "RunInputError",
+    "plan_run",
+    "plan_from_folder",
+    "execute_run",
+    "last_checkpoint",
+    "evaluate_run",
+    "run_state",
+    "require_complete",
+    "read_config",
+    "read_json_file",
+    "read_yaml_file",
+    "EVAL_SEED_BASE",
+    "TORCH_THREADS",
+    "method_env",
+    "load_policy",
+]
+
+log = logging.getLogger(__name__)
 
 EVAL_SEED_BASE = 1_000_000
 """Evaluation trial i resets with seed EVAL_SEED_BASE + i; training seeds must stay below it."""
@@ -49,7 +69,7 @@ class Budget:
     steps: int
     camera_px: int
     eval_trials: int
-    ppo_n_steps: Optional[int] = None
+    ppo_n_steps: int | None = None
     """Rollout length forced on PPO-family methods (None: the method's own, the paper's 2048)."""
     checkpoints: int = 5
 
@@ -104,7 +124,9 @@ def parse_overrides(pairs: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
     for pair in pairs:
         key, sep, text = pair.partition("=")
         if not sep or not all(key.split(".")):
-            raise RunInputError(f"--set: {pair!r} is not key=value (allowed: name=value or scenario.section.field=value)")
+            raise RunInputError(
+                f"--set: {pair!r} is not key=value (allowed: name=value or scenario.section.field=value)"
+            )
         if key.startswith("scenario."):
             target = scenario
             parts = key.split(".")[1:]
@@ -134,15 +156,15 @@ def _checked_trials(trials: int) -> int:
 def plan_run(
     method: str,
     scenario: Scenario,
-    steps: Optional[int] = None,
-    seed: Optional[int] = None,
+    steps: int | None = None,
+    seed: int | None = None,
     budget: str = "smoke",
-    captioner: Optional[str] = None,
+    captioner: str | None = None,
     device: str = "auto",
     n_envs: int = 1,
-    overrides: Optional[list[str]] = None,
+    overrides: list[str] | None = None,
     command: tuple[str, ...] = (),
-    eval_trials: Optional[int] = None,
+    eval_trials: int | None = None,
 ) -> RunPlan:
     """Validate and resolve a run; raises :class:`RunInputError` (or ScenarioError) on bad input.
 
@@ -188,11 +210,11 @@ def plan_run(
     try:
         settings = chosen.resolve_settings(method_overrides)
     except ValidationError as exc:
-        lines = format_errors(exc, "--set", chosen.settings)
+        lines = format_errors(exc, "--set", chosen.settings or BaseModel)
         raise RunInputError("\n".join(line.replace("--set: ", "--set ", 1) for line in lines)) from None
     except ValueError as exc:
         raise RunInputError(f"--set: {exc}") from None
-    if chosen.family in ("ppo", "vl-safe"):
+    if isinstance(settings, PPOSettings):  # the PPO family and VL-SAFE learn in rollouts
         rollout = settings.n_steps * n_envs
         if steps < rollout:
             raise RunInputError(
@@ -200,11 +222,15 @@ def plan_run(
                 f"(allowed: --steps >= {rollout}, or --set n_steps=N with N <= {steps // n_envs})"
             )
         if settings.batch_size > rollout:
-            raise RunInputError(f"--set batch_size: {settings.batch_size} exceeds the rollout of {rollout} steps "
-                                f"(allowed: <= {rollout})")
-    plan = RunPlan(chosen, resolved, settings, seed, steps, preset, eval_trials, _resolve_device(device), n_envs, command)
+            raise RunInputError(
+                f"--set batch_size: {settings.batch_size} exceeds the rollout of {rollout} steps "
+                f"(allowed: <= {rollout})"
+            )
+    plan = RunPlan(
+        chosen, resolved, settings, seed, steps, preset, eval_trials, _resolve_device(device), n_envs, command
+    )
     if drawn:
-        print(f"seed: {seed} (drawn at random; pass --seed {seed} to repeat this run)", file=sys.stderr)
+        log.info("seed: %d (drawn at random; pass --seed %d to repeat this run)", seed, seed)
     return plan
 
 
@@ -224,7 +250,16 @@ def method_env(method: Method, scenario: Scenario, **kwargs):
 
 
 def _versions() -> dict[str, str]:
-    names = ["lkbench", "torch", "stable-baselines3", "highway-env", "gymnasium", "numpy", "transformers", "opencv-python-headless"]
+    names = [
+        "lkbench",
+        "torch",
+        "stable-baselines3",
+        "highway-env",
+        "gymnasium",
+        "numpy",
+        "transformers",
+        "opencv-python-headless",
+    ]
     found = {"python": platform.python_version()}
     for name in names:
         try:
@@ -246,13 +281,22 @@ def _config(plan: RunPlan) -> dict[str, Any]:
         "captioner": plan.scenario.semantic.captioner if plan.method.uses_semantic else None,
         "n_envs": plan.n_envs,
         "device": plan.device,
-        "evaluation": {"trials": plan.eval_trials, "seed_base": EVAL_SEED_BASE, "start": "random", "deterministic": True},
+        "evaluation": {
+            "trials": plan.eval_trials,
+            "seed_base": EVAL_SEED_BASE,
+            "start": "random",
+            "deterministic": True,
+        },
         "scenario_source": plan.scenario.source,
         "scenario": plan.scenario.to_dict(),
         "command": list(plan.command),
         "versions": _versions(),
-        "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-                    "cpus": os.cpu_count(), "torch_threads": TORCH_THREADS},
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(),
+            "torch_threads": TORCH_THREADS,
+        },
     }
 
 
@@ -263,7 +307,9 @@ def read_json_file(path: Path) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise RunInputError(f"{path}: not readable JSON ({exc}) (allowed: the file as lkbench wrote it)") from None
     if not isinstance(data, dict):
-        raise RunInputError(f"{path}: a JSON {type(data).__name__}, not an object (allowed: the file as lkbench wrote it)")
+        raise RunInputError(
+            f"{path}: a JSON {type(data).__name__}, not an object (allowed: the file as lkbench wrote it)"
+        )
     return data
 
 
@@ -286,7 +332,7 @@ def _require_folder(folder: Path) -> Path:
     return folder
 
 
-def run_state(folder: Path) -> Optional[str]:
+def run_state(folder: Path) -> str | None:
     """The ``state`` in a run folder's ``status.json`` (running, complete, failed, interrupted), or None."""
     status = Path(folder) / "status.json"
     return read_json_file(status).get("state") if status.is_file() else None
@@ -296,7 +342,9 @@ def require_complete(folder: Path) -> None:
     """Refuse a folder whose run did not finish: only ``complete`` runs are read as results."""
     state = run_state(_require_folder(folder))
     if state != "complete":
-        raise RunInputError(f"{folder}: not a finished run (state: {state or 'no status.json'}) (allowed: a complete run folder)")
+        raise RunInputError(
+            f"{folder}: not a finished run (state: {state or 'no status.json'}) (allowed: a complete run folder)"
+        )
 
 
 def read_config(folder: Path) -> tuple[dict[str, Any], Method]:
@@ -326,16 +374,18 @@ def _check_out_dir(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise RunInputError(f"--out: {out} is a file (allowed: a new or empty folder)")
     if out.is_dir() and any(out.iterdir()):
-        raise RunInputError(f"--out: {out} already holds a run (state: {run_state(out) or 'unknown'}) "
-                            "(allowed: a new or empty folder)")
+        raise RunInputError(
+            f"--out: {out} already holds a run (state: {run_state(out) or 'unknown'}) (allowed: a new or empty folder)"
+        )
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".lkbench-write-test"
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:
-        raise RunInputError(f"--out: cannot create or write {out} ({exc.strerror or exc}) "
-                            "(allowed: a folder you can write)") from None
+        raise RunInputError(
+            f"--out: cannot create or write {out} ({exc.strerror or exc}) (allowed: a folder you can write)"
+        ) from None
 
 
 class _TrainLog:
@@ -355,8 +405,8 @@ class _TrainLog:
         self.writer.writerow(self.COLUMNS)
         self.writer.writerows(kept)
         self.file.flush()
-        self.offsets = [[] for _ in range(n_envs)]
-        self.speeds = [[] for _ in range(n_envs)]
+        self.offsets: list[list[float]] = [[] for _ in range(n_envs)]
+        self.speeds: list[list[float]] = [[] for _ in range(n_envs)]
         self.returns = [0.0] * n_envs
         self.episodes = 0
         self.last_return = math.nan
@@ -374,8 +424,13 @@ class _TrainLog:
             self.speeds[i].append(info["speed_kmh"])
             self.returns[i] += float(rewards[i])
             if dones[i]:
-                row = (timestep, self.returns[i], len(self.offsets[i]), float(np.mean(self.offsets[i])),
-                       float(np.mean(self.speeds[i])))
+                row = (
+                    timestep,
+                    self.returns[i],
+                    len(self.offsets[i]),
+                    float(np.mean(self.offsets[i])),
+                    float(np.mean(self.speeds[i])),
+                )
                 self.writer.writerow(row)
                 self.file.flush()
                 logger.record("charts/episode_return", row[1])
@@ -387,8 +442,9 @@ class _TrainLog:
         if self.bar is not None:
             self.bar.update(len(infos))
             rate = (self.bar.n - self.resume_from) / max(time.perf_counter() - self.started, 1e-9)
-            self.bar.set_postfix_str(f"{rate:.0f} steps/s, episodes {self.episodes}, last return {self.last_return:.1f}",
-                                     refresh=False)
+            self.bar.set_postfix_str(
+                f"{rate:.0f} steps/s, episodes {self.episodes}, last return {self.last_return:.1f}", refresh=False
+            )
 
     def close(self) -> None:
         if self.bar is not None:
@@ -397,7 +453,7 @@ class _TrainLog:
         self.file.close()
 
 
-def _callback(log: _TrainLog, checkpoint_dir: Path, every_steps: int, rollout_steps: Optional[int]):
+def _callback(train_log: _TrainLog, checkpoint_dir: Path, every_steps: int, rollout_steps: int | None):
     """Feeds the train log and saves a checkpoint each time training passes a multiple of ``every_steps``.
 
     With ``rollout_steps`` (on-policy methods, which learn in whole rollouts) ``every_steps`` is a
@@ -422,7 +478,9 @@ def _callback(log: _TrainLog, checkpoint_dir: Path, every_steps: int, rollout_st
                 self._checkpoint()
 
         def _on_step(self) -> bool:
-            log.step(self.num_timesteps, self.locals["rewards"], self.locals["dones"], self.locals["infos"], self.logger)
+            train_log.step(
+                self.num_timesteps, self.locals["rewards"], self.locals["dones"], self.locals["infos"], self.logger
+            )
             if not rollout_steps:
                 self._checkpoint()
             return True
@@ -430,7 +488,7 @@ def _callback(log: _TrainLog, checkpoint_dir: Path, every_steps: int, rollout_st
     return RunCallback()
 
 
-def _checkpoint_every(plan: RunPlan) -> tuple[int, Optional[int]]:
+def _checkpoint_every(plan: RunPlan) -> tuple[int, int | None]:
     """Steps between checkpoints and, for methods that learn in rollouts, the rollout length."""
     every = max(plan.steps // plan.budget.checkpoints, 1)
     n_steps = getattr(plan.settings, "n_steps", None)
@@ -453,13 +511,16 @@ def load_policy(method: Method, model_path: Path, device: str = "cpu", **kwargs)
     try:
         return model_class(method).load(model_path, device=device, **kwargs)
     except (zipfile.BadZipFile, EOFError, KeyError, ValueError, RuntimeError, OSError) as exc:
-        raise RunInputError(f"{model_path}: not a readable {method.name} model ({type(exc).__name__}: "
-                            f"{' '.join(str(exc).split())[:200]}) (allowed: the model file lkbench run saved; "
-                            "train it again)") from None
+        raise RunInputError(
+            f"{model_path}: not a readable {method.name} model ({type(exc).__name__}: "
+            f"{' '.join(str(exc).split())[:200]}) (allowed: the model file lkbench run saved; "
+            "train it again)"
+        ) from None
 
 
-def _evaluate(method: Method, scenario: Scenario, controller, trials: int, out: Path, suffix: str,
-              identity: dict[str, Any]) -> dict[str, Any]:
+def _evaluate(
+    method: Method, scenario: Scenario, controller, trials: int, out: Path, suffix: str, identity: dict[str, Any]
+) -> dict[str, Any]:
     """The evaluation protocol: ``trials`` deterministic drives from ``random`` starts, trial i reset with
     seed EVAL_SEED_BASE + i (the same drives for every method); writes ``eval{suffix}.json``,
     ``eval_steps{suffix}.parquet`` and ``eval_episodes{suffix}.parquet`` (one row per trial: seed,
@@ -472,9 +533,17 @@ def _evaluate(method: Method, scenario: Scenario, controller, trials: int, out: 
     rollout = run_episodes(method_env(method, eval_scenario), controller, trials, EVAL_SEED_BASE)
     wall_s = time.perf_counter() - started
     ci = bootstrap_ci(rollout.steps, rollout.episodes, rollout.lane_width_m, rollout.target_speed_kmh, seed=0)
-    result = {**rollout.metrics(), "ci95": {k: list(v) for k, v in ci.items()}, **identity,
-              "scenario": scenario.name, "trials": trials, "eval_seed_base": EVAL_SEED_BASE,
-              "lane_width_m": rollout.lane_width_m, "target_speed_kmh": rollout.target_speed_kmh, "wall_s": wall_s}
+    result = {
+        **rollout.metrics(),
+        "ci95": {k: list(v) for k, v in ci.items()},
+        **identity,
+        "scenario": scenario.name,
+        "trials": trials,
+        "eval_seed_base": EVAL_SEED_BASE,
+        "lane_width_m": rollout.lane_width_m,
+        "target_speed_kmh": rollout.target_speed_kmh,
+        "wall_s": wall_s,
+    }
     write_with(out / f"eval_steps{suffix}.parquet", lambda tmp: rollout.steps.to_parquet(tmp, index=False))
     write_with(out / f"eval_episodes{suffix}.parquet", lambda tmp: rollout.episodes.to_parquet(tmp, index=False))
     write_json(out / f"eval{suffix}.json", result)
@@ -485,13 +554,14 @@ SENSING_SECTIONS = ("camera", "lidar", "lane_detector", "pid", "semantic", "rewa
 """Scenario sections a trained model depends on: kept from the run when it is driven on another scenario."""
 
 
-def evaluate_run(folder: Path, trials: int = 100, other: Optional[Scenario] = None) -> dict[str, Any]:
+def evaluate_run(folder: Path, trials: int = 100, other: Scenario | None = None) -> dict[str, Any]:
     """Re-evaluate the finished run in ``folder`` with ``trials`` trials, on its scenario or on ``other``.
 
     On its own scenario the run's ``eval.json`` and ``eval_steps.parquet`` are rewritten; on another
-    one the results go beside them as ``eval-NAME.json``, ``eval_steps-NAME.parquet`` and ``eval_episodes-NAME.parquet``. ``other``
-    supplies the road, traffic, ego, episode and conditions; the run keeps its sensing, reward and
-    termination settings (:data:`SENSING_SECTIONS`) because its model was trained on them.
+    one the results go beside them as ``eval-NAME.json``, ``eval_steps-NAME.parquet`` and
+    ``eval_episodes-NAME.parquet``. ``other`` supplies the road, traffic, ego, episode and
+    conditions; the run keeps its sensing, reward and termination settings
+    (:data:`SENSING_SECTIONS`) because its model was trained on them.
     """
     import torch
 
@@ -510,17 +580,31 @@ def evaluate_run(folder: Path, trials: int = 100, other: Optional[Scenario] = No
         data.update({key: config["scenario"][key] for key in SENSING_SECTIONS})
         scenario = scenario_from_dict(data, source=other.source)
         suffix = f"-{other.name}"
-    controller = policy_controller(load_policy(method, folder / "model.zip")) if method.trains else LaneKeepingAssistant()
-    return _evaluate(method, scenario, controller, trials, folder, suffix, {
-        "method": method.name, "seed": config["seed"], "budget": config["budget"],
-        "steps_trained": config["steps"] if method.trains else 0, "trained_on": config["scenario"]["name"]})
+    controller = (
+        policy_controller(load_policy(method, folder / "model.zip")) if method.trains else LaneKeepingAssistant()
+    )
+    return _evaluate(
+        method,
+        scenario,
+        controller,
+        trials,
+        folder,
+        suffix,
+        {
+            "method": method.name,
+            "seed": config["seed"],
+            "budget": config["budget"],
+            "steps_trained": config["steps"] if method.trains else 0,
+            "trained_on": config["scenario"]["name"],
+        },
+    )
 
 
-def last_checkpoint(folder: Path) -> tuple[Optional[Path], int]:
+def last_checkpoint(folder: Path) -> tuple[Path | None, int]:
     """The newest ``checkpoints/model_N_steps.zip`` of a run folder and its step count N (None, 0 if none)."""
     found = []
     for path in (Path(folder) / "checkpoints").glob("model_*_steps.zip"):
-        middle = path.stem[len("model_"):-len("_steps")]
+        middle = path.stem[len("model_") : -len("_steps")]
         if middle.isdigit():
             found.append((int(middle), path))
     if not found:
@@ -538,11 +622,22 @@ def plan_from_folder(folder: Path) -> RunPlan:
         budget = BUDGETS[config["budget"]]
         numbers = int(config["seed"]), int(config["steps"]), int(config["evaluation"]["trials"]), int(config["n_envs"])
     except (ValidationError, KeyError, TypeError, ValueError) as exc:
-        raise RunInputError(f"{config_path}: not as lkbench run wrote it ({type(exc).__name__}: "
-                            f"{' '.join(str(exc).split())[:200]})") from None
+        raise RunInputError(
+            f"{config_path}: not as lkbench run wrote it ({type(exc).__name__}: {' '.join(str(exc).split())[:200]})"
+        ) from None
     seed, steps, trials, n_envs = numbers
-    return RunPlan(method, scenario_from_dict(config["scenario"], source=str(config_path)), settings, seed, steps,
-                   budget, trials, _resolve_device(config["device"]), n_envs, tuple(config.get("command") or ()))
+    return RunPlan(
+        method,
+        scenario_from_dict(config["scenario"], source=str(config_path)),
+        settings,
+        seed,
+        steps,
+        budget,
+        trials,
+        _resolve_device(config["device"]),
+        n_envs,
+        tuple(config.get("command") or ()),
+    )
 
 
 def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bool = False) -> dict[str, Any]:
@@ -577,7 +672,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     torch.set_num_threads(TORCH_THREADS)
     torch.manual_seed(plan.seed)
     np.random.seed(plan.seed % 2**32)
-    log = None
+    train_log = None
     try:
         if trained:
             controller = policy_controller(load_policy(plan.method, out / "model.zip", plan.device))
@@ -585,38 +680,69 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
             from stable_baselines3.common.env_util import make_vec_env
 
             # A resumed run seeds its environments by the checkpoint's step, not to replay the first episodes.
-            vec_env = make_vec_env(lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs,
-                                   seed=plan.seed + done_steps)
+            vec_env = make_vec_env(
+                lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs, seed=plan.seed + done_steps
+            )
             if checkpoint is None:
-                model = build_model(plan.method, vec_env, plan.settings, plan.seed, plan.device, str(out / "tb"),
-                                    plan.steps)
+                model = build_model(
+                    plan.method, vec_env, plan.settings, plan.seed, plan.device, str(out / "tb"), plan.steps
+                )
             else:
-                model = load_policy(plan.method, checkpoint, plan.device, env=vec_env,
-                                    tensorboard_log=str(out / "tb"))
-            log = _TrainLog(out / "train.csv", plan.steps, plan.n_envs, show_progress, resume_from=done_steps)
+                model = load_policy(plan.method, checkpoint, plan.device, env=vec_env, tensorboard_log=str(out / "tb"))
+            train_log = _TrainLog(out / "train.csv", plan.steps, plan.n_envs, show_progress, resume_from=done_steps)
             every, rollout = _checkpoint_every(plan)
-            model.learn(plan.steps - done_steps, callback=_callback(log, out / "checkpoints", every, rollout),
-                        tb_log_name="run", reset_num_timesteps=checkpoint is None)
-            log.close()
+            model.learn(
+                plan.steps - done_steps,
+                callback=_callback(train_log, out / "checkpoints", every, rollout),
+                tb_log_name="run",
+                reset_num_timesteps=checkpoint is None,
+            )
+            train_log.close()
             write_with(out / "model.zip", lambda tmp: model.save(tmp))
             controller = policy_controller(model)
             vec_env.close()
         else:
             write_with(out / "train.csv", lambda tmp: tmp.write_text(",".join(_TrainLog.COLUMNS) + "\n"))
             controller = LaneKeepingAssistant()
-        result = _evaluate(plan.method, plan.scenario, controller, plan.eval_trials, out, "", {
-            "method": plan.method.name, "seed": plan.seed, "budget": plan.budget.name,
-            "steps_trained": plan.steps if plan.method.trains else 0})
-        write_json(status, {"state": "complete", "started_unix": started, "finished_unix": time.time(),
-                            "wall_s": time.time() - started, "resumed_from_step": done_steps})
+        result = _evaluate(
+            plan.method,
+            plan.scenario,
+            controller,
+            plan.eval_trials,
+            out,
+            "",
+            {
+                "method": plan.method.name,
+                "seed": plan.seed,
+                "budget": plan.budget.name,
+                "steps_trained": plan.steps if plan.method.trains else 0,
+            },
+        )
+        write_json(
+            status,
+            {
+                "state": "complete",
+                "started_unix": started,
+                "finished_unix": time.time(),
+                "wall_s": time.time() - started,
+                "resumed_from_step": done_steps,
+            },
+        )
         return result
     except KeyboardInterrupt:
         write_json(status, {"state": "interrupted", "started_unix": started, "stopped_unix": time.time()})
         raise
     except Exception as exc:
-        write_json(status, {"state": "failed", "started_unix": started, "error": f"{type(exc).__name__}: {exc}",
-                            "traceback": traceback.format_exc()})
+        write_json(
+            status,
+            {
+                "state": "failed",
+                "started_unix": started,
+                "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(),
+            },
+        )
         raise
     finally:
-        if log is not None:
-            log.close()
+        if train_log is not None:
+            train_log.close()

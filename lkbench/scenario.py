@@ -10,10 +10,11 @@ from __future__ import annotations
 import difflib
 import math
 from pathlib import Path
-from typing import Any, Literal, Optional, get_args
+from typing import Any, Literal, get_args
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_core import ErrorDetails
 
 __all__ = [
     "InputProblems",
@@ -67,11 +68,11 @@ class Arc(_Strict):
 class Segment(_Strict):
     """One entry of ``road.segments``: exactly one of ``straight`` or ``arc``."""
 
-    straight: Optional[Straight] = None
-    arc: Optional[Arc] = None
+    straight: Straight | None = None
+    arc: Arc | None = None
 
     @model_validator(mode="after")
-    def _exactly_one(self) -> "Segment":
+    def _exactly_one(self) -> Segment:
         if (self.straight is None) == (self.arc is None):
             raise ValueError("a segment needs exactly one of 'straight' or 'arc'")
         return self
@@ -81,6 +82,7 @@ class Segment(_Strict):
         """Length of the road centre line along this segment."""
         if self.straight is not None:
             return self.straight.length_m
+        assert self.arc is not None  # exactly one of the two (validated)
         return self.arc.radius_m * math.radians(self.arc.angle_deg)
 
 
@@ -112,10 +114,12 @@ class Road(_Strict):
         return self.lanes * self.lane_width_m / 2 + self.shoulder_m
 
     @model_validator(mode="after")
-    def _arcs_fit(self) -> "Road":
+    def _arcs_fit(self) -> Road:
         if self.length_m > MAX_ROAD_LENGTH_M:
-            raise ValueError(f"segments: the road is {self.length_m:.0f} m long (allowed: <= {MAX_ROAD_LENGTH_M:.0f} m "
-                             "in all; the LiDAR, the camera and preview work over the whole road)")
+            raise ValueError(
+                f"segments: the road is {self.length_m:.0f} m long (allowed: <= {MAX_ROAD_LENGTH_M:.0f} m "
+                "in all; the LiDAR, the camera and preview work over the whole road)"
+            )
         for i, seg in enumerate(self.segments):
             if seg.arc is not None and seg.arc.radius_m <= self.half_width_m + 1.0:
                 raise ValueError(
@@ -157,7 +161,7 @@ class Ego(_Strict):
 
     speed_kmh: float = Field(default=15.0, ge=0, le=200)
     start: Literal["cyclic", "random"] = "cyclic"
-    lane: Optional[int] = Field(default=None, ge=0)
+    lane: int | None = Field(default=None, ge=0)
     """Start lane (0 = leftmost); none = every lane."""
     max_speed_kmh: float = Field(default=30.0, gt=0, le=200)
     """v_max: action a2 = 1 asks for this target speed."""
@@ -173,7 +177,7 @@ class Episode(_Strict):
     simulation_hz: int = Field(default=10, ge=1, le=1000)
 
     @model_validator(mode="after")
-    def _multiple(self) -> "Episode":
+    def _multiple(self) -> Episode:
         if self.simulation_hz % self.policy_hz:
             raise ValueError(
                 f"simulation_hz {self.simulation_hz} is not a multiple of policy_hz {self.policy_hz} "
@@ -324,11 +328,9 @@ class Scenario(_Strict):
     source: str = Field(default="<dict>", exclude=True)
 
     @model_validator(mode="after")
-    def _cross_checks(self) -> "Scenario":
+    def _cross_checks(self) -> Scenario:
         if self.ego.lane is not None and self.ego.lane >= self.road.lanes:
-            raise ValueError(
-                f"ego.lane: {self.ego.lane} does not exist (allowed: 0..{self.road.lanes - 1})"
-            )
+            raise ValueError(f"ego.lane: {self.ego.lane} does not exist (allowed: 0..{self.road.lanes - 1})")
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -336,7 +338,7 @@ class Scenario(_Strict):
         return self.model_dump(mode="json")
 
 
-def _model_in(annotation: Any) -> Optional[type[BaseModel]]:
+def _model_in(annotation: Any) -> type[BaseModel] | None:
     """The pydantic model inside an annotation such as ``Optional[Arc]`` or ``list[Segment]``."""
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return annotation
@@ -347,9 +349,9 @@ def _model_in(annotation: Any) -> Optional[type[BaseModel]]:
     return None
 
 
-def _field_model(root: type[BaseModel], loc: tuple) -> Optional[type[BaseModel]]:
+def _field_model(root: type[BaseModel], loc: tuple) -> type[BaseModel] | None:
     """The model reached by following ``loc`` from ``root``, for listing allowed keys."""
-    current: Optional[type[BaseModel]] = root
+    current: type[BaseModel] | None = root
     for part in loc:
         if isinstance(part, int) or current is None:
             continue
@@ -368,7 +370,7 @@ def _format_loc(loc: tuple) -> str:
     return text
 
 
-def _describe(error: dict, root: type[BaseModel]) -> tuple[tuple, str]:
+def _describe(error: ErrorDetails, root: type[BaseModel]) -> tuple[tuple, str]:
     """One validation error as (location, 'what is wrong (what is allowed)')."""
     loc = tuple(error["loc"])
     kind = error["type"]
@@ -408,10 +410,18 @@ def _describe(error: dict, root: type[BaseModel]) -> tuple[tuple, str]:
             return loc + sub, rest
         return loc, message
     expected = {
-        "int_type": "an integer", "int_parsing": "an integer", "int_from_float": "an integer",
-        "float_type": "a number", "float_parsing": "a number", "bool_type": "true or false",
-        "bool_parsing": "true or false", "string_type": "text", "list_type": "a list",
-        "tuple_type": "a list", "model_type": "a mapping", "dict_type": "a mapping",
+        "int_type": "an integer",
+        "int_parsing": "an integer",
+        "int_from_float": "an integer",
+        "float_type": "a number",
+        "float_parsing": "a number",
+        "bool_type": "true or false",
+        "bool_parsing": "true or false",
+        "string_type": "text",
+        "list_type": "a list",
+        "tuple_type": "a list",
+        "model_type": "a mapping",
+        "dict_type": "a mapping",
         "model_attributes_type": "a mapping",
     }.get(kind)
     if expected:
@@ -497,7 +507,7 @@ def load_scenario(path: str | Path) -> Scenario:
     """Load a scenario file, resolve its ``extends`` chain and validate it.
 
     A bare name such as ``curved-traffic`` is looked up among the shipped scenarios.
-    Raises :class:`ScenarioError` with one contract-formatted line per problem.
+    Raises :class:`ScenarioError` with one ``FILE: field: problem (allowed)`` line per problem.
     """
     path = Path(path)
     if not path.exists() and path.suffix == "" and (SCENARIO_DIR / f"{path}.yaml").is_file():

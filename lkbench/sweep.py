@@ -11,15 +11,16 @@ from __future__ import annotations
 
 import fcntl
 import json
+import logging
 import os
 import shutil
-import sys
 import time
 import traceback
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterator, Literal, Optional
+from typing import Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -29,11 +30,27 @@ from lkbench.atomic import write_json
 from lkbench.runner import BUDGETS, EVAL_SEED_BASE, run_state
 from lkbench.scenario import SCENARIO_DIR, InputProblems, format_errors
 
-__all__ = ["SweepSpec", "SweepError", "Task", "Outcome", "load_sweep", "sweep_from_dict", "plan_tasks", "run_task",
-           "run_lock", "run_sweep", "open_backend", "LocalBackend", "RayBackend", "start_local_ray",
-           "RAY_LEAN_ENVIRONMENT", "RAY_INSTALL"]
+__all__ = [
+    "SweepSpec",
+    "SweepError",
+    "Task",
+    "Outcome",
+    "load_sweep",
+    "sweep_from_dict",
+    "plan_tasks",
+    "run_task",
+    "run_lock",
+    "run_sweep",
+    "open_backend",
+    "LocalBackend",
+    "RayBackend",
+    "start_local_ray",
+    "RAY_LEAN_ENVIRONMENT",
+    "RAY_INSTALL",
+]
 
 RAY_INSTALL = "pip install 'lkbench[ray]'"
+log = logging.getLogger(__name__)
 
 
 class SweepError(InputProblems):
@@ -50,13 +67,13 @@ class SweepSpec(BaseModel):
     seeds: list[int] = Field(min_length=1)
     budget: str = "smoke"
     out: str
-    steps: Optional[int] = Field(default=None, ge=1, description="training steps (default: the budget's)")
-    trials: Optional[int] = Field(default=None, ge=1, description="evaluation trials (default: the budget's)")
+    steps: int | None = Field(default=None, ge=1, description="training steps (default: the budget's)")
+    trials: int | None = Field(default=None, ge=1, description="evaluation trials (default: the budget's)")
     eval_scenarios: list[str] = Field(default_factory=list, description="also drive every trained run on these")
-    eval_trials: Optional[int] = Field(default=None, ge=1, description="trials on eval_scenarios (default: trials)")
+    eval_trials: int | None = Field(default=None, ge=1, description="trials on eval_scenarios (default: trials)")
     workers: int = Field(default=1, ge=1, le=256)
     backend: Literal["local", "ray"] = "local"
-    address: Optional[str] = Field(default=None, description="Ray cluster to join (default: start a local one)")
+    address: str | None = Field(default=None, description="Ray cluster to join (default: start a local one)")
     compare: bool = True
     set: list[str] = Field(default_factory=list, description="--set KEY=VALUE overrides given to every run")
 
@@ -99,7 +116,7 @@ LISTS = ("methods", "scenarios", "seeds", "eval_scenarios")
 def sweep_from_dict(data: dict, source: str) -> SweepSpec:
     """Validate a sweep; raises :class:`SweepError` with one ``SOURCE: field: problem (allowed)`` line each.
 
-    A method, scenario or seed listed twice is kept once, with a note on stderr.
+    A method, scenario or seed listed twice is kept once, with a note in the log.
     """
     data = dict(data)
     for key in LISTS:
@@ -108,7 +125,7 @@ def sweep_from_dict(data: dict, source: str) -> SweepSpec:
             unique = list(dict.fromkeys(map(_hashable, values)))
             if len(unique) < len(values):
                 repeated = sorted({str(v) for v in unique if values.count(v) > 1})
-                print(f"{source}: {key}: {', '.join(repeated)} listed more than once; each is run once", file=sys.stderr)
+                log.info("%s: %s: %s listed more than once; each is run once", source, key, ", ".join(repeated))
                 data[key] = unique
     try:
         return SweepSpec.model_validate(data)
@@ -121,7 +138,7 @@ def _hashable(value):
     return value if isinstance(value, (str, int, float, bool, type(None))) else repr(value)
 
 
-def load_sweep(path: Path, overrides: Optional[dict] = None) -> SweepSpec:
+def load_sweep(path: Path, overrides: dict | None = None) -> SweepSpec:
     """A sweep YAML file, with ``overrides`` (the command line's options) on top, validated."""
     path = Path(path)
     try:
@@ -144,10 +161,10 @@ class Task:
     seed: int
     folder: str
     budget: str
-    steps: Optional[int]
-    trials: Optional[int]
+    steps: int | None
+    trials: int | None
     eval_scenarios: tuple[str, ...]
-    eval_trials: Optional[int]
+    eval_trials: int | None
     overrides: tuple[str, ...]
     shown_folder: str  # the folder under --out as the user gave it, for the recorded command
 
@@ -156,13 +173,16 @@ class Task:
         return Path(self.folder).name
 
 
+OutcomeState = Literal["done", "skipped", "failed", "locked"]
+
+
 @dataclass(frozen=True)
 class Outcome:
     """What a task did: ``done`` (trained or evaluated now), ``skipped`` (finished before), ``failed``,
     ``locked`` (another process holds the folder)."""
 
     folder: str
-    state: Literal["done", "skipped", "failed", "locked"]
+    state: OutcomeState
     wall_s: float = 0.0
     detail: str = ""
 
@@ -175,11 +195,28 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
     """The sweep's tasks, scenario-major, in the order given."""
     # Absolute folders: a Ray task on another node writes to the same (shared) path.
     out = Path(spec.out).resolve()
-    names = [(scenario, method, seed, f"{_scenario_stem(scenario)}__{method}__seed{seed}")
-             for scenario in spec.scenarios for method in spec.methods for seed in spec.seeds]
-    return [Task(method, scenario, seed, str(out / name), spec.budget, spec.steps, spec.trials,
-                 tuple(spec.eval_scenarios), spec.eval_trials, tuple(spec.set), str(Path(spec.out) / name))
-            for scenario, method, seed, name in names]
+    names = [
+        (scenario, method, seed, f"{_scenario_stem(scenario)}__{method}__seed{seed}")
+        for scenario in spec.scenarios
+        for method in spec.methods
+        for seed in spec.seeds
+    ]
+    return [
+        Task(
+            method,
+            scenario,
+            seed,
+            str(out / name),
+            spec.budget,
+            spec.steps,
+            spec.trials,
+            tuple(spec.eval_scenarios),
+            spec.eval_trials,
+            tuple(spec.set),
+            str(Path(spec.out) / name),
+        )
+        for scenario, method, seed, name in names
+    ]
 
 
 @contextmanager
@@ -211,7 +248,7 @@ def run_lock(folder: Path):
     return _exclusive(folder.parent / ".locks" / f"{folder.name}.lock")
 
 
-def _train_or_resume(task: Task, folder: Path) -> str:
+def _train_or_resume(task: Task, folder: Path) -> OutcomeState:
     from lkbench.runner import execute_run, plan_from_folder, plan_run
     from lkbench.scenario import load_scenario
 
@@ -224,19 +261,43 @@ def _train_or_resume(task: Task, folder: Path) -> str:
         return "done"
     if folder.exists():
         shutil.rmtree(folder)  # failed, or never got its config: start again
-    command = ["lkbench", "run", "--method", task.method, "--scenario", task.scenario, "--budget", task.budget,
-               "--seed", str(task.seed), "--out", task.shown_folder]
-    command += ["--steps", str(task.steps)] * (task.steps is not None) + ["--trials", str(task.trials)] * (
-        task.trials is not None) + [part for pair in task.overrides for part in ("--set", pair)]
+    command = [
+        "lkbench",
+        "run",
+        "--method",
+        task.method,
+        "--scenario",
+        task.scenario,
+        "--budget",
+        task.budget,
+        "--seed",
+        str(task.seed),
+        "--out",
+        task.shown_folder,
+    ]
+    command += (
+        ["--steps", str(task.steps)] * (task.steps is not None)
+        + ["--trials", str(task.trials)] * (task.trials is not None)
+        + [part for pair in task.overrides for part in ("--set", pair)]
+    )
     try:
-        plan = plan_run(task.method, load_scenario(task.scenario), steps=task.steps, seed=task.seed,
-                        budget=task.budget, overrides=list(task.overrides), eval_trials=task.trials,
-                        command=tuple(command))
+        plan = plan_run(
+            task.method,
+            load_scenario(task.scenario),
+            steps=task.steps,
+            seed=task.seed,
+            budget=task.budget,
+            overrides=list(task.overrides),
+            eval_trials=task.trials,
+            command=tuple(command),
+        )
     except Exception as exc:
         # The run cannot even start (a broken scenario, bad settings): record it in its own folder.
         folder.mkdir(parents=True, exist_ok=True)
-        write_json(folder / "status.json", {"state": "failed", "error": f"{type(exc).__name__}: {exc}",
-                                            "traceback": traceback.format_exc()})
+        write_json(
+            folder / "status.json",
+            {"state": "failed", "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()},
+        )
         raise
     execute_run(plan, folder, show_progress=False)
     return "done"
@@ -257,7 +318,7 @@ def run_task(task: Task) -> Outcome:
         if not mine:
             return Outcome(task.folder, "locked", 0.0, "another process is running this folder")
         try:
-            state = _train_or_resume(task, folder)
+            state: OutcomeState = _train_or_resume(task, folder)
             for other in task.eval_scenarios:
                 scenario = load_scenario(other)
                 if not (folder / f"eval_episodes-{scenario.name}.parquet").is_file():
@@ -276,8 +337,9 @@ class LocalBackend:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_stop_on_sigterm)
+        self.pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_stop_on_sigterm
+        )
 
     def submit(self, task: Task):
         return self.pool.submit(run_task, task)
@@ -320,6 +382,7 @@ def _stop_on_sigterm() -> None:
 
     signal.signal(signal.SIGTERM, _raise_interrupt)
 
+
 RAY_LEAN_ENVIRONMENT = {
     # Ray nices its workers (15 by default): beside any other busy process they would crawl.
     "RAY_worker_niceness": "0",
@@ -349,7 +412,7 @@ class RayBackend:
     a cluster, or without one a local instance of ``workers`` CPUs is started (and shut down).
     """
 
-    def __init__(self, workers: int, address: Optional[str]):
+    def __init__(self, workers: int, address: str | None):
         try:
             import ray
         except ImportError:
@@ -379,7 +442,7 @@ class RayBackend:
             self.ray.shutdown()
 
 
-def open_backend(backend: str, workers: int, address: Optional[str] = None) -> LocalBackend | RayBackend:
+def open_backend(backend: str, workers: int, address: str | None = None) -> LocalBackend | RayBackend:
     """Start the workers of a sweep: a ``local`` pool of ``workers`` processes, or ``ray`` (``address`` joins).
 
     ``run_sweep(spec, backend=...)`` runs on an open backend and leaves it open, so that several
@@ -410,7 +473,9 @@ class _Progress:
     outcomes: list[Outcome] = field(default_factory=list)
 
     def line(self, running: list[Task], queued: list[Task]) -> str:
-        counts = {state: sum(o.state == state for o in self.outcomes) for state in ("done", "skipped", "failed", "locked")}
+        counts = {
+            state: sum(o.state == state for o in self.outcomes) for state in ("done", "skipped", "failed", "locked")
+        }
         elapsed = time.perf_counter() - self.started
         steps = sum(_steps_trained(Path(t.folder)) for t in running)
         steps += sum(_steps_trained(Path(o.folder)) for o in self.outcomes if o.state == "done")
@@ -418,13 +483,16 @@ class _Progress:
         # Queued runs already finished will be skipped in no time: they add nothing to the time left.
         left = self.total - len(self.outcomes) - sum(run_state(Path(t.folder)) == "complete" for t in queued)
         eta = f", ~{sum(walls) / len(walls) * left / self.workers / 60:.0f} min left" if walls and left else ""
-        return (f"sweep: {len(self.outcomes)}/{self.total} finished ({counts['done']} done, {counts['skipped']} "
-                f"skipped, {counts['failed']} failed, {counts['locked']} locked), {len(running)} running, {steps / max(elapsed, 1e-9):.0f} "
-                f"training steps/s{eta}")
+        return (
+            f"sweep: {len(self.outcomes)}/{self.total} finished ({counts['done']} done, {counts['skipped']} "
+            f"skipped, {counts['failed']} failed, {counts['locked']} locked), {len(running)} running, "
+            f"{steps / max(elapsed, 1e-9):.0f} training steps/s{eta}"
+        )
 
 
-def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True,
-              backend: LocalBackend | RayBackend | None = None) -> list[Outcome]:
+def run_sweep(
+    spec: SweepSpec, progress_s: float = 10.0, show: bool = True, backend: LocalBackend | RayBackend | None = None
+) -> list[Outcome]:
     """Run every task of ``spec`` on its backend, at most ``workers`` at a time; returns the outcomes.
 
     ``backend``: an open one (see :func:`open_backend`) to run on and leave open; by default the
@@ -440,13 +508,15 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True,
     with _exclusive(out / ".locks" / "sweep.lock") as mine:
         if not mine:
             holder = (out / ".locks" / "sweep.lock").read_text().strip()
-            raise SweepError([f"--out: {out} is in use by another sweep (process {holder}); "
-                              "wait for it, or give another --out"])
+            raise SweepError(
+                [f"--out: {out} is in use by another sweep (process {holder}); wait for it, or give another --out"]
+            )
         owned = backend is None
-        if owned:
+        if backend is None:
             backend = open_backend(spec.backend, spec.workers, spec.address)
         progress = _Progress(len(tasks), spec.workers)
-        queue, running = list(tasks), {}
+        queue: list[Task] = list(tasks)
+        running: dict = {}  # backend handle -> its task
         first_submit = last_outcome = time.perf_counter()  # the loop submits its first tasks at once
         interrupted = True
         try:
@@ -464,16 +534,22 @@ def run_sweep(spec: SweepSpec, progress_s: float = 10.0, show: bool = True,
                     last_outcome = time.perf_counter()
                     if show:
                         note = f": {outcome.detail}" if outcome.detail else ""
-                        print(f"{outcome.state} {task.name} ({outcome.wall_s:.0f} s){note}", file=sys.stderr)
+                        log.info("%s %s (%.0f s)%s", outcome.state, task.name, outcome.wall_s, note)
                 if show:
-                    print(progress.line(list(running.values()), queue), file=sys.stderr)
+                    log.info(progress.line(list(running.values()), queue))
             interrupted = False
         finally:
             if owned:
                 backend.close(interrupted=interrupted)
             # tasks_wall_s: first submission to last outcome, the backend's start and shutdown left out.
-            write_json(out / "sweep.json", {
-                "state": "interrupted" if interrupted else "finished", "spec": spec.model_dump(),
-                "tasks_wall_s": last_outcome - first_submit, "outcomes": [asdict(o) for o in progress.outcomes],
-                "unfinished": [t.folder for t in running.values()] + [t.folder for t in queue]})
+            write_json(
+                out / "sweep.json",
+                {
+                    "state": "interrupted" if interrupted else "finished",
+                    "spec": spec.model_dump(),
+                    "tasks_wall_s": last_outcome - first_submit,
+                    "outcomes": [asdict(o) for o in progress.outcomes],
+                    "unfinished": [t.folder for t in running.values()] + [t.folder for t in queue],
+                },
+            )
     return progress.outcomes

@@ -9,14 +9,21 @@ from __future__ import annotations
 
 import io
 import math
-from typing import Optional
 
 import pandas as pd
 
 from lkbench.aggregate import Aggregate
 
-__all__ = ["TABLE_METRICS", "PAPER_REPORTED", "comparison_frame", "to_markdown", "to_latex", "generalisation_frame",
-           "generalisation_markdown", "MATRIX_METRICS"]
+__all__ = [
+    "TABLE_METRICS",
+    "PAPER_REPORTED",
+    "comparison_frame",
+    "to_markdown",
+    "to_latex",
+    "generalisation_frame",
+    "generalisation_markdown",
+    "MATRIX_METRICS",
+]
 
 TABLE_METRICS = {
     "rmse_m": ("RMSE (m)", "{:.3f}"),
@@ -47,19 +54,24 @@ def comparison_frame(aggregates: list[Aggregate], with_paper: bool = True) -> pd
     """
     rows = []
     for agg in aggregates:
-        row = {"method": agg.group.method, "source": "measured", "seeds": len(agg.group.evaluations),
-               "trials": agg.group.first.trials}
+        row = {
+            "method": agg.group.method,
+            "source": "measured",
+            "seeds": len(agg.group.evaluations),
+            "trials": agg.group.first.trials,
+        }
         for key in TABLE_METRICS:
             row[key] = agg.mean[key]
             row[f"{key}_low"], row[f"{key}_high"] = agg.ci95[key]
-            if agg.iqm is not None:
+            if agg.iqm is not None and agg.iqm_ci95 is not None:
                 row[f"{key}_iqm"] = agg.iqm[key]
                 row[f"{key}_iqm_low"], row[f"{key}_iqm_high"] = agg.iqm_ci95[key]
         rows.append(row)
     if with_paper:
-        for method, (name, values) in PAPER_REPORTED.items():
-            rows.append({"method": f"{name} ({PAPER_LABEL})", "source": "paper", "seeds": math.nan, "trials": 100,
-                         **values})
+        for name, values in PAPER_REPORTED.values():
+            rows.append(
+                {"method": f"{name} ({PAPER_LABEL})", "source": "paper", "seeds": math.nan, "trials": 100, **values}
+            )
     return pd.DataFrame(rows)
 
 
@@ -123,8 +135,13 @@ def generalisation_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
     rows = []
     for agg in aggregates:
         g = agg.group
-        row = {"method": g.method, "trained_on": g.trained_on, "scenario": g.scenario, "seeds": len(g.evaluations),
-               "trials": g.first.trials}
+        row = {
+            "method": g.method,
+            "trained_on": g.trained_on,
+            "scenario": g.scenario,
+            "seeds": len(g.evaluations),
+            "trials": g.first.trials,
+        }
         for key in MATRIX_METRICS:
             row[key] = agg.mean[key]
             row[f"{key}_low"], row[f"{key}_high"] = agg.ci95[key]
@@ -132,8 +149,9 @@ def generalisation_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def generalisation_markdown(frame: pd.DataFrame, scenarios: list[str], methods: list[str],
-                            trained_on: Optional[str] = None) -> str:
+def generalisation_markdown(
+    frame: pd.DataFrame, scenarios: list[str], methods: list[str], trained_on: str | None = None
+) -> str:
     """Method x scenario Markdown matrix; each cell ``RMSE m / departure rate``."""
     header = ["Method"] + [f"{s} (trained on)" if s == trained_on else s for s in scenarios]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]

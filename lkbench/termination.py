@@ -9,16 +9,14 @@ with the reward's failure penalty; the others truncate it.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
-from typing import Optional
+from enum import StrEnum
 
 from lkbench.scenario import Termination
 
-__all__ = ["EndReason", "FAILURES", "DEPARTURES", "SAFETY_EVENTS", "TRUNCATIONS", "StepFacts", "Counters",
-           "end_reason"]
+__all__ = ["EndReason", "FAILURES", "DEPARTURES", "SAFETY_EVENTS", "TRUNCATIONS", "StepFacts", "Counters", "end_reason"]
 
 
-class EndReason(str, Enum):
+class EndReason(StrEnum):
     """Values of ``info['end_reason']``; a member equals (and hashes as) its string."""
 
     COLLISION = "collision"
@@ -30,8 +28,9 @@ class EndReason(str, Enum):
     END_OF_ROAD = "end_of_road"
 
 
-FAILURES = frozenset({EndReason.COLLISION, EndReason.OFF_ROAD, EndReason.LANE_DEPARTURE, EndReason.LIDAR_PROXIMITY,
-                      EndReason.STALLED})
+FAILURES = frozenset(
+    {EndReason.COLLISION, EndReason.OFF_ROAD, EndReason.LANE_DEPARTURE, EndReason.LIDAR_PROXIMITY, EndReason.STALLED}
+)
 """End reasons that terminate the episode with the failure penalty."""
 DEPARTURES = frozenset({EndReason.OFF_ROAD, EndReason.LANE_DEPARTURE})
 """End reasons counted by the ``departure_rate`` metric."""
@@ -61,8 +60,14 @@ class Counters:
     stalled_steps: int = 0
 
 
-def end_reason(facts: StepFacts, counters: Counters, rules: Termination, road_half_width_m: float,
-               duration_s: float, policy_hz: int) -> Optional[EndReason]:
+def end_reason(
+    facts: StepFacts,
+    counters: Counters,
+    rules: Termination,
+    road_half_width_m: float,
+    duration_s: float,
+    policy_hz: int,
+) -> EndReason | None:
     """The reason this step ends the episode, or None; updates ``counters`` (call once per step)."""
     counters.lidar_violations = counters.lidar_violations + 1 if facts.lidar_min_m < rules.d_fail_m else 0
     counters.stalled_steps = counters.stalled_steps + 1 if facts.speed_kmh < rules.stall_speed_kmh else 0

@@ -23,8 +23,9 @@ class EpisodeRecorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._partial = self.path.with_name(self.path.stem + ".partial" + self.path.suffix)
-        self._writer = imageio.get_writer(self._partial, fps=fps, codec="libx264", macro_block_size=1,
-                                          ffmpeg_log_level="error")
+        self._writer = imageio.get_writer(
+            self._partial, fps=fps, codec="libx264", macro_block_size=1, ffmpeg_log_level="error"
+        )
         self.frames = 0
         self._resets = 0
 
@@ -47,7 +48,9 @@ class EpisodeRecorder:
         for i, text in enumerate(lines):
             y = int((18 + 18 * i) * scale * 1.4)
             cv2.putText(frame, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.4, (0, 0, 0), 3, cv2.LINE_AA)
-            cv2.putText(frame, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.4, (255, 255, 255), 1, cv2.LINE_AA)
+            cv2.putText(
+                frame, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.4, (255, 255, 255), 1, cv2.LINE_AA
+            )
         self._writer.append_data(frame)
         self.frames += 1
 
@@ -55,5 +58,5 @@ class EpisodeRecorder:
         """Finish the file and move it into place."""
         if self._writer is not None:
             self._writer.close()
-            self._writer = None
+            self._writer = None  # type: ignore[assignment]  # closed: the next close() does nothing
             os.replace(self._partial, self.path)

@@ -9,7 +9,7 @@ coordinates, ``pid`` is odd, and ``semantic_mirror`` holds the tokens of ``-x``.
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -75,7 +75,7 @@ class SymmetricLaneEnv(gym.Env):
         full = observation_of(self.x)
         return {key: full[key] for key in self.keys}
 
-    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.x = float(self.np_random.uniform(-0.5, 0.5))
         self.steps = 0

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 import torch as th
+from symmetric_env import observation_of
 
 from baselines.augmentation import mirror_action, mirror_observation
-from symmetric_env import observation_of
 
 th.set_num_threads(1)
 

@@ -13,12 +13,14 @@ from lkbench.cli import build_parser, main
 from lkbench.runner import execute_run, plan_run
 from lkbench.scenario import scenario_from_dict
 
-TINY = scenario_from_dict({
-    "name": "tiny",
-    "road": {"segments": [{"straight": {"length_m": 80}}]},
-    "episode": {"duration_s": 3.0},
-    "lidar": {"beams": 30},
-})
+TINY = scenario_from_dict(
+    {
+        "name": "tiny",
+        "road": {"segments": [{"straight": {"length_m": 80}}]},
+        "episode": {"duration_s": 3.0},
+        "lidar": {"beams": 30},
+    }
+)
 
 
 def _commands(parser, prefix=()):
@@ -42,8 +44,15 @@ def runs(tmp_path_factory):
     """A finished pid run and a finished ppo run (tiny road, one trial each)."""
     root = tmp_path_factory.mktemp("runs")
     execute_run(plan_run("pid", TINY, seed=0, eval_trials=1), root / "pid", show_progress=False)
-    plan = plan_run("ppo", TINY, steps=64, seed=0, eval_trials=1, device="cpu",
-                    overrides=["n_steps=32", "batch_size=32", "n_epochs=1"])
+    plan = plan_run(
+        "ppo",
+        TINY,
+        steps=64,
+        seed=0,
+        eval_trials=1,
+        device="cpu",
+        overrides=["n_steps=32", "batch_size=32", "n_epochs=1"],
+    )
     execute_run(plan, root / "ppo", show_progress=False)
     return root
 
@@ -63,8 +72,9 @@ def _one_error_line(capsys, *needles):
     return lines[0]
 
 
-@pytest.mark.parametrize("damage", [lambda b: b[: len(b) // 3], lambda b: b"not a zip file at all"],
-                         ids=["truncated", "garbage"])
+@pytest.mark.parametrize(
+    "damage", [lambda b: b[: len(b) // 3], lambda b: b"not a zip file at all"], ids=["truncated", "garbage"]
+)
 def test_eval_of_a_broken_model_names_the_file(runs, tmp_path, capsys, damage):
     run = _copy(runs / "ppo", tmp_path / "run")
     (run / "model.zip").write_bytes(damage((run / "model.zip").read_bytes()))
@@ -127,8 +137,22 @@ def test_compare_refuses_an_out_inside_a_run_folder(runs, tmp_path, capsys):
 
 def test_sweep_runs_a_repeated_method_seed_or_scenario_once(tmp_path, capsys):
     out = tmp_path / "sweep"
-    code = main(["sweep", "--methods", "pid,pid", "--seeds", "0,0", "--scenarios", "straight-clear,straight-clear",
-                 "--trials", "1", "--out", str(out), "--no-compare"])
+    code = main(
+        [
+            "sweep",
+            "--methods",
+            "pid,pid",
+            "--seeds",
+            "0,0",
+            "--scenarios",
+            "straight-clear,straight-clear",
+            "--trials",
+            "1",
+            "--out",
+            str(out),
+            "--no-compare",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 0 and "methods: pid listed more than once; each is run once" in err and "seeds: 0 listed" in err
     record = json.loads((out / "sweep.json").read_text())
@@ -136,7 +160,9 @@ def test_sweep_runs_a_repeated_method_seed_or_scenario_once(tmp_path, capsys):
 
 
 def test_sweep_errors_carry_one_prefix(tmp_path, capsys):
-    assert main(["sweep", "--methods", "", "--scenarios", "straight-clear", "--seeds", "0", "--out", str(tmp_path)]) == 2
+    assert (
+        main(["sweep", "--methods", "", "--scenarios", "straight-clear", "--seeds", "0", "--out", str(tmp_path)]) == 2
+    )
     assert capsys.readouterr().err.strip() == "lkbench sweep: methods: needs at least 1 item(s)"
 
 
@@ -150,8 +176,10 @@ def test_an_interrupted_sweep_writes_sweep_json_with_the_states_so_far(tmp_path)
         def wait(self, handles, timeout_s):
             raise KeyboardInterrupt
 
-    spec = sweep_from_dict({"methods": ["pid"], "scenarios": ["straight-clear"], "seeds": [0, 1],
-                            "out": str(tmp_path), "compare": False}, "test")
+    spec = sweep_from_dict(
+        {"methods": ["pid"], "scenarios": ["straight-clear"], "seeds": [0, 1], "out": str(tmp_path), "compare": False},
+        "test",
+    )
     with pytest.raises(KeyboardInterrupt):
         run_sweep(spec, show=False, backend=InterruptedBackend())
     record = json.loads((tmp_path / "sweep.json").read_text())
@@ -167,16 +195,21 @@ def test_validate_refuses_a_road_too_big_to_preview(write_yaml, capsys):
     long_road = write_yaml("long.yaml", {"name": "long", "road": {"segments": [{"straight": {"length_m": 5000}}] * 3}})
     assert main(["scenario", "preview", str(long_road), "-o", "x.png"]) == 2
     _one_error_line(capsys, "road.segments: the road is 15000 m long (allowed: <= 10000 m")
-    crowded = write_yaml("crowded.yaml", {"name": "crowded", "road": {"segments": [{"straight": {"length_m": 900}}]},
-                                          "traffic": {"vehicles": 51}})
+    crowded = write_yaml(
+        "crowded.yaml",
+        {"name": "crowded", "road": {"segments": [{"straight": {"length_m": 900}}]}, "traffic": {"vehicles": 51}},
+    )
     assert main(["scenario", "validate", str(crowded)]) == 2
     _one_error_line(capsys, "traffic.vehicles: 51 is out of range (allowed: <= 50)")
 
 
-@pytest.mark.parametrize("pair, needle", [
-    ("scenario.traffic.vehicles=-3", "--set: scenario.traffic.vehicles: -3 is out of range (allowed: >= 0)"),
-    ("scenario.trafic.vehicles=3", "--set: scenario.trafic: unknown key"),
-])
+@pytest.mark.parametrize(
+    "pair, needle",
+    [
+        ("scenario.traffic.vehicles=-3", "--set: scenario.traffic.vehicles: -3 is out of range (allowed: >= 0)"),
+        ("scenario.trafic.vehicles=3", "--set: scenario.trafic: unknown key"),
+    ],
+)
 def test_a_bad_scenario_override_blames_set_not_the_scenario_file(tmp_path, capsys, pair, needle):
     assert main(["run", "--method", "pid", "--seed", "0", "--set", pair, "--out", str(tmp_path / "run")]) == 2
     line = _one_error_line(capsys, needle)
@@ -193,16 +226,27 @@ def test_atomic_writes_follow_the_umask(tmp_path, umask, mode):
     assert stat.S_IMODE(path.stat().st_mode) == mode
 
 
-
-@pytest.mark.parametrize("argv, needle", [
-    (["bench", "env", "--seconds", "0"], "lkbench bench: --seconds: 0 (allowed: > 0)"),
-    (["bench", "train", "--method", "nope"], "lkbench bench: --method: 'nope' is not a method"),
-    (["bench", "train", "--method", "pid"], "lkbench bench: --method: pid does not train"),
-    (["drive", "--episodes", "1", "--video", "out.txt"], "lkbench drive: --video: out.txt (allowed: a file ending in .mp4)"),
-    (["drive", "--episodes", "1", "--video", "/proc/lkbench-no/v.mp4"], "lkbench drive: --video: cannot create /proc/lkbench-no"),
-    (["run", "--method", "pid", "--captioner", "nope"], "--captioner: 'nope' is not allowed (allowed: 'template' or 'blip')"),
-    (["run", "--method", "ppo", "--set", "scenario.=1"], "lkbench run: --set: 'scenario.=1' is not key=value"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["bench", "env", "--seconds", "0"], "lkbench bench: --seconds: 0 (allowed: > 0)"),
+        (["bench", "train", "--method", "nope"], "lkbench bench: --method: 'nope' is not a method"),
+        (["bench", "train", "--method", "pid"], "lkbench bench: --method: pid does not train"),
+        (
+            ["drive", "--episodes", "1", "--video", "out.txt"],
+            "lkbench drive: --video: out.txt (allowed: a file ending in .mp4)",
+        ),
+        (
+            ["drive", "--episodes", "1", "--video", "/proc/lkbench-no/v.mp4"],
+            "lkbench drive: --video: cannot create /proc/lkbench-no",
+        ),
+        (
+            ["run", "--method", "pid", "--captioner", "nope"],
+            "--captioner: 'nope' is not allowed (allowed: 'template' or 'blip')",
+        ),
+        (["run", "--method", "ppo", "--set", "scenario.=1"], "lkbench run: --set: 'scenario.=1' is not key=value"),
+    ],
+)
 def test_other_commands_refuse_bad_input_in_one_line(argv, needle, capsys):
     assert main(argv) == 2
     _one_error_line(capsys, needle)
@@ -212,8 +256,24 @@ def test_sweep_on_ray_without_ray_says_how_to_install_it(tmp_path, capsys, monke
     import sys
 
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
-    assert main(["sweep", "--methods", "pid", "--scenarios", "straight-clear", "--seeds", "0", "--backend", "ray",
-                 "--out", str(tmp_path / "sweep")]) == 2
+    assert (
+        main(
+            [
+                "sweep",
+                "--methods",
+                "pid",
+                "--scenarios",
+                "straight-clear",
+                "--seeds",
+                "0",
+                "--backend",
+                "ray",
+                "--out",
+                str(tmp_path / "sweep"),
+            ]
+        )
+        == 2
+    )
     _one_error_line(capsys, "--backend ray: Ray is not installed (install it with: pip install 'lkbench[ray]')")
 
 

@@ -21,36 +21,86 @@ LANE_M = 4.0
 STEPS_PER_TRIAL = 20
 
 
-def fake_run(root, name, method="ppo", seed=0, offsets=(0.1, 0.1), departed=None, budget="quick", steps=8192,
-             scenario="curved-traffic", trained_on=None, seed_base=EVAL_SEED_BASE, state="complete", suffix=""):
+def fake_run(
+    root,
+    name,
+    method="ppo",
+    seed=0,
+    offsets=(0.1, 0.1),
+    departed=None,
+    budget="quick",
+    steps=8192,
+    scenario="curved-traffic",
+    trained_on=None,
+    seed_base=EVAL_SEED_BASE,
+    state="complete",
+    suffix="",
+):
     """A run folder (or one more evaluation in it) whose trial i drives at constant offset ``offsets[i]``."""
     folder = root / name
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "status.json").write_text(json.dumps({"state": state, "wall_s": 12.0}))
-    (folder / "config.yaml").write_text(yaml.safe_dump({"method": method, "seed": seed, "budget": budget,
-                                                        "command": ["lkbench", "run", "--method", method]}))
+    (folder / "config.yaml").write_text(
+        yaml.safe_dump(
+            {"method": method, "seed": seed, "budget": budget, "command": ["lkbench", "run", "--method", method]}
+        )
+    )
     timesteps = np.linspace(200, steps, 12).astype(int)
-    pd.DataFrame({"timestep": timesteps, "return": np.linspace(-5, 5, 12) + seed, "length": 100,
-                  "mean_abs_offset_m": np.linspace(1, 0.2, 12), "mean_speed_kmh": 18.0}).to_csv(
-        folder / "train.csv", index=False)
+    pd.DataFrame(
+        {
+            "timestep": timesteps,
+            "return": np.linspace(-5, 5, 12) + seed,
+            "length": 100,
+            "mean_abs_offset_m": np.linspace(1, 0.2, 12),
+            "mean_speed_kmh": 18.0,
+        }
+    ).to_csv(folder / "train.csv", index=False)
     trials = len(offsets)
     departed = [False] * trials if departed is None else departed
-    steps_log = pd.DataFrame({
-        "trial": np.repeat(np.arange(trials), STEPS_PER_TRIAL), "t": np.tile(np.arange(STEPS_PER_TRIAL) / 10, trials),
-        "offset_m": np.repeat(offsets, STEPS_PER_TRIAL), "speed_kmh": 20.0,
-        "steering": np.tile(np.linspace(-0.05, 0.05, STEPS_PER_TRIAL), trials), "reward": 0.5, "lidar_min_m": 9.0,
-        "caption": ""})
-    episodes = pd.DataFrame({"trial": np.arange(trials), "seed": seed_base + np.arange(trials),
-                             "steps": STEPS_PER_TRIAL, "return": 10.0, "departed": departed,
-                             "collided": False, "completion": [0.5 if d else 1.0 for d in departed],
-                             "end_reason": ["lane_departure" if d else "time_limit" for d in departed]})
+    steps_log = pd.DataFrame(
+        {
+            "trial": np.repeat(np.arange(trials), STEPS_PER_TRIAL),
+            "t": np.tile(np.arange(STEPS_PER_TRIAL) / 10, trials),
+            "offset_m": np.repeat(offsets, STEPS_PER_TRIAL),
+            "speed_kmh": 20.0,
+            "steering": np.tile(np.linspace(-0.05, 0.05, STEPS_PER_TRIAL), trials),
+            "reward": 0.5,
+            "lidar_min_m": 9.0,
+            "caption": "",
+        }
+    )
+    episodes = pd.DataFrame(
+        {
+            "trial": np.arange(trials),
+            "seed": seed_base + np.arange(trials),
+            "steps": STEPS_PER_TRIAL,
+            "return": 10.0,
+            "departed": departed,
+            "collided": False,
+            "completion": [0.5 if d else 1.0 for d in departed],
+            "end_reason": ["lane_departure" if d else "time_limit" for d in departed],
+        }
+    )
     steps_log.to_parquet(folder / f"eval_steps{suffix}.parquet")
     episodes.to_parquet(folder / f"eval_episodes{suffix}.parquet")
     metrics = compute_metrics(steps_log, episodes, LANE_M, 20.0)
-    (folder / f"eval{suffix}.json").write_text(json.dumps({
-        **metrics, "method": method, "seed": seed, "budget": budget, "steps_trained": steps if method != "pid" else 0,
-        "trained_on": trained_on or scenario, "scenario": scenario, "trials": trials, "eval_seed_base": seed_base,
-        "lane_width_m": LANE_M, "target_speed_kmh": 20.0}))
+    (folder / f"eval{suffix}.json").write_text(
+        json.dumps(
+            {
+                **metrics,
+                "method": method,
+                "seed": seed,
+                "budget": budget,
+                "steps_trained": steps if method != "pid" else 0,
+                "trained_on": trained_on or scenario,
+                "scenario": scenario,
+                "trials": trials,
+                "eval_seed_base": seed_base,
+                "lane_width_m": LANE_M,
+                "target_speed_kmh": 20.0,
+            }
+        )
+    )
     return folder
 
 
@@ -76,8 +126,10 @@ def test_constant_offsets_aggregate_to_known_answers(tmp_path):
 
 
 def test_iqm_from_four_seeds_drops_the_best_and_the_worst(tmp_path):
-    folders = [fake_run(tmp_path, f"s{seed}", seed=seed, offsets=[offset] * 4)
-               for seed, offset in enumerate([0.1, 0.2, 0.3, 1.0])]
+    folders = [
+        fake_run(tmp_path, f"s{seed}", seed=seed, offsets=[offset] * 4)
+        for seed, offset in enumerate([0.1, 0.2, 0.3, 1.0])
+    ]
     agg = aggregate(groups_of(*folders)[0][("ppo", "curved-traffic")])
     assert agg.mean["rmse_m"] == pytest.approx(0.4) and agg.iqm["rmse_m"] == pytest.approx(0.25)
     assert aggregate(groups_of(*folders[:3])[0][("ppo", "curved-traffic")]).iqm is None
@@ -87,8 +139,9 @@ def test_interval_holds_the_mean_and_shrinks_with_more_trials(tmp_path):
     rng = np.random.default_rng(0)
     widths = []
     for trials in (8, 128):
-        folders = [fake_run(tmp_path / str(trials), f"s{s}", seed=s, offsets=rng.uniform(0, 0.5, trials))
-                   for s in range(4)]
+        folders = [
+            fake_run(tmp_path / str(trials), f"s{s}", seed=s, offsets=rng.uniform(0, 0.5, trials)) for s in range(4)
+        ]
         agg = aggregate(groups_of(*folders)[0][("ppo", "curved-traffic")])
         low, high = agg.ci95["rmse_m"]
         assert low <= agg.mean["rmse_m"] <= high
@@ -103,12 +156,15 @@ def test_one_seed_gets_the_interval_over_its_trials(tmp_path):
     assert 0.0 <= low < agg.mean["rmse_m"] < high <= 1.0
 
 
-@pytest.mark.parametrize("change, reason", [
-    ({"budget": "smoke"}, "budget smoke, not quick"),
-    ({"seed_base": 5000}, "evaluation seeds from 5000, not 1000000"),
-    ({"steps": 4096}, "4096 training steps, not 8192"),
-    ({"offsets": [0.1] * 3}, "3 trials, not 2"),
-])
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        ({"budget": "smoke"}, "budget smoke, not quick"),
+        ({"seed_base": 5000}, "evaluation seeds from 5000, not 1000000"),
+        ({"steps": 4096}, "4096 training steps, not 8192"),
+        ({"offsets": [0.1] * 3}, "3 trials, not 2"),
+    ],
+)
 def test_runs_under_another_protocol_are_left_out_with_the_reason(tmp_path, change, reason):
     kept = [fake_run(tmp_path, f"k{s}", seed=s) for s in range(2)] + [fake_run(tmp_path, "pid", method="pid")]
     odd = fake_run(tmp_path, "odd", seed=7, **change)
@@ -163,8 +219,17 @@ def _full_comparison(tmp_path):
     for method in ("blip-fuseppo", "ppo-pid", "ppo", "blip-fuseppo-linear", "ddpg", "vl-safe"):
         for seed in range(2):
             fake_run(runs, f"{method}-{seed}", method=method, seed=seed, offsets=[0.1 + 0.05 * seed] * 2)
-            fake_run(runs, f"{method}-{seed}", method=method, seed=seed, offsets=[0.4] * 2, scenario="night-rain",
-                     trained_on="curved-traffic", suffix="-night-rain", departed=[True, False])
+            fake_run(
+                runs,
+                f"{method}-{seed}",
+                method=method,
+                seed=seed,
+                offsets=[0.4] * 2,
+                scenario="night-rain",
+                trained_on="curved-traffic",
+                suffix="-night-rain",
+                departed=[True, False],
+            )
     fake_run(runs, "pid-0", method="pid", offsets=[0.01, 0.01])
     return compare([runs], tmp_path / "out", command=("lkbench", "compare", "runs", "--out", "out"))
 
@@ -202,8 +267,10 @@ def test_every_table_format_parses_back_to_the_aggregates(tmp_path):
 def test_every_figure_is_written_and_the_summary_links_them(tmp_path):
     report = _full_comparison(tmp_path)
     pngs = sorted(p.name for p in report.written if p.suffix == ".png")
-    assert pngs == sorted(f"{n}_curved-traffic.png" for n in (
-        "training_curves", "pid_ablation", "reward_ablation", "steering", "safety", "generalisation"))
+    assert pngs == sorted(
+        f"{n}_curved-traffic.png"
+        for n in ("training_curves", "pid_ablation", "reward_ablation", "steering", "safety", "generalisation")
+    )
     for name in pngs:
         data = (report.out / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
@@ -235,11 +302,25 @@ def test_compare_reads_real_run_folders(tmp_path):
     from lkbench.scenario import scenario_from_dict
 
     torch.set_num_threads(1)
-    tiny = scenario_from_dict({"name": "tiny", "road": {"segments": [{"straight": {"length_m": 60}}]},
-                               "traffic": {"vehicles": 1}, "episode": {"duration_s": 3.0}, "lidar": {"beams": 30}})
+    tiny = scenario_from_dict(
+        {
+            "name": "tiny",
+            "road": {"segments": [{"straight": {"length_m": 60}}]},
+            "traffic": {"vehicles": 1},
+            "episode": {"duration_s": 3.0},
+            "lidar": {"beams": 30},
+        }
+    )
     for method, seed in (("ppo", 0), ("ppo", 1), ("pid", 0)):
-        plan = plan_run(method, tiny, steps=32, seed=seed, device="cpu", eval_trials=2,
-                        overrides=["n_steps=32", "batch_size=32", "n_epochs=1"] if method == "ppo" else [])
+        plan = plan_run(
+            method,
+            tiny,
+            steps=32,
+            seed=seed,
+            device="cpu",
+            eval_trials=2,
+            overrides=["n_steps=32", "batch_size=32", "n_epochs=1"] if method == "ppo" else [],
+        )
         execute_run(plan, tmp_path / "runs" / f"{method}-{seed}", show_progress=False)
     evaluate_run(tmp_path / "runs" / "ppo-0", trials=1, other=scenario_from_dict({**tiny.to_dict(), "name": "tiny-b"}))
     report = compare([tmp_path / "runs"], tmp_path / "out")

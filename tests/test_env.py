@@ -9,13 +9,23 @@ from highway_env.vehicle.behavior import IDMVehicle
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from lkbench import road as roads
-from lkbench.env import ENV_ID, END_REASONS, LaneKeepingEnv
+from lkbench.env import END_REASONS, ENV_ID, LaneKeepingEnv
 from lkbench.scenario import scenario_from_dict, shipped_scenarios
 from lkbench.sensors.suite import ImageSensor, LidarSensor
 
 STRAIGHT = {"name": "s", "road": {"segments": [{"straight": {"length_m": 300}}]}}
-INFO_KEYS = {"offset_m", "speed_kmh", "steering_rad", "lidar_min_m", "estimated_offset_m", "lane_found",
-             "end_reason", "rewards", "completion", "crashed"}
+INFO_KEYS = {
+    "offset_m",
+    "speed_kmh",
+    "steering_rad",
+    "lidar_min_m",
+    "estimated_offset_m",
+    "lane_found",
+    "end_reason",
+    "rewards",
+    "completion",
+    "crashed",
+}
 
 
 def make(overrides=None, **kwargs) -> LaneKeepingEnv:
@@ -66,9 +76,9 @@ def test_action_maps_to_steering_and_target_speed():
     env.reset(seed=0)
     env.step(np.array([1.0, 1.0], dtype=np.float32))
     assert env.vehicle.steering_rad == pytest.approx(0.5)
-    assert env.vehicle.target_speed_ms == pytest.approx(10.0)
+    assert env.vehicle.target_speed_mps == pytest.approx(10.0)
     env.step(np.array([-0.5, -1.0], dtype=np.float32))
-    assert env.vehicle.steering_rad == pytest.approx(-0.25) and env.vehicle.target_speed_ms == 0.0
+    assert env.vehicle.steering_rad == pytest.approx(-0.25) and env.vehicle.target_speed_mps == 0.0
     action = env.action_type.to_action(0.1, 18.0)
     assert action == pytest.approx([0.2, 0.0])
 
@@ -115,8 +125,15 @@ def place_stopped_car_ahead(env, gap_m):
     ego = env.vehicle
     lane = env.network.get_lane(ego.lane_index)
     s, _ = lane.local_coordinates(ego.position)
-    blocker = IDMVehicle(env.road, lane.position(s + gap_m, 0), lane.heading_at(s + gap_m), speed=0.0,
-                         target_speed=0.0, target_lane_index=ego.lane_index, enable_lane_change=False)
+    blocker = IDMVehicle(
+        env.road,
+        lane.position(s + gap_m, 0),
+        lane.heading_at(s + gap_m),
+        speed=0.0,
+        target_speed=0.0,
+        target_lane_index=ego.lane_index,
+        enable_lane_change=False,
+    )
     env.road.vehicles.append(blocker)
 
 

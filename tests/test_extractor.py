@@ -7,10 +7,10 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
+from symmetric_env import SymmetricLaneEnv, observation_of
 
 from baselines.extractor import FEATURES_DIM, FusedExtractor
 from baselines.fuse_ppo import policy_kwargs
-from symmetric_env import SymmetricLaneEnv, observation_of
 
 th.set_num_threads(1)
 
@@ -104,7 +104,12 @@ def test_multi_input_policy_feeds_integer_tokens_through_the_embedding():
     env = SymmetricLaneEnv(FULL)
     model = PPO("MultiInputPolicy", env, policy_kwargs=policy_kwargs(), n_steps=16, batch_size=8, seed=0)
     assert model.policy.features_extractor.branches == ("image", "lidar", "pid", "semantic")
-    assert [layer.out_features for layer in model.policy.mlp_extractor.policy_net if hasattr(layer, "out_features")] == [64, 64]
-    assert [layer.out_features for layer in model.policy.mlp_extractor.value_net if hasattr(layer, "out_features")] == [64, 64]
+    assert [
+        layer.out_features for layer in model.policy.mlp_extractor.policy_net if hasattr(layer, "out_features")
+    ] == [64, 64]
+    assert [layer.out_features for layer in model.policy.mlp_extractor.value_net if hasattr(layer, "out_features")] == [
+        64,
+        64,
+    ]
     action, _ = model.predict(observation_of(0.2), deterministic=True)
     assert action.shape == (2,)

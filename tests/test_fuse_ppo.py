@@ -10,13 +10,13 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer
 from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import DummyVecEnv
+from symmetric_env import SymmetricLaneEnv, observation_of
 
 from baselines.augmentation import mirror_action, mirror_observation
 from baselines.extractor import FusedExtractor
 from baselines.fuse_ppo import PAPER_PPO_SETTINGS, MirroredDictRolloutBuffer, MirrorPPO, policy_kwargs
 from lkbench.env import LaneKeepingEnv
 from lkbench.scenario import scenario_from_dict
-from symmetric_env import SymmetricLaneEnv, observation_of
 
 th.set_num_threads(1)
 
@@ -38,8 +38,16 @@ def collect_one_rollout(model) -> MirroredDictRolloutBuffer:
 
 def test_paper_settings_and_network():
     assert PAPER_PPO_SETTINGS == {
-        "learning_rate": 3e-4, "n_steps": 2048, "batch_size": 64, "n_epochs": 10, "gamma": 0.99,
-        "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "vf_coef": 0.5, "max_grad_norm": 0.5,
+        "learning_rate": 3e-4,
+        "n_steps": 2048,
+        "batch_size": 64,
+        "n_epochs": 10,
+        "gamma": 0.99,
+        "gae_lambda": 0.95,
+        "clip_range": 0.2,
+        "ent_coef": 0.0,
+        "vf_coef": 0.5,
+        "max_grad_norm": 0.5,
     }
     kwargs = policy_kwargs(ignored_keys=("semantic_mirror", "speed"))
     assert kwargs["features_extractor_class"] is FusedExtractor
@@ -54,7 +62,9 @@ def test_the_buffer_holds_exactly_mirrored_twins_scored_by_the_policy():
     assert buffer.has_twins and buffer.buffer_size == 2 * n and buffer.actions.shape == (2 * n, 2, 2)
     for key, obs in buffer.observations.items():
         assert obs.shape[:2] == (2 * n, 2), key
-        twin = mirror_observation({k: v[:n].reshape(2 * n, *v.shape[2:]) for k, v in buffer.observations.items()}, batch=True)
+        twin = mirror_observation(
+            {k: v[:n].reshape(2 * n, *v.shape[2:]) for k, v in buffer.observations.items()}, batch=True
+        )
         assert twin[key].reshape(obs[n:].shape).tobytes() == obs[n:].tobytes(), key
     np.testing.assert_array_equal(buffer.actions[n:], mirror_action(buffer.actions[:n]))
     np.testing.assert_array_equal(buffer.advantages[n:], buffer.advantages[:n])
@@ -148,13 +158,15 @@ def test_mirror_needs_mirrorable_spaces():
 
 
 def test_real_environment_smoke(tmp_path):
-    scenario = scenario_from_dict({
-        "name": "tiny-straight",
-        "road": {"segments": [{"straight": {"length_m": 150}}]},
-        "camera": {"width_px": 32, "height_px": 32},
-        "lidar": {"beams": 16},
-        "episode": {"duration_s": 10},
-    })
+    scenario = scenario_from_dict(
+        {
+            "name": "tiny-straight",
+            "road": {"segments": [{"straight": {"length_m": 150}}]},
+            "camera": {"width_px": 32, "height_px": 32},
+            "lidar": {"beams": 16},
+            "episode": {"duration_s": 10},
+        }
+    )
     env = LaneKeepingEnv(scenario)
     model = MirrorPPO("MultiInputPolicy", env, policy_kwargs=policy_kwargs(), n_steps=128, batch_size=32, seed=0)
     assert model.policy.features_extractor.branches == ("image", "lidar", "pid")

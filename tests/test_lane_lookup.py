@@ -26,10 +26,14 @@ def test_same_lane_as_highway_env_on_and_off_the_road(scenario):
                 # piece ends (ties between consecutive pieces), inside, before and past each piece
                 for s in np.concatenate([[0.0, lane.length], rng.uniform(-6.0, lane.length + 6.0, 12)]):
                     centre = lane.position(s, 0.0)
-                    for position, heading in [(centre, lane.heading_at(s)), (centre, None),
-                                              (lane.position(s, rng.uniform(-9, 9)), lane.heading_at(s) + rng.uniform(-3, 3))]:
+                    for position, heading in [
+                        (centre, lane.heading_at(s)),
+                        (centre, None),
+                        (lane.position(s, rng.uniform(-9, 9)), lane.heading_at(s) + rng.uniform(-3, 3)),
+                    ]:
                         assert network.get_closest_lane_index(position, heading) == highway_env_answer(
-                            network, position, heading)
+                            network, position, heading
+                        )
                         checked += 1
     assert checked > 500
 

@@ -126,7 +126,9 @@ def test_matches_brute_force_on_random_scenes(lidar):
     for _ in range(30):
         start = rng.uniform(-60, 60, (300, 2))
         segments = np.concatenate([start, start + rng.uniform(-3, 3, (300, 2))], axis=1)
-        vehicles = np.column_stack([rng.uniform(-30, 30, (6, 2)), rng.uniform(-np.pi, np.pi, 6), np.full(6, 5.0), np.full(6, 2.0)])
+        vehicles = np.column_stack(
+            [rng.uniform(-30, 30, (6, 2)), rng.uniform(-np.pi, np.pi, 6), np.full(6, 5.0), np.full(6, 2.0)]
+        )
         origin, heading = rng.uniform(-5, 5, 2), rng.uniform(-np.pi, np.pi)
         expected = _brute_force(scanner, origin, heading, np.concatenate([segments, vehicle_edges(vehicles)]))
         np.testing.assert_allclose(scanner.scan(origin, heading, segments, vehicles), expected, atol=1e-4)

@@ -11,25 +11,36 @@ from lkbench.metrics import METRIC_KEYS, bootstrap_ci, compute_metrics
 LANE_M, TARGET_KMH = 4.0, 20.0
 
 
-def make_logs(offsets_by_trial: list[np.ndarray], speed_kmh: float = 18.0, **episode_columns) -> tuple[pd.DataFrame, pd.DataFrame]:
+def make_logs(
+    offsets_by_trial: list[np.ndarray], speed_kmh: float = 18.0, **episode_columns
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     steps = pd.concat(
         [
-            pd.DataFrame({
-                "trial": trial, "t": np.arange(len(offsets)), "offset_m": offsets, "speed_kmh": speed_kmh,
-                "steering": 0.1 * (-1.0) ** np.arange(len(offsets)), "reward": 0.3, "lidar_min_m": 80.0,
-            })
+            pd.DataFrame(
+                {
+                    "trial": trial,
+                    "t": np.arange(len(offsets)),
+                    "offset_m": offsets,
+                    "speed_kmh": speed_kmh,
+                    "steering": 0.1 * (-1.0) ** np.arange(len(offsets)),
+                    "reward": 0.3,
+                    "lidar_min_m": 80.0,
+                }
+            )
             for trial, offsets in enumerate(offsets_by_trial)
         ],
         ignore_index=True,
     )
     n = len(offsets_by_trial)
-    episodes = pd.DataFrame({
-        "trial": np.arange(n),
-        "departed": episode_columns.get("departed", [False] * n),
-        "collided": episode_columns.get("collided", [False] * n),
-        "completion": episode_columns.get("completion", [1.0] * n),
-        "steps": [len(o) for o in offsets_by_trial],
-    })
+    episodes = pd.DataFrame(
+        {
+            "trial": np.arange(n),
+            "departed": episode_columns.get("departed", [False] * n),
+            "collided": episode_columns.get("collided", [False] * n),
+            "completion": episode_columns.get("completion", [1.0] * n),
+            "steps": [len(o) for o in offsets_by_trial],
+        }
+    )
     return steps, episodes
 
 
@@ -103,7 +114,9 @@ def test_bootstrap_contains_the_estimate_and_shrinks_with_more_trials():
         assert low <= point[key] <= high, key
     for key in ("rmse_m", "std_m", "mean_abs_offset_m", "departure_rate", "completion"):
         assert np.diff(ci_many[key])[0] < np.diff(ci_few[key])[0], key
-    assert bootstrap_ci(*few, LANE_M, TARGET_KMH, n_boot=200, seed=7) == bootstrap_ci(*few, LANE_M, TARGET_KMH, n_boot=200, seed=7)
+    assert bootstrap_ci(*few, LANE_M, TARGET_KMH, n_boot=200, seed=7) == bootstrap_ci(
+        *few, LANE_M, TARGET_KMH, n_boot=200, seed=7
+    )
 
 
 def test_bootstrap_of_identical_trials_is_a_point():

@@ -15,8 +15,12 @@ def _falls_off_both_sides(offsets, total, best):
     """Non-increasing from the peak outwards (ties allowed), and lower at both ends than at the peak."""
     peak = int(np.argmin(np.abs(offsets - best)))
     left, right = total[: peak + 1], total[peak:]
-    return (np.all(np.diff(left) >= -1e-9) and np.all(np.diff(right) <= 1e-9)
-            and total[0] < total[peak] - 0.1 and total[-1] < total[peak] - 0.1)
+    return (
+        np.all(np.diff(left) >= -1e-9)
+        and np.all(np.diff(right) <= 1e-9)
+        and total[0] < total[peak] - 0.1
+        and total[-1] < total[peak] - 0.1
+    )
 
 
 @pytest.mark.parametrize("name", sorted(shipped_scenarios()))
@@ -86,8 +90,12 @@ def test_standing_still_and_crawling_earn_clearly_less_than_driving_on_the_same_
 
 
 def test_the_stall_rule_counts_consecutive_seconds_and_can_be_switched_off():
-    data = {"name": "s", "road": {"segments": [{"straight": {"length_m": 300}}]}, "ego": {"speed_kmh": 0},
-            "termination": {"stall_s": 2.0}}
+    data = {
+        "name": "s",
+        "road": {"segments": [{"straight": {"length_m": 300}}]},
+        "ego": {"speed_kmh": 0},
+        "termination": {"stall_s": 2.0},
+    }
     env = LaneKeepingEnv(scenario_from_dict(data))
     env.reset(seed=0)
     stop = np.array([0.0, -1.0], dtype=np.float32)

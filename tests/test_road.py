@@ -12,11 +12,16 @@ from lkbench.scenario import scenario_from_dict
 
 
 def scenario(segments, lanes=2, width=4.0, **extra):
-    return scenario_from_dict({"name": "t", "road": {"lanes": lanes, "lane_width_m": width, "segments": segments}, **extra})
+    return scenario_from_dict(
+        {"name": "t", "road": {"lanes": lanes, "lane_width_m": width, "segments": segments}, **extra}
+    )
 
 
-LOOP = [{"straight": {"length_m": 20}}, {"arc": {"radius_m": 40, "angle_deg": 360, "direction": "right"}},
-        {"straight": {"length_m": 20}}]
+LOOP = [
+    {"straight": {"length_m": 20}},
+    {"arc": {"radius_m": 40, "angle_deg": 360, "direction": "right"}},
+    {"straight": {"length_m": 20}},
+]
 
 
 def lanes_in_order(network, lane):
@@ -79,8 +84,9 @@ def test_geometry_markings_boundaries_and_wear():
     dash_lengths = np.hypot(striped[:, 2] - striped[:, 0], striped[:, 3] - striped[:, 1])
     assert np.allclose(dash_lengths, roads.DASH_ON_M) and len(striped) == 2 * 10
     assert set(np.round(geometry.boundary_segments[:, 1], 6)) == {-7.5, 7.5}
-    worn = roads.build_geometry(scenario([{"straight": {"length_m": 90}}], lanes=3,
-                                         conditions={"marking_wear": 0.5}), wear_seed=1)
+    worn = roads.build_geometry(
+        scenario([{"straight": {"length_m": 90}}], lanes=3, conditions={"marking_wear": 0.5}), wear_seed=1
+    )
     assert 0.3 < len(worn.marking_segments) / len(geometry.marking_segments) < 0.7
 
 

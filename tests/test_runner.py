@@ -15,17 +15,45 @@ from baselines.registry import METHODS
 from lkbench.runner import EVAL_SEED_BASE, RunInputError, execute_run, load_policy, method_env, plan_run
 from lkbench.scenario import scenario_from_dict
 
-TINY = scenario_from_dict({
-    "name": "tiny",
-    "road": {"segments": [{"straight": {"length_m": 60}}, {"arc": {"radius_m": 40, "angle_deg": 60, "direction": "left"}}]},
-    "traffic": {"vehicles": 1},
-    "episode": {"duration_s": 6.0},
-    "lidar": {"beams": 30},
-})
-RUN_FILES = {"config.yaml", "model.zip", "train.csv", "tb", "eval.json", "eval_steps.parquet", "eval_episodes.parquet",
-             "status.json"}
-METRICS = {"episodes", "steps", "rmse_m", "std_m", "nrmse", "mean_abs_offset_m", "max_abs_offset_m", "departure_rate",
-           "collision_rate", "mean_speed_kmh", "speed_rmse_kmh", "steering_std", "completion"}
+TINY = scenario_from_dict(
+    {
+        "name": "tiny",
+        "road": {
+            "segments": [
+                {"straight": {"length_m": 60}},
+                {"arc": {"radius_m": 40, "angle_deg": 60, "direction": "left"}},
+            ]
+        },
+        "traffic": {"vehicles": 1},
+        "episode": {"duration_s": 6.0},
+        "lidar": {"beams": 30},
+    }
+)
+RUN_FILES = {
+    "config.yaml",
+    "model.zip",
+    "train.csv",
+    "tb",
+    "eval.json",
+    "eval_steps.parquet",
+    "eval_episodes.parquet",
+    "status.json",
+}
+METRICS = {
+    "episodes",
+    "steps",
+    "rmse_m",
+    "std_m",
+    "nrmse",
+    "mean_abs_offset_m",
+    "max_abs_offset_m",
+    "departure_rate",
+    "collision_rate",
+    "mean_speed_kmh",
+    "speed_rmse_kmh",
+    "steering_std",
+    "completion",
+}
 
 
 @pytest.fixture(autouse=True)
@@ -70,7 +98,9 @@ def test_every_method_runs_and_writes_the_run_folder(name, tmp_path):
 def test_same_seed_same_first_actions(tmp_path):
     actions = []
     for k in range(2):
-        plan = plan_run("ppo", TINY, steps=64, seed=11, device="cpu", overrides=["n_steps=32", "batch_size=32", "n_epochs=1"])
+        plan = plan_run(
+            "ppo", TINY, steps=64, seed=11, device="cpu", overrides=["n_steps=32", "batch_size=32", "n_epochs=1"]
+        )
         execute_run(plan, tmp_path / f"r{k}", show_progress=False)
         model = load_policy(METHODS["ppo"], tmp_path / f"r{k}" / "model.zip")
         env = method_env(METHODS["ppo"], plan.scenario)
@@ -79,17 +109,23 @@ def test_same_seed_same_first_actions(tmp_path):
     assert np.array_equal(actions[0], actions[1])
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"method": "ppoo"}, r"'ppoo' is not a method \(allowed: .*\); did you mean 'ppo'"),
-    ({"method": "ppo", "overrides": ["learnin_rate=1"]}, r"learnin_rate: unknown key .* did you mean 'learning_rate'"),
-    ({"method": "ppo", "overrides": ["n_steps=many"]}, r"n_steps: 'many' has the wrong type"),
-    ({"method": "ppo", "overrides": ["novalue"]}, r"--set: 'novalue' is not key=value"),
-    ({"method": "ppo", "budget": "huge"}, r"--budget: 'huge' \(allowed: smoke, quick, paper\)"),
-    ({"method": "ppo", "steps": 100, "overrides": ["n_steps=256"]}, r"less than one PPO rollout"),
-    ({"method": "ppo", "steps": 0}, r"--steps: 0 \(allowed: >= 1\)"),
-    ({"method": "ppo", "seed": EVAL_SEED_BASE}, r"--seed: .* kept for evaluation"),
-    ({"method": "ppo", "device": "tpu"}, r"--device: 'tpu' \(allowed: auto, cpu, cuda\)"),
-])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"method": "ppoo"}, r"'ppoo' is not a method \(allowed: .*\); did you mean 'ppo'"),
+        (
+            {"method": "ppo", "overrides": ["learnin_rate=1"]},
+            r"learnin_rate: unknown key .* did you mean 'learning_rate'",
+        ),
+        ({"method": "ppo", "overrides": ["n_steps=many"]}, r"n_steps: 'many' has the wrong type"),
+        ({"method": "ppo", "overrides": ["novalue"]}, r"--set: 'novalue' is not key=value"),
+        ({"method": "ppo", "budget": "huge"}, r"--budget: 'huge' \(allowed: smoke, quick, paper\)"),
+        ({"method": "ppo", "steps": 100, "overrides": ["n_steps=256"]}, r"less than one PPO rollout"),
+        ({"method": "ppo", "steps": 0}, r"--steps: 0 \(allowed: >= 1\)"),
+        ({"method": "ppo", "seed": EVAL_SEED_BASE}, r"--seed: .* kept for evaluation"),
+        ({"method": "ppo", "device": "tpu"}, r"--device: 'tpu' \(allowed: auto, cpu, cuda\)"),
+    ],
+)
 def test_bad_run_input_is_refused_before_anything_is_written(kwargs, message):
     with pytest.raises(ValueError, match=message):
         plan_run(scenario=TINY, **{"seed": 0, **kwargs})
@@ -109,7 +145,18 @@ def test_cli_run_exit_codes_and_json(tmp_path):
     bad = cli("run", "--method", "nope", "--out", str(tmp_path / "x"))
     assert bad.returncode == 2 and "is not a method" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "x").exists()
-    ok = cli("run", "--method", "pid", "--scenario", "straight-clear", "--seed", "1", "--out", str(tmp_path / "pid"), "--json")
+    ok = cli(
+        "run",
+        "--method",
+        "pid",
+        "--scenario",
+        "straight-clear",
+        "--seed",
+        "1",
+        "--out",
+        str(tmp_path / "pid"),
+        "--json",
+    )
     assert ok.returncode == 0, ok.stderr
     assert METRICS <= set(json.loads(ok.stdout))
     again = cli("run", "--method", "pid", "--scenario", "straight-clear", "--seed", "1", "--out", str(tmp_path / "pid"))
@@ -131,8 +178,13 @@ def test_missing_blip_weights_fail_before_anything_is_written(tmp_path):
     from lkbench.scenario import ScenarioError
 
     with pytest.raises(ScenarioError, match=r"semantic\.model: .* not available offline.*'template' captioner"):
-        plan_run("blip-fuseppo", TINY, seed=0, captioner="blip",
-                 overrides=[f"scenario.semantic.model={tmp_path / 'no-such-model'}"])
+        plan_run(
+            "blip-fuseppo",
+            TINY,
+            seed=0,
+            captioner="blip",
+            overrides=[f"scenario.semantic.model={tmp_path / 'no-such-model'}"],
+        )
     assert list(tmp_path.iterdir()) == []
     # Methods that do not observe captions do not need the weights.
     assert plan_run("ppo", TINY, seed=0, captioner="blip").scenario.semantic.captioner == "blip"
@@ -143,8 +195,11 @@ def test_eval_rewrites_its_own_evaluation_and_puts_another_scenario_beside_it(tm
     from lkbench.scenario import load_scenario
 
     out = tmp_path / "run"
-    execute_run(plan_run("ppo", TINY, steps=32, seed=2, device="cpu",
-                         overrides=["n_steps=32", "batch_size=32", "n_epochs=1"]), out, show_progress=False)
+    execute_run(
+        plan_run("ppo", TINY, steps=32, seed=2, device="cpu", overrides=["n_steps=32", "batch_size=32", "n_epochs=1"]),
+        out,
+        show_progress=False,
+    )
     own = evaluate_run(out, trials=3)
     assert own["episodes"] == 3 and json.loads((out / "eval.json").read_text())["trials"] == 3
     other = evaluate_run(out, trials=2, other=load_scenario("night-rain"))
@@ -169,8 +224,15 @@ def test_eval_rewrites_its_own_evaluation_and_puts_another_scenario_beside_it(tm
 def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypatch):
     from lkbench import runner
 
-    plan = plan_run("ppo", TINY, steps=96, seed=3, device="cpu", eval_trials=1,
-                    overrides=["n_steps=32", "batch_size=32", "n_epochs=1"])
+    plan = plan_run(
+        "ppo",
+        TINY,
+        steps=96,
+        seed=3,
+        device="cpu",
+        eval_trials=1,
+        overrides=["n_steps=32", "batch_size=32", "n_epochs=1"],
+    )
     out = tmp_path / "run"
     real_step = runner._TrainLog.step
 
@@ -198,7 +260,7 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypat
     assert model.num_timesteps == 96  # exactly the budget: 32 + two rollouts of 32
     resumed = pd.read_csv(out / "train.csv")
     kept = logged[logged.timestep <= 32]
-    assert resumed.iloc[:len(kept)].equals(kept) and resumed.timestep.is_monotonic_increasing
+    assert resumed.iloc[: len(kept)].equals(kept) and resumed.timestep.is_monotonic_increasing
     assert resumed.timestep.max() <= 96
     with pytest.raises(RunInputError, match="already complete"):
         execute_run(runner.plan_from_folder(out), out, show_progress=False, resume=True)

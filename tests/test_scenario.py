@@ -32,8 +32,16 @@ def test_minimal_file_gets_every_default(write_yaml):
 
 def test_every_shipped_scenario_loads_and_the_required_ones_exist():
     names = set(shipped_scenarios())
-    required = {"straight-clear", "curved-clear", "curved-traffic", "s-curve-guardrails", "dense-traffic",
-                "night-rain", "fog-worn-markings", "paper"}
+    required = {
+        "straight-clear",
+        "curved-clear",
+        "curved-traffic",
+        "s-curve-guardrails",
+        "dense-traffic",
+        "night-rain",
+        "fog-worn-markings",
+        "paper",
+    }
     assert required <= names
     reference = load_scenario("curved-traffic")
     radii = [s.arc.radius_m for s in reference.road.segments if s.arc]
@@ -68,24 +76,63 @@ def test_arc_length_and_road_length():
         ({"road": MINIMAL["road"]}, r"tiny\.yaml: name: required field is missing"),
         ({**MINIMAL, "name": "Bad Name"}, r"name: 'Bad Name' does not match"),
         ({**MINIMAL, "raod": {}}, r"tiny\.yaml: raod: unknown key \(allowed: .*\); did you mean 'road'\?"),
-        ({"name": "x", "road": {"lanes": 9, "segments": MINIMAL["road"]["segments"]}},
-         r"tiny\.yaml: road\.lanes: 9 is out of range \(allowed: <= 6\)"),
-        ({"name": "x", "road": {"lanes": "two", "segments": MINIMAL["road"]["segments"]}},
-         r"road\.lanes: 'two' has the wrong type \(allowed: an integer\)"),
+        (
+            {"name": "x", "road": {"lanes": 9, "segments": MINIMAL["road"]["segments"]}},
+            r"tiny\.yaml: road\.lanes: 9 is out of range \(allowed: <= 6\)",
+        ),
+        (
+            {"name": "x", "road": {"lanes": "two", "segments": MINIMAL["road"]["segments"]}},
+            r"road\.lanes: 'two' has the wrong type \(allowed: an integer\)",
+        ),
         ({"name": "x", "road": {"segments": []}}, r"road\.segments: needs at least 1 item"),
-        ({"name": "x", "road": {"segments": [{"straight": {"length_m": 10}}, {"arc": {"radius_m": 50, "angle_deg": 400, "direction": "left"}}]}},
-         r"road\.segments\[1\]\.arc\.angle_deg: 400 is out of range \(allowed: <= 360\)"),
-        ({"name": "x", "road": {"segments": [{"arc": {"radius_m": 50, "angle_deg": 90, "direction": "up"}}]}},
-         r"road\.segments\[0\]\.arc\.direction: 'up' is not allowed \(allowed: 'left' or 'right'\)"),
-        ({"name": "x", "road": {"segments": [{"arc": {"radius_m": 50, "angle_deg": 90, "direction": "left", "radius": 3}}]}},
-         r"road\.segments\[0\]\.arc\.radius: unknown key \(allowed: radius_m, angle_deg, direction\); did you mean 'radius_m'\?"),
-        ({"name": "x", "road": {"segments": [{"straight": {"length_m": 10}, "arc": {"radius_m": 50, "angle_deg": 9, "direction": "left"}}]}},
-         r"road\.segments\[0\]: a segment needs exactly one of 'straight' or 'arc'"),
-        ({"name": "x", "road": {"segments": [{"arc": {"radius_m": 4, "angle_deg": 90, "direction": "left"}}]}},
-         r"road\.segments\[0\]\.arc\.radius_m: 4 is too tight"),
+        (
+            {
+                "name": "x",
+                "road": {
+                    "segments": [
+                        {"straight": {"length_m": 10}},
+                        {"arc": {"radius_m": 50, "angle_deg": 400, "direction": "left"}},
+                    ]
+                },
+            },
+            r"road\.segments\[1\]\.arc\.angle_deg: 400 is out of range \(allowed: <= 360\)",
+        ),
+        (
+            {"name": "x", "road": {"segments": [{"arc": {"radius_m": 50, "angle_deg": 90, "direction": "up"}}]}},
+            r"road\.segments\[0\]\.arc\.direction: 'up' is not allowed \(allowed: 'left' or 'right'\)",
+        ),
+        (
+            {
+                "name": "x",
+                "road": {"segments": [{"arc": {"radius_m": 50, "angle_deg": 90, "direction": "left", "radius": 3}}]},
+            },
+            r"road\.segments\[0\]\.arc\.radius: unknown key \(allowed: radius_m, angle_deg, direction\); "
+            r"did you mean 'radius_m'\?",
+        ),
+        (
+            {
+                "name": "x",
+                "road": {
+                    "segments": [
+                        {"straight": {"length_m": 10}, "arc": {"radius_m": 50, "angle_deg": 9, "direction": "left"}}
+                    ]
+                },
+            },
+            r"road\.segments\[0\]: a segment needs exactly one of 'straight' or 'arc'",
+        ),
+        (
+            {"name": "x", "road": {"segments": [{"arc": {"radius_m": 4, "angle_deg": 90, "direction": "left"}}]}},
+            r"road\.segments\[0\]\.arc\.radius_m: 4 is too tight",
+        ),
         ({**MINIMAL, "traffic": {"speed_kmh": [30, 10]}}, r"traffic\.speed_kmh: .*min 30 is above max 10"),
-        ({**MINIMAL, "episode": {"policy_hz": 10, "simulation_hz": 15}}, r"episode: simulation_hz 15 is not a multiple of policy_hz 10"),
-        ({**MINIMAL, "conditions": {"marking_wear": 1.5}}, r"conditions\.marking_wear: 1\.5 is out of range \(allowed: <= 1"),
+        (
+            {**MINIMAL, "episode": {"policy_hz": 10, "simulation_hz": 15}},
+            r"episode: simulation_hz 15 is not a multiple of policy_hz 10",
+        ),
+        (
+            {**MINIMAL, "conditions": {"marking_wear": 1.5}},
+            r"conditions\.marking_wear: 1\.5 is out of range \(allowed: <= 1",
+        ),
         ({**MINIMAL, "ego": {"lane": 4}}, r"ego\.lane: 4 does not exist \(allowed: 0\.\.1\)"),
         ({**MINIMAL, "extends": 3}, r"extends: 3 has the wrong type"),
         ({**MINIMAL, "extends": "missing.yaml"}, r"extends: 'missing\.yaml' not found"),
@@ -114,8 +161,14 @@ def test_extends_cycle_and_missing_file(write_yaml, tmp_path):
 def test_cli_validate_exit_codes_and_no_traceback(write_yaml):
     good = write_yaml("good.yaml", MINIMAL)
     bad = write_yaml("bad.yaml", {**MINIMAL, "road": {"lanes": 0, "segments": []}})
-    run = lambda *files: subprocess.run([sys.executable, "-m", "lkbench.cli", "scenario", "validate", *map(str, files)],
-                                        capture_output=True, text=True)
+
+    def run(*files):
+        return subprocess.run(
+            [sys.executable, "-m", "lkbench.cli", "scenario", "validate", *map(str, files)],
+            capture_output=True,
+            text=True,
+        )
+
     ok = run(good)
     assert ok.returncode == 0 and "ok" in ok.stdout
     failed = run(good, bad)

@@ -34,7 +34,7 @@ def test_straight_empty_road():
 
 
 def test_sharp_left_curve_with_a_car_15_m_ahead():
-    text = caption(scene(curvature_ahead_1pm=-1 / 40, leader_gap_m=15.0, leader_closing_ms=1.0))
+    text = caption(scene(curvature_ahead_1pm=-1 / 40, leader_gap_m=15.0, leader_closing_mps=1.0))
     assert "curving sharply left" in text and "car close ahead" in text
     assert "right" not in text.replace("right lane", "")
     assert "curving gently right" in caption(scene(curvature_ahead_1pm=1 / 300))
@@ -70,11 +70,30 @@ def test_mirrored_facts_swap_left_and_right_words():
 
 
 ALL_SCENES = [
-    scene(lanes=lanes, ego_lane=lane, curvature_ahead_1pm=curvature, leader_gap_m=gap, cars_left=left, cars_right=right,
-          guardrails=rails, lighting=light, weather=weather, marking_wear=wear)
+    scene(
+        lanes=lanes,
+        ego_lane=lane,
+        curvature_ahead_1pm=curvature,
+        leader_gap_m=gap,
+        cars_left=left,
+        cars_right=right,
+        guardrails=rails,
+        lighting=light,
+        weather=weather,
+        marking_wear=wear,
+    )
     for lanes, lane, curvature, gap, left, right, rails, light, weather, wear in itertools.product(
-        (1, 3, 6), (0, 1), (0.0, -1 / 30, 1 / 100, -1 / 400), (5.0, 20.0, 45.0, math.inf), (0, 1), (0, 2), (False, True),
-        ("day", "dusk", "night"), ("clear", "rain", "fog"), (0.0, 0.3, 0.9))
+        (1, 3, 6),
+        (0, 1),
+        (0.0, -1 / 30, 1 / 100, -1 / 400),
+        (5.0, 20.0, 45.0, math.inf),
+        (0, 1),
+        (0, 2),
+        (False, True),
+        ("day", "dusk", "night"),
+        ("clear", "rain", "fog"),
+        (0.0, 0.3, 0.9),
+    )
     if lane < lanes
 ]
 
@@ -117,8 +136,9 @@ def test_blip_captions_from_a_local_folder_without_the_prompt(tiny_blip_folder):
 
 
 def test_build_captioner_follows_the_scenario(tiny_blip_folder):
-    sc = scenario_from_dict({**STRAIGHT, "semantic": {"captioner": "blip", "model": str(tiny_blip_folder),
-                                                      "device": "cpu"}})
+    sc = scenario_from_dict(
+        {**STRAIGHT, "semantic": {"captioner": "blip", "model": str(tiny_blip_folder), "device": "cpu"}}
+    )
     assert isinstance(build_captioner(sc.semantic), BlipCaptioner)
     assert isinstance(build_captioner(scenario_from_dict(STRAIGHT).semantic), TemplateCaptioner)
 
@@ -138,5 +158,5 @@ def test_with_captioner_overrides_and_validates():
     blip = with_captioner(sc, "blip", model="/models/blip")
     assert blip.semantic.captioner == "blip" and blip.semantic.model == "/models/blip"
     assert sc.semantic.captioner == "template" and blip.road == sc.road
-    with pytest.raises(ScenarioError, match=r"--captioner: captioner: 'blipp' is not allowed"):
+    with pytest.raises(ScenarioError, match=r"--captioner: 'blipp' is not allowed"):
         with_captioner(sc, "blipp")

@@ -13,14 +13,30 @@ from lkbench.semantic import ModelUnavailableError, check_semantic, safety_senso
 from lkbench.semantic.frames import mirror_image
 from lkbench.sensors.suite import default_sensors
 
-SHORT = {"name": "short", "road": {"segments": [{"straight": {"length_m": 200}}]}, "traffic": {"vehicles": 2},
-         "episode": {"duration_s": 3.0}}
+SHORT = {
+    "name": "short",
+    "road": {"segments": [{"straight": {"length_m": 200}}]},
+    "traffic": {"vehicles": 2},
+    "episode": {"duration_s": 3.0},
+}
 
 
 def blip_scenario(caption_folder, itm_folder, **semantic):
-    return scenario_from_dict({**SHORT, "semantic": {
-        "captioner": "blip", "model": str(caption_folder), "max_new_tokens": 5, "every_k_steps": 5, "device": "cpu",
-        "safety_scorer": "blip-itm", "safety_model": str(itm_folder), **semantic}})
+    return scenario_from_dict(
+        {
+            **SHORT,
+            "semantic": {
+                "captioner": "blip",
+                "model": str(caption_folder),
+                "max_new_tokens": 5,
+                "every_k_steps": 5,
+                "device": "cpu",
+                "safety_scorer": "blip-itm",
+                "safety_model": str(itm_folder),
+                **semantic,
+            },
+        }
+    )
 
 
 def test_a_whole_episode_with_blip_stays_inside_the_declared_space(tiny_blip_folder, tiny_itm_folder):
@@ -47,7 +63,7 @@ def test_blip_caches_by_frame_content(tiny_blip_folder, tiny_itm_folder):
     # A car standing still on an empty road by day sees the same frame every step.
     data = blip_scenario(tiny_blip_folder, tiny_itm_folder, every_k_steps=1, mirror=False).to_dict()
     sc = scenario_from_dict({**data, "traffic": {"vehicles": 0}, "ego": {"speed_kmh": 0.0}})
-    sensor, = semantic_sensors(sc)
+    (sensor,) = semantic_sensors(sc)
     env = LaneKeepingEnv(sc, sensors=[sensor])
     env.reset(seed=0)
     misses, hits = sensor.counts.misses, sensor.counts.hits
@@ -80,15 +96,22 @@ def test_check_semantic_fails_early_without_loading(tmp_path, tiny_blip_folder, 
     (empty / "config.json").write_text("{}")
     broken = scenario_from_dict({**sc.to_dict(), "semantic": {**sc.semantic.model_dump(), "safety_model": str(empty)}})
     check_semantic(broken, captions=True, safety=False)  # the safety model is not asked for
-    with pytest.raises(ModelUnavailableError, match="semantic.safety_model: .* the folder holds no complete checkpoint"):
+    with pytest.raises(
+        ModelUnavailableError, match="semantic.safety_model: .* the folder holds no complete checkpoint"
+    ):
         check_semantic(broken, captions=False, safety=True)
     check_semantic(load_scenario("curved-traffic"), captions=True, safety=True)  # template: nothing to check
 
 
 def test_bench_semantic_reports_its_figures():
     result = bench_semantic(load_scenario("curved-traffic"), seconds=0.5, steps=60)
-    keys = {"template_ms_per_caption", "blip_tiny_ms_per_caption", "captions_per_1000_steps", "cache_hit_rate",
-            "semantic_share_of_step"}
+    keys = {
+        "template_ms_per_caption",
+        "blip_tiny_ms_per_caption",
+        "captions_per_1000_steps",
+        "cache_hit_rate",
+        "semantic_share_of_step",
+    }
     assert keys <= set(result) and all(result[k] >= 0 for k in keys)
     # 60 steps at K = 10 from one reset: steps 0, 10, ..., 60 refresh (7), i.e. about 1000 / K + resets.
     assert result["captions_per_1000_steps"] == pytest.approx(1000 * 7 / 60)

@@ -15,8 +15,8 @@ from lkbench.semantic.safety import BlipItmSafety, TemplateSafety, safety_prompt
 STRAIGHT = {"name": "s", "road": {"segments": [{"straight": {"length_m": 300}}]}}
 
 
-def p(offset_m=0.0, gap_m=math.inf, closing_ms=0.0, lidar_m=10.0, lane_width_m=4.0):
-    return template_safety(offset_m, lane_width_m, gap_m, closing_ms, lidar_m)
+def p(offset_m=0.0, gap_m=math.inf, closing_mps=0.0, lidar_m=10.0, lane_width_m=4.0):
+    return template_safety(offset_m, lane_width_m, gap_m, closing_mps, lidar_m)
 
 
 def non_increasing(values):
@@ -27,18 +27,18 @@ def test_template_score_is_monotone_in_every_risk():
     offsets = np.linspace(0.0, 3.0, 61)
     assert non_increasing([p(offset_m=d) for d in offsets])
     assert [p(offset_m=d) for d in offsets] == [p(offset_m=-d) for d in offsets]
-    assert non_increasing([p(gap_m=20.0, closing_ms=v) for v in np.linspace(-2.0, 10.0, 61)])
-    assert non_increasing([p(gap_m=g, closing_ms=3.0) for g in np.linspace(40.0, 0.5, 61)])
+    assert non_increasing([p(gap_m=20.0, closing_mps=v) for v in np.linspace(-2.0, 10.0, 61)])
+    assert non_increasing([p(gap_m=g, closing_mps=3.0) for g in np.linspace(40.0, 0.5, 61)])
     assert non_increasing([p(lidar_m=m) for m in np.linspace(20.0, 0.1, 61)])
     assert p() == pytest.approx(1.0, abs=1e-4) and p(offset_m=1.0) == pytest.approx(0.5, abs=1e-3)
-    assert p(gap_m=9.0, closing_ms=3.0) == pytest.approx(0.5, abs=1e-3)  # 3 s to collision
+    assert p(gap_m=9.0, closing_mps=3.0) == pytest.approx(0.5, abs=1e-3)  # 3 s to collision
     assert p(lidar_m=1.5) == pytest.approx(0.5, abs=1e-3)
-    assert 0.0 <= p(offset_m=5.0, gap_m=0.0, closing_ms=20.0, lidar_m=0.0) < 1e-6
+    assert 0.0 <= p(offset_m=5.0, gap_m=0.0, closing_mps=20.0, lidar_m=0.0) < 1e-6
 
 
 def test_template_score_is_smooth():
     step = 1e-4
-    for risk in (lambda x: p(offset_m=x), lambda x: p(gap_m=10.0, closing_ms=x), lambda x: p(lidar_m=2.0 + x)):
+    for risk in (lambda x: p(offset_m=x), lambda x: p(gap_m=10.0, closing_mps=x), lambda x: p(lidar_m=2.0 + x)):
         left = (risk(0.0) - risk(-step)) / step
         right = (risk(step) - risk(0.0)) / step
         assert left == pytest.approx(right, abs=1e-3)  # no kink at the origin of any term
@@ -46,7 +46,7 @@ def test_template_score_is_smooth():
 
 def test_template_scorer_reads_the_facts():
     scorer = TemplateSafety()
-    calm, risky = scene(), scene(offset_m=1.2, leader_gap_m=6.0, leader_closing_ms=2.0, lidar_min_m=2.0)
+    calm, risky = scene(), scene(offset_m=1.2, leader_gap_m=6.0, leader_closing_mps=2.0, lidar_min_m=2.0)
     assert scorer.score(None, calm) > 0.99 > 0.2 > scorer.score(None, risky)
     assert scorer.key(None, calm) != scorer.key(None, risky)
 
@@ -71,8 +71,12 @@ def test_blip_itm_is_the_softmax_over_the_two_match_scores(tiny_itm_folder):
 
 
 def test_safety_sensor_adds_safety_p_at_the_channel_cadence(tiny_itm_folder):
-    sc = scenario_from_dict({**STRAIGHT, "semantic": {"safety_scorer": "blip-itm", "safety_model": str(tiny_itm_folder),
-                                                      "every_k_steps": 3}})
+    sc = scenario_from_dict(
+        {
+            **STRAIGHT,
+            "semantic": {"safety_scorer": "blip-itm", "safety_model": str(tiny_itm_folder), "every_k_steps": 3},
+        }
+    )
     sensor = safety_sensor(sc)
     env = LaneKeepingEnv(sc, sensors=[sensor])
     assert "safety" not in env.observation_space.spaces

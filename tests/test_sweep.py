@@ -11,9 +11,23 @@ import time
 import pytest
 
 from lkbench.runner import run_state
-from lkbench.sweep import (RAY_INSTALL, RAY_LEAN_ENVIRONMENT, Outcome, RayBackend, SweepError, _exclusive, _Progress,
-                           load_sweep, open_backend, plan_tasks, run_lock, run_sweep, run_task, start_local_ray,
-                           sweep_from_dict)
+from lkbench.sweep import (
+    RAY_INSTALL,
+    RAY_LEAN_ENVIRONMENT,
+    Outcome,
+    RayBackend,
+    SweepError,
+    _exclusive,
+    _Progress,
+    load_sweep,
+    open_backend,
+    plan_tasks,
+    run_lock,
+    run_sweep,
+    run_task,
+    start_local_ray,
+    sweep_from_dict,
+)
 
 TINY = """name: tiny
 road:
@@ -34,31 +48,46 @@ def scenarios(tmp_path):
 
 
 def spec(tmp_path, **fields):
-    return sweep_from_dict({"methods": ["pid"], "scenarios": [str(tmp_path / "tiny.yaml")], "seeds": [0],
-                            "trials": 1, "out": str(tmp_path / "out"), **fields}, "test")
+    return sweep_from_dict(
+        {
+            "methods": ["pid"],
+            "scenarios": [str(tmp_path / "tiny.yaml")],
+            "seeds": [0],
+            "trials": 1,
+            "out": str(tmp_path / "out"),
+            **fields,
+        },
+        "test",
+    )
 
 
 def cli(*args, **kwargs):
-    return subprocess.run([sys.executable, "-m", "lkbench.cli", "sweep", *args], capture_output=True, text=True,
-                          **kwargs)
+    return subprocess.run(
+        [sys.executable, "-m", "lkbench.cli", "sweep", *args], capture_output=True, text=True, **kwargs
+    )
 
 
-@pytest.mark.parametrize("fields, message", [
-    ({"methods": ["ppo", "dqn"]}, r"test: methods: .*unknown method\(s\) dqn \(allowed: blip-fuseppo"),
-    ({"seeds": [1_000_000]}, r"test: seeds: .*seed\(s\) \[1000000\] \(allowed: 0\.\.999999"),
-    ({"budget": "huge"}, r"test: budget: .*'huge' \(allowed: smoke, quick, paper\)"),
-    ({"scenarios": ["nowhere"]}, r"test: scenarios: .*no scenario file or shipped scenario nowhere"),
-    ({"workers": 0}, r"test: workers: 0 is out of range"),
-    ({"backend": "slurm"}, r"test: backend: "),
-    ({"wrokers": 2}, r"test: wrokers: unknown key .*did you mean 'workers'"),
-])
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        ({"methods": ["ppo", "dqn"]}, r"test: methods: .*unknown method\(s\) dqn \(allowed: blip-fuseppo"),
+        ({"seeds": [1_000_000]}, r"test: seeds: .*seed\(s\) \[1000000\] \(allowed: 0\.\.999999"),
+        ({"budget": "huge"}, r"test: budget: .*'huge' \(allowed: smoke, quick, paper\)"),
+        ({"scenarios": ["nowhere"]}, r"test: scenarios: .*no scenario file or shipped scenario nowhere"),
+        ({"workers": 0}, r"test: workers: 0 is out of range"),
+        ({"backend": "slurm"}, r"test: backend: "),
+        ({"wrokers": 2}, r"test: wrokers: unknown key .*did you mean 'workers'"),
+    ],
+)
 def test_bad_sweeps_name_the_field_and_what_is_allowed(tmp_path, scenarios, fields, message):
     with pytest.raises(SweepError, match=message):
         spec(tmp_path, **fields)
 
 
 def test_sweep_file_errors_exit_2_without_a_traceback(tmp_path):
-    (tmp_path / "bad.yaml").write_text("methods: [ppo]\nseeds: [0]\nout: x\nscenarios: [curved-traffic]\nworkers: many\n")
+    (tmp_path / "bad.yaml").write_text(
+        "methods: [ppo]\nseeds: [0]\nout: x\nscenarios: [curved-traffic]\nworkers: many\n"
+    )
     result = cli(str(tmp_path / "bad.yaml"))
     assert result.returncode == 2 and "bad.yaml: workers:" in result.stderr and "Traceback" not in result.stderr
     (tmp_path / "list.yaml").write_text("- ppo\n")
@@ -69,8 +98,10 @@ def test_sweep_file_errors_exit_2_without_a_traceback(tmp_path):
 
 
 def test_options_override_the_file_and_name_one_folder_per_run(tmp_path, scenarios):
-    (tmp_path / "sweep.yaml").write_text(f"methods: [ppo, pid]\nscenarios: [{tmp_path / 'tiny.yaml'}]\n"
-                                         f"seeds: [0, 1]\nout: {tmp_path / 'out'}\nworkers: 2\n")
+    (tmp_path / "sweep.yaml").write_text(
+        f"methods: [ppo, pid]\nscenarios: [{tmp_path / 'tiny.yaml'}]\n"
+        f"seeds: [0, 1]\nout: {tmp_path / 'out'}\nworkers: 2\n"
+    )
     loaded = load_sweep(tmp_path / "sweep.yaml", {"seeds": [3]})
     names = [task.name for task in plan_tasks(loaded)]
     assert loaded.workers == 2 and names == ["tiny__ppo__seed3", "tiny__pid__seed3"]
@@ -84,12 +115,20 @@ def test_run_folders_are_absolute_and_recorded_as_given(tmp_path, scenarios, mon
 
 
 def test_finished_runs_are_skipped_and_a_broken_scenario_fails_alone(tmp_path, scenarios):
-    sweep = spec(tmp_path, methods=["pid"], seeds=[0, 1], scenarios=[str(tmp_path / "broken.yaml"),
-                                                                     str(tmp_path / "tiny.yaml")],
-                 eval_scenarios=[str(tmp_path / "tiny.yaml")])
+    sweep = spec(
+        tmp_path,
+        methods=["pid"],
+        seeds=[0, 1],
+        scenarios=[str(tmp_path / "broken.yaml"), str(tmp_path / "tiny.yaml")],
+        eval_scenarios=[str(tmp_path / "tiny.yaml")],
+    )
     first = {os.path.basename(o.folder): o for o in run_sweep(sweep, show=False)}
-    assert {k: o.state for k, o in first.items()} == {"broken__pid__seed0": "failed", "broken__pid__seed1": "failed",
-                                                      "tiny__pid__seed0": "done", "tiny__pid__seed1": "done"}
+    assert {k: o.state for k, o in first.items()} == {
+        "broken__pid__seed0": "failed",
+        "broken__pid__seed1": "failed",
+        "tiny__pid__seed0": "done",
+        "tiny__pid__seed1": "done",
+    }
     status = json.loads((tmp_path / "out" / "broken__pid__seed0" / "status.json").read_text())
     assert status["state"] == "failed" and "road.lanes: -3 is out of range" in status["error"]
     assert "Traceback" in status["traceback"]
@@ -115,16 +154,32 @@ def test_two_sweeps_on_one_folder_refuse_and_a_locked_run_is_not_touched(tmp_pat
     assert run_task(task).state == "done" and run_state(tmp_path / "out" / task.name) == "complete"
     (tmp_path / "out" / task.name / "status.json").write_text('{"state": "interrupted"}')
     with run_lock(task.folder):
-        resumed = subprocess.run([sys.executable, "-m", "lkbench.cli", "run", "--resume", task.folder],
-                                 capture_output=True, text=True)
+        resumed = subprocess.run(
+            [sys.executable, "-m", "lkbench.cli", "run", "--resume", task.folder], capture_output=True, text=True
+        )
     assert resumed.returncode == 2 and "is being run by another process" in resumed.stderr
 
 
 def test_a_sweep_killed_halfway_finishes_on_rerun_without_redoing_finished_runs(tmp_path, scenarios):
-    args = ["--methods", "pid,ppo", "--scenarios", str(tmp_path / "tiny.yaml"), "--seeds", "0", "--trials", "1",
-            "--out", str(tmp_path / "out"), "--no-compare"]
-    process = subprocess.Popen([sys.executable, "-m", "lkbench.cli", "sweep", *args], start_new_session=True,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    args = [
+        "--methods",
+        "pid,ppo",
+        "--scenarios",
+        str(tmp_path / "tiny.yaml"),
+        "--seeds",
+        "0",
+        "--trials",
+        "1",
+        "--out",
+        str(tmp_path / "out"),
+        "--no-compare",
+    ]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "lkbench.cli", "sweep", *args],
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     ppo = tmp_path / "out" / "tiny__ppo__seed0"
     deadline = time.time() + 120
     while not list((ppo / "checkpoints").glob("model_*_steps.zip")) and time.time() < deadline:
@@ -166,12 +221,16 @@ def test_ray_and_local_backends_make_the_same_run_folders(tmp_path, scenarios):
     pytest.importorskip("ray")
     folders = {}
     for backend in ("local", "ray"):
-        sweep = spec(tmp_path, methods=["pid", "ppo"], seeds=[0], backend=backend, workers=2,
-                     out=str(tmp_path / backend))
+        sweep = spec(
+            tmp_path, methods=["pid", "ppo"], seeds=[0], backend=backend, workers=2, out=str(tmp_path / backend)
+        )
         outcomes = run_sweep(sweep, show=False)
         assert {o.state for o in outcomes} == {"done"}
-        folders[backend] = {p.name: sorted(f.name for f in p.iterdir()) for p in (tmp_path / backend).iterdir()
-                            if p.is_dir() and not p.name.startswith(".")}
+        folders[backend] = {
+            p.name: sorted(f.name for f in p.iterdir())
+            for p in (tmp_path / backend).iterdir()
+            if p.is_dir() and not p.name.startswith(".")
+        }
     assert folders["ray"] == folders["local"] and set(folders["ray"]) == {"tiny__pid__seed0", "tiny__ppo__seed0"}
 
 
@@ -200,8 +259,12 @@ def test_local_ray_is_lean_but_a_variable_the_user_set_wins(monkeypatch):
 
 
 def test_bench_sweep_refuses_zero_repeats():
-    done = subprocess.run([sys.executable, "-m", "lkbench.cli", "bench", "sweep", "--repeats", "0"],
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-m", "lkbench.cli", "bench", "sweep", "--repeats", "0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 2 and "--repeats: 0 (allowed: >= 1)" in done.stderr and "Traceback" not in done.stderr
 
 

@@ -3,12 +3,27 @@
 import pytest
 
 from lkbench.scenario import Termination
-from lkbench.termination import (DEPARTURES, FAILURES, SAFETY_EVENTS, TRUNCATIONS, Counters, EndReason, StepFacts,
-                                 end_reason)
+from lkbench.termination import (
+    DEPARTURES,
+    FAILURES,
+    SAFETY_EVENTS,
+    TRUNCATIONS,
+    Counters,
+    EndReason,
+    StepFacts,
+    end_reason,
+)
 
 RULES = Termination(d_reset_m=1.8, d_fail_m=2.0, fail_repeats=3, stall_speed_kmh=3.0, stall_s=0.5)
-CALM = StepFacts(crashed=False, offset_m=0.1, lateral_from_road_centre_m=2.1, lidar_min_m=3.5, speed_kmh=20.0,
-                 at_road_end=False, time_s=1.0)
+CALM = StepFacts(
+    crashed=False,
+    offset_m=0.1,
+    lateral_from_road_centre_m=2.1,
+    lidar_min_m=3.5,
+    speed_kmh=20.0,
+    at_road_end=False,
+    time_s=1.0,
+)
 
 
 def judge(facts, counters=None, duration_s=60.0):
@@ -23,13 +38,16 @@ def test_a_calm_step_goes_on():
     assert judge(CALM) is None
 
 
-@pytest.mark.parametrize("changes, reason", [
-    ({"crashed": True, "offset_m": 3.0}, EndReason.COLLISION),  # the first rule wins
-    ({"lateral_from_road_centre_m": -5.6, "offset_m": 1.9}, EndReason.OFF_ROAD),
-    ({"offset_m": -1.81}, EndReason.LANE_DEPARTURE),
-    ({"at_road_end": True, "time_s": 60.0}, EndReason.END_OF_ROAD),
-    ({"time_s": 60.0}, EndReason.DURATION),
-])
+@pytest.mark.parametrize(
+    "changes, reason",
+    [
+        ({"crashed": True, "offset_m": 3.0}, EndReason.COLLISION),  # the first rule wins
+        ({"lateral_from_road_centre_m": -5.6, "offset_m": 1.9}, EndReason.OFF_ROAD),
+        ({"offset_m": -1.81}, EndReason.LANE_DEPARTURE),
+        ({"at_road_end": True, "time_s": 60.0}, EndReason.END_OF_ROAD),
+        ({"time_s": 60.0}, EndReason.DURATION),
+    ],
+)
 def test_one_step_rules_in_order(changes, reason):
     assert judge(with_(**changes)) == reason == reason.value
 

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import torch
 from stable_baselines3.common.env_util import make_vec_env
+from symmetric_env import SymmetricLaneEnv
 
 from baselines.fuse_ppo import policy_kwargs
 from baselines.vl_safe import CostCriticPolicy, VLSafePPO, gae, gated_advantage, safety_cost
-from symmetric_env import SymmetricLaneEnv
 
 
 def test_gated_advantage_matches_a_hand_computation():
@@ -49,16 +49,29 @@ class SafetyInfo(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         x = abs(self.env.unwrapped.x)
-        info.update(safety_p=float(max(0.0, 1.0 - x)), lidar_min_m=3.0 - 2.0 * x,
-                    end_reason="lane_departure" if terminated else None)
+        info.update(
+            safety_p=float(max(0.0, 1.0 - x)),
+            lidar_min_m=3.0 - 2.0 * x,
+            end_reason="lane_departure" if terminated else None,
+        )
         return obs, reward, terminated, truncated, info
 
 
 def test_vl_safe_trains_saves_reloads_and_predicts_the_same(tmp_path):
     torch.set_num_threads(1)
     env = make_vec_env(lambda: SafetyInfo(SymmetricLaneEnv(("image", "lidar"))), n_envs=1, seed=0)
-    model = VLSafePPO(CostCriticPolicy, env, lagrangian=True, cost_limit=0.5, n_steps=64, batch_size=32,
-                      n_epochs=2, policy_kwargs=policy_kwargs(), seed=0, device="cpu")
+    model = VLSafePPO(
+        CostCriticPolicy,
+        env,
+        lagrangian=True,
+        cost_limit=0.5,
+        n_steps=64,
+        batch_size=32,
+        n_epochs=2,
+        policy_kwargs=policy_kwargs(),
+        seed=0,
+        device="cpu",
+    )
     model.learn(128)
     buffer = model.rollout_buffer
     assert set(np.unique(buffer.costs)) <= {0.0, 1.0} and buffer.costs.sum() > 0

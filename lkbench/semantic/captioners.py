@@ -12,10 +12,10 @@ Each captioner names a cache key for its input (:meth:`Captioner.key`): the fram
 
 from __future__ import annotations
 
-from typing import Hashable, Protocol
+from collections.abc import Hashable
+from typing import Protocol
 
 import numpy as np
-
 from pydantic import ValidationError
 
 from lkbench.scenario import Scenario, ScenarioError, Semantic, format_errors
@@ -109,11 +109,18 @@ def template_phrases(scene: SceneFacts) -> tuple[str, ...]:
 
 def _grammar_words() -> set[str]:
     """Every word and mark the template can write (the closed vocabulary)."""
-    text = " ".join([
-        *_COUNTS, *_LIGHTING, *_WEATHER, *_SIDES, *_LANE_POSITIONS, *_TRAFFIC,
-        *(word for _, word in CURVE_GRADES + LEADER_NEARNESS + MARKING_WEAR_WORDS),
-        "straight lane road curving no car ahead guardrails , .",
-    ])
+    text = " ".join(
+        [
+            *_COUNTS,
+            *_LIGHTING,
+            *_WEATHER,
+            *_SIDES,
+            *_LANE_POSITIONS,
+            *_TRAFFIC,
+            *(word for _, word in CURVE_GRADES + LEADER_NEARNESS + MARKING_WEAR_WORDS),
+            "straight lane road curving no car ahead guardrails , .",
+        ]
+    )
     return set(text.split())
 
 
@@ -157,8 +164,9 @@ class BlipCaptioner:
 
     name = "blip"
 
-    def __init__(self, model: str, prompt: str = "", max_new_tokens: int = 20, device: str = "cpu",
-                 source: str = "<dict>"):
+    def __init__(
+        self, model: str, prompt: str = "", max_new_tokens: int = 20, device: str = "cpu", source: str = "<dict>"
+    ):
         import torch
         from transformers import BlipForConditionalGeneration
 
@@ -166,11 +174,12 @@ class BlipCaptioner:
         self._torch = torch
         self.device = device
         self.max_new_tokens = max_new_tokens
-        self.vocabulary = TokenizerVocabulary(self._processor.tokenizer)
+        self.vocabulary: Vocabulary = TokenizerVocabulary(self._processor.tokenizer)
         # BLIP's generate() starts the decoder with [DEC] + the prompt's ids without the final [SEP]
         # ([DEC] alone when there is no prompt): that many leading ids of the output are not caption.
-        self._prompt_ids = self._processor.tokenizer(prompt, return_tensors="pt").input_ids.to(device) if prompt else None
-        self._skip = self._prompt_ids.shape[1] - 1 if prompt else 1
+        prompt_ids = self._processor.tokenizer(prompt, return_tensors="pt").input_ids.to(device) if prompt else None
+        self._prompt_ids = prompt_ids
+        self._skip = prompt_ids.shape[1] - 1 if prompt_ids is not None else 1
 
     def key(self, image: np.ndarray, scene: SceneFacts) -> Hashable:
         return image_key(image)
@@ -180,9 +189,10 @@ class BlipCaptioner:
         pixels = pixels.to(self.device, dtype=self._model.dtype)
         prompt = None if self._prompt_ids is None else self._prompt_ids.clone()  # generate() writes into it
         with self._torch.inference_mode():
-            out = self._model.generate(pixel_values=pixels, input_ids=prompt, max_new_tokens=self.max_new_tokens,
-                                       num_beams=1, do_sample=False)
-        return self._processor.tokenizer.decode(out[0, self._skip:], skip_special_tokens=True).strip()
+            out = self._model.generate(
+                pixel_values=pixels, input_ids=prompt, max_new_tokens=self.max_new_tokens, num_beams=1, do_sample=False
+            )
+        return self._processor.tokenizer.decode(out[0, self._skip :], skip_special_tokens=True).strip()
 
 
 def build_captioner(settings: Semantic, source: str = "<dict>") -> Captioner:

@@ -13,7 +13,8 @@ Scores follow the channel's cadence and cache (:class:`~lkbench.semantic.channel
 from __future__ import annotations
 
 import math
-from typing import Hashable, Optional, Protocol
+from collections.abc import Hashable
+from typing import Protocol
 
 import numpy as np
 
@@ -56,7 +57,9 @@ def safety_prompts(colour: str = EGO_COLOUR_NAME) -> tuple[str, str]:
     return SAFE_PROMPT.format(colour=colour), UNSAFE_PROMPT.format(colour=colour)
 
 
-def template_safety(offset_m: float, lane_width_m: float, gap_m: float, closing_ms: float, lidar_min_m: float) -> float:
+def template_safety(
+    offset_m: float, lane_width_m: float, gap_m: float, closing_mps: float, lidar_min_m: float
+) -> float:
     """p = p_lane * p_leader * p_lidar, each a smooth factor in (0, 1] falling with its risk.
 
     - p_lane = 1 / (1 + (offset / d_half)^4), d_half = OFFSET_HALF_FRACTION * lane_width / 2;
@@ -67,7 +70,7 @@ def template_safety(offset_m: float, lane_width_m: float, gap_m: float, closing_
     """
     d_half_m = OFFSET_HALF_FRACTION * lane_width_m / 2.0
     p_lane = 1.0 / (1.0 + (offset_m / d_half_m) ** 4)
-    urgency = TTC_HALF_S * max(closing_ms, 0.0) / max(gap_m, 1e-3) if math.isfinite(gap_m) else 0.0
+    urgency = TTC_HALF_S * max(closing_mps, 0.0) / max(gap_m, 1e-3) if math.isfinite(gap_m) else 0.0
     p_leader = 1.0 / (1.0 + urgency**2)
     p_lidar = 1.0 / (1.0 + (LIDAR_HALF_M / max(lidar_min_m, 1e-3)) ** 6)
     return p_lane * p_leader * p_lidar
@@ -91,11 +94,12 @@ class TemplateSafety:
     name = "template"
 
     def key(self, image: np.ndarray, scene: SceneFacts) -> Hashable:
-        return scene.offset_m, scene.lane_width_m, scene.leader_gap_m, scene.leader_closing_ms, scene.lidar_min_m
+        return scene.offset_m, scene.lane_width_m, scene.leader_gap_m, scene.leader_closing_mps, scene.lidar_min_m
 
     def score(self, image: np.ndarray, scene: SceneFacts) -> float:
-        return template_safety(scene.offset_m, scene.lane_width_m, scene.leader_gap_m, scene.leader_closing_ms,
-                               scene.lidar_min_m)
+        return template_safety(
+            scene.offset_m, scene.lane_width_m, scene.leader_gap_m, scene.leader_closing_mps, scene.lidar_min_m
+        )
 
 
 class BlipItmSafety:
@@ -116,7 +120,9 @@ class BlipItmSafety:
         import torch
         from transformers import BlipForImageTextRetrieval
 
-        self._processor, self._model = load_blip(BlipForImageTextRetrieval, model, device, "semantic.safety_model", source)
+        self._processor, self._model = load_blip(
+            BlipForImageTextRetrieval, model, device, "semantic.safety_model", source
+        )
         self._torch = torch
         self.device = device
         self.prompts = safety_prompts(colour)
@@ -161,13 +167,14 @@ class SafetySensor:
     :param cache_size: entries of its LRU cache (by the scorer's key).
     """
 
-    key: Optional[str] = None
+    key: str | None = None
     reads_scene = True
 
     def __init__(self, scorer: SafetyScorer, every_k_steps: int, cache_size: int):
         self.scorer = scorer
-        self._stream: CadencedStream[float] = CadencedStream(every_k_steps, LruCache(cache_size), scorer.key,
-                                                             scorer.score)
+        self._stream: CadencedStream[float] = CadencedStream(
+            every_k_steps, LruCache(cache_size), scorer.key, scorer.score
+        )
         self.safety_p = 1.0
 
     @property
@@ -178,7 +185,7 @@ class SafetySensor:
         return None
 
     def observe(self, ego: EgoState, measured: Measurements) -> None:
-        self.safety_p = float(self._stream.update(measured.image, measured.scene))
+        self.safety_p = float(self._stream.update(measured.image, measured.facts()))
 
     def reset(self) -> None:
         self._stream.reset()

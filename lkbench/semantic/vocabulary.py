@@ -9,7 +9,8 @@ optional package, and its ids are few (a small embedding table for the policy).
 from __future__ import annotations
 
 import re
-from typing import Any, Iterable, Protocol
+from collections.abc import Iterable
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -74,8 +75,9 @@ class TokenizerVocabulary:
             raise ValueError(f"tokenizer: pad id {tokenizer.pad_token_id} (allowed: {PAD_ID}, BERT's [PAD])")
 
     def encode(self, text: str, length: int) -> np.ndarray:
-        ids = self._tokenizer(text, add_special_tokens=False, padding="max_length", truncation=True,
-                              max_length=length)["input_ids"]
+        ids = self._tokenizer(text, add_special_tokens=False, padding="max_length", truncation=True, max_length=length)[
+            "input_ids"
+        ]
         return np.asarray(ids, dtype=np.int64)
 
     def decode(self, ids: np.ndarray) -> str:

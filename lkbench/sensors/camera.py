@@ -132,11 +132,7 @@ def _box_corners(xy: np.ndarray, heading: np.ndarray, length_m: np.ndarray, widt
     # (along, across) as fractions of (length, width): the windscreen is a dark band ahead of centre.
     along = np.array([-0.5, 0.5, 0.5, -0.5, 0.12, 0.3, 0.3, 0.12])[None, :, None]
     across = np.array([-0.5, -0.5, 0.5, 0.5, -0.5, -0.5, 0.5, 0.5])[None, :, None]
-    return (
-        xy[:, None, :]
-        + along * length_m[:, None, None] * forward
-        + across * width_m[:, None, None] * right
-    )
+    return xy[:, None, :] + along * length_m[:, None, None] * forward + across * width_m[:, None, None] * right
 
 
 class CameraRenderer:
@@ -300,13 +296,12 @@ class CameraRenderer:
         if near.size:
             ends = self._mark_ends[near].reshape(-1, 2)
             lines = _fixed(ends @ matrix.T + offset).reshape(-1, 2, 2)
-            cv2.polylines(image, lines, False, MARKING_RGB, self._mark_px, cv2.LINE_AA, SHIFT_BITS)
+            # An (N, 2, 2) array is N polylines to OpenCV; its stubs want a sequence of arrays.
+            cv2.polylines(image, lines, False, MARKING_RGB, self._mark_px, cv2.LINE_AA, SHIFT_BITS)  # type: ignore[call-overload]
 
         vehicles = np.asarray(vehicles, dtype=float).reshape(-1, 5)
         seen = ((vehicles[:, :2] - ego_xy) ** 2).sum(axis=1) < (self._reach_m + vehicles[:, 3]) ** 2
-        boxes = np.concatenate(
-            [vehicles[seen], np.array([[ex, ey, ego_heading, ego_size_m[0], ego_size_m[1]]])]
-        )
+        boxes = np.concatenate([vehicles[seen], np.array([[ex, ey, ego_heading, ego_size_m[0], ego_size_m[1]]])])
         colours = [TRAFFIC_RGB[i % len(TRAFFIC_RGB)] for i in np.flatnonzero(seen)] + [EGO_RGB]
         corners = _box_corners(boxes[:, :2], boxes[:, 2], boxes[:, 3], boxes[:, 4])
         corners_px = _fixed(corners.reshape(-1, 2) @ matrix.T + offset).reshape(-1, 2, 4, 2)
@@ -317,7 +312,7 @@ class CameraRenderer:
         if self._rain is not None:
             dy, dx = rng.integers(0, (self.camera.height_px + 1, self.camera.width_px + 1))
             cv2.add(image, self._rain[dy : dy + self.camera.height_px, dx : dx + self.camera.width_px], dst=image)
-        if self._gain is not None:
+        if self._gain is not None and self._bias is not None:
             cv2.multiply(image, self._gain, dst=image, scale=1.0 / 255.0)
             cv2.add(image, self._bias, dst=image)
         return image
@@ -329,7 +324,7 @@ class CameraRenderer:
             return
         ends = self._rail_ends[near].reshape(-1, 2)
         lines = _fixed(ends @ matrix.T + offset).reshape(-1, 2, 2)
-        cv2.polylines(image, lines, False, GUARDRAIL_RGB, self._rail_px, cv2.LINE_AA, SHIFT_BITS)
+        cv2.polylines(image, lines, False, GUARDRAIL_RGB, self._rail_px, cv2.LINE_AA, SHIFT_BITS)  # type: ignore[call-overload]
         posts = np.rint(self._posts[near[near % POST_SPACING_SAMPLES == 0] // POST_SPACING_SAMPLES] @ matrix.T + offset)
         posts = posts.astype(np.intp) - self._post_px // 2
         height, width = image.shape[:2]

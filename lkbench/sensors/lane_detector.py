@@ -1,6 +1,6 @@
 """The paper's Hough lane-offset pipeline, adapted to the bird's-eye camera image.
 
-Pipeline (the authors', see ``shared/reference/authors-code.md``): region of interest -> grey ->
+Pipeline (the paper's authors' published one): region of interest -> grey ->
 Gaussian blur 5x5 -> Canny(50, 150) -> morphological close 5x5 -> ``cv2.HoughLinesP``. Changes:
 
 * The ROI is the rows from 10 m ahead of the ego to 6 m behind it (a bird's-eye camera sees
@@ -168,8 +168,12 @@ class LaneDetector:
         edges[self._outline] = 0  # the ego's own outline is no marking
         edges = cv2.morphologyEx(edges, cv2.MORPH_CLOSE, CLOSE_KERNEL)
         lines = cv2.HoughLinesP(
-            edges, HOUGH_RHO_PX, HOUGH_THETA_RAD, HOUGH_THRESHOLD,
-            minLineLength=self._min_length_px, maxLineGap=self._max_gap_px,
+            edges,
+            HOUGH_RHO_PX,
+            HOUGH_THETA_RAD,
+            HOUGH_THRESHOLD,
+            minLineLength=self._min_length_px,
+            maxLineGap=self._max_gap_px,
         )
         if lines is None:
             return self._estimate(None, None, 1.0)
@@ -296,9 +300,7 @@ class LaneDetector:
             det = d11 * d22 - d12 * d12
             if det > 1e-9 * d11 * d22:
                 slope, curve = (r1 * d22 - r2 * d12) / det, (d11 * r2 - d12 * r1) / det
-        crossings = [
-            (sc - slope * s1 - curve * s2) / n if n > 0 else None for n, s1, s2, _, _, sc, _, _ in sums
-        ]
+        crossings = [(sc - slope * s1 - curve * s2) / n if n > 0 else None for n, s1, s2, _, _, sc, _, _ in sums]
         return crossings, slope, curve
 
     def _estimate(self, left: float | None, right: float | None, cos_tilt: float) -> LaneEstimate:
@@ -319,7 +321,7 @@ class LaneDetector:
             centre = 0.5 * (left + right)
         elif left is not None:
             centre = left + half_lane_px
-        else:
+        elif right is not None:
             centre = right - half_lane_px
         offset_m = (self._ego_col - centre) * m * cos_tilt
         if math.isnan(self._smoothed):
@@ -343,8 +345,10 @@ def measure_accuracy(scenario: Scenario, samples: int, rng: np.random.Generator)
     renderer = CameraRenderer(build_geometry(scenario), scenario.camera, scenario.conditions)
     detector = LaneDetector(scenario.camera, scenario.road.lane_width_m, ema_alpha=1.0)
     pieces = len(network.graph)  # start nodes: one per road piece
-    lanes = [[network.get_lane(segment_nodes(i) + (lane_id,)) for i in range(pieces)]
-             for lane_id in range(scenario.road.lanes)]
+    lanes = [
+        [network.get_lane(segment_nodes(i) + (lane_id,)) for i in range(pieces)]
+        for lane_id in range(scenario.road.lanes)
+    ]
     weights = [np.array([lane.length for lane in row]) / sum(lane.length for lane in row) for row in lanes]
     no_traffic = np.zeros((0, 5))
     errors, found = [], 0

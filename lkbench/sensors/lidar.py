@@ -109,8 +109,10 @@ class LidarScanner:
         x1, y1, x2, y2 = segments.T
         r = self.range_m
         keep = (
-            (np.minimum(x1, x2) <= ox + r) & (np.maximum(x1, x2) >= ox - r)
-            & (np.minimum(y1, y2) <= oy + r) & (np.maximum(y1, y2) >= oy - r)
+            (np.minimum(x1, x2) <= ox + r)
+            & (np.maximum(x1, x2) >= ox - r)
+            & (np.minimum(y1, y2) <= oy + r)
+            & (np.maximum(y1, y2) >= oy - r)
         )
         c, s = np.cos(heading), np.sin(heading)
         # World -> car frame for both endpoints: [dx, dy] @ [[c, -s], [s, c]] = (forward, right).

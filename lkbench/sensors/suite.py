@@ -13,8 +13,9 @@ a sensor that does says so with ``reads_scene = True``, and without one the fact
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Optional, Protocol, Sequence, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 from gymnasium import spaces
@@ -68,7 +69,7 @@ class SceneFacts:
     ego_lane: int  # the ego's assigned lane, 0 = leftmost
     curvature_ahead_1pm: float  # mean of the road's curvature over the next stretch, right turns +
     leader_gap_m: float  # bumper to bumper to the nearest car ahead in the ego's lane; inf when none
-    leader_closing_ms: float  # ego speed minus the leader's (> 0: closing in); 0 when none
+    leader_closing_mps: float  # ego speed minus the leader's (> 0: closing in); 0 when none
     cars_left: int  # vehicles in lanes left of the ego's lane, around the ego
     cars_right: int
     guardrails: bool
@@ -81,11 +82,11 @@ class SceneFacts:
     @property
     def time_to_collision_s(self) -> float:
         """Gap over closing speed to the leader; inf when there is none or it is not closing in."""
-        if self.leader_closing_ms <= 0.0 or not math.isfinite(self.leader_gap_m):
+        if self.leader_closing_mps <= 0.0 or not math.isfinite(self.leader_gap_m):
             return math.inf
-        return max(self.leader_gap_m, 0.0) / self.leader_closing_ms
+        return max(self.leader_gap_m, 0.0) / self.leader_closing_mps
 
-    def mirrored(self) -> "SceneFacts":
+    def mirrored(self) -> SceneFacts:
         """The facts of the left-right mirrored scene (what the mirrored camera frame shows)."""
         return replace(
             self,
@@ -107,7 +108,13 @@ class Measurements:
     lane: LaneEstimate  # Hough estimate of the offset from the camera image
     pid_u: float  # PID lateral correction (an observation feature, never applied)
     pid_u_max: float
-    scene: Optional[SceneFacts]  # None unless a sensor has ``reads_scene = True``
+    scene: SceneFacts | None  # None unless a sensor has ``reads_scene = True``
+
+    def facts(self) -> SceneFacts:
+        """The scene facts, for a sensor that declared ``reads_scene = True`` (else they were not built)."""
+        if self.scene is None:
+            raise RuntimeError("measured.scene is None: a sensor that reads it must set reads_scene = True")
+        return self.scene
 
 
 @runtime_checkable
@@ -121,12 +128,14 @@ class Sensor(Protocol):
     the class attribute ``reads_scene = True`` (see :func:`reads_scene`).
     """
 
-    key: Optional[str]
+    @property
+    def key(self) -> str | None:
+        """The observation key (None: the sensor adds no entry)."""
 
-    def space(self) -> Optional[spaces.Space]:
+    def space(self) -> spaces.Space | None:
         """The gymnasium space every value returned by :meth:`observe` lies in (None when ``key`` is None)."""
 
-    def observe(self, ego: EgoState, measured: Measurements) -> Optional[np.ndarray]:
+    def observe(self, ego: EgoState, measured: Measurements) -> np.ndarray | None:
         """The observation value for this step (None when ``key`` is None)."""
 
 
@@ -188,7 +197,17 @@ def observation_space(sensors: Sequence[Sensor]) -> spaces.Dict:
     duplicated = sorted({k for k in keys if keys.count(k) > 1})
     if duplicated:
         raise ValueError(f"sensors: duplicate observation keys {duplicated} (allowed: one sensor per key)")
-    return spaces.Dict({sensor.key: sensor.space() for sensor in sensors if sensor.key is not None})
+    entries = {}
+    for sensor in sensors:
+        if sensor.key is not None:
+            space = sensor.space()
+            if space is None:
+                raise ValueError(
+                    f"sensors: {type(sensor).__name__} has key {sensor.key!r} but no space (allowed: a "
+                    "gymnasium space for every keyed sensor)"
+                )
+            entries[sensor.key] = space
+    return spaces.Dict(entries)
 
 
 def reads_scene(sensors: Sequence[Sensor]) -> bool:
@@ -199,7 +218,8 @@ def reads_scene(sensors: Sequence[Sensor]) -> bool:
 def observe(sensors: Sequence[Sensor], ego: EgoState, measured: Measurements) -> dict[str, np.ndarray]:
     """The observation dict of one step; every sensor observes, those without a key for ``info`` only."""
     values = [(sensor.key, sensor.observe(ego, measured)) for sensor in sensors]
-    return {key: value for key, value in values if key is not None}
+    # A keyed sensor returns an array (the protocol says so); a None would fail the observation space check loudly.
+    return {key: cast(np.ndarray, value) for key, value in values if key is not None}
 
 
 def reset_sensors(sensors: Sequence[Sensor]) -> None:

@@ -40,11 +40,17 @@ def run_row(run: Path) -> dict:
     episodes = pd.read_parquet(run / "eval_episodes.parquet")
     lane_of_trial = dict(zip(episodes["trial"], trial_lanes(run, episodes["seed"].to_numpy())))
     steps["lane"] = steps["trial"].map(lane_of_trial)
-    row = {"method": result["method"], "seed": result["seed"], "rmse_m": result["rmse_m"],
-           "rmse_ci95": result["ci95"]["rmse_m"], "departure_rate": result["departure_rate"],
-           "mean_speed_kmh": result["mean_speed_kmh"], "lidar_min_m_mean": float(steps["lidar_min_m"].mean()),
-           "lidar_min_m_p05": float(steps["lidar_min_m"].quantile(0.05)),
-           "end_reasons": episodes["end_reason"].value_counts().to_dict()}
+    row = {
+        "method": result["method"],
+        "seed": result["seed"],
+        "rmse_m": result["rmse_m"],
+        "rmse_ci95": result["ci95"]["rmse_m"],
+        "departure_rate": result["departure_rate"],
+        "mean_speed_kmh": result["mean_speed_kmh"],
+        "lidar_min_m_mean": float(steps["lidar_min_m"].mean()),
+        "lidar_min_m_p05": float(steps["lidar_min_m"].quantile(0.05)),
+        "end_reasons": episodes["end_reason"].value_counts().to_dict(),
+    }
     for lane, part in steps.groupby("lane"):
         kerb_side = -1.0 if lane == 0 else 1.0
         row[f"lane{lane}_mean_offset_m"] = float(part["offset_m"].mean())
@@ -64,8 +70,19 @@ def main() -> None:
             if (run / "status.json").is_file() and json.loads((run / "status.json").read_text())["state"] == "complete":
                 rows.append({"reward": label, **run_row(run)})
     frame = pd.DataFrame(rows)
-    columns = ["reward", "method", "seed", "rmse_m", "departure_rate", "mean_speed_kmh", "lane0_mean_offset_m",
-               "lane1_mean_offset_m", "lane0_towards_kerb_m", "lane1_towards_kerb_m", "lidar_min_m_mean"]
+    columns = [
+        "reward",
+        "method",
+        "seed",
+        "rmse_m",
+        "departure_rate",
+        "mean_speed_kmh",
+        "lane0_mean_offset_m",
+        "lane1_mean_offset_m",
+        "lane0_towards_kerb_m",
+        "lane1_towards_kerb_m",
+        "lidar_min_m_mean",
+    ]
     print(frame[columns].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2, default=str) + "\n")
