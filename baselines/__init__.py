@@ -1,1 +1,1 @@
-"""Agents of the benchmark (filled by the agents issue)."""
+"""The benchmark's agents: the method registry, the learners (PPO family, VL-SAFE, DDPG) and the classical driver."""

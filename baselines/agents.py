@@ -1,4 +1,4 @@
-"""Build, load and drive the models of the registry's methods.
+"""The learners' model builders (named by the registry's rows), observation sensors and the evaluation driver.
 
 Kept apart from :mod:`baselines.registry` so that listing methods imports no torch.
 """
@@ -11,12 +11,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from baselines.registry import Method, PPOSettings
+from baselines.registry import PPOSettings
 from lkbench.scenario import Scenario
 from lkbench.semantic import semantic_sensors
 from lkbench.sensors.suite import ImageSensor, LidarSensor, PidSensor, Sensor
 
-__all__ = ["build_model", "model_class", "policy_controller", "sensors_for"]
+__all__ = ["build_mirror_ppo", "build_vl_safe", "build_ddpg", "policy_controller", "sensors_for"]
 
 
 def sensors_for(scenario: Scenario, keys: Sequence[str]) -> list[Sensor]:
@@ -33,67 +33,53 @@ def sensors_for(scenario: Scenario, keys: Sequence[str]) -> list[Sensor]:
     return [sensor for key in keys for sensor in makers[key]()]
 
 
-def model_class(method: Method):
-    """The stable-baselines3 class that saves and loads ``method``'s model."""
-    if method.family == "ppo":
-        from baselines.fuse_ppo import MirrorPPO
-
-        return MirrorPPO
-    if method.family == "vl-safe":
-        from baselines.vl_safe import VLSafePPO
-
-        return VLSafePPO
-    if method.family == "ddpg":
-        from stable_baselines3 import DDPG
-
-        return DDPG
-    raise ValueError(f"method {method.name} has no model (it does not train)")
-
-
 def _ppo_kwargs(settings: PPOSettings) -> dict[str, Any]:
     """SB3 PPO keyword arguments: the PPO table's fields only (VL-SAFE's own go to its constructor)."""
     return settings.model_dump(include=set(PPOSettings.model_fields) - {"mirror"})
 
 
-def build_model(method: Method, env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
-    """A fresh model of ``method`` on the vectorised ``env`` (threads: one per process, set by the caller)."""
-    if method.family == "ppo":
-        from baselines.fuse_ppo import MirrorPPO, policy_kwargs
+def build_mirror_ppo(env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
+    """BLIP-FusePPO and its ablations: MirrorPPO over the fused extractor."""
+    from baselines.fuse_ppo import MirrorPPO, policy_kwargs
 
-        return MirrorPPO(
-            "MultiInputPolicy",
-            env,
-            mirror=settings.mirror,
-            policy_kwargs=policy_kwargs(),
-            tensorboard_log=tensorboard_log,
-            seed=seed,
-            device=device,
-            **_ppo_kwargs(settings),
-        )
-    if method.family == "vl-safe":
-        from baselines.fuse_ppo import policy_kwargs
-        from baselines.vl_safe import CostCriticPolicy, VLSafePPO
+    return MirrorPPO(
+        "MultiInputPolicy",
+        env,
+        mirror=settings.mirror,
+        policy_kwargs=policy_kwargs(),
+        tensorboard_log=tensorboard_log,
+        seed=seed,
+        device=device,
+        **_ppo_kwargs(settings),
+    )
 
-        scenario_d_crit = env.get_attr("scenario")[0].reward.d_crit_m
-        return VLSafePPO(
-            CostCriticPolicy,
-            env,
-            d_crit_m=scenario_d_crit,
-            cost_gamma=settings.cost_gamma,
-            lagrangian=settings.lagrangian,
-            cost_limit=settings.cost_limit,
-            lagrange_lr=settings.lagrange_lr,
-            policy_kwargs=policy_kwargs(),
-            tensorboard_log=tensorboard_log,
-            seed=seed,
-            device=device,
-            **_ppo_kwargs(settings),
-        )
-    if method.family == "ddpg":
-        from baselines.ddpg import build_ddpg
 
-        return build_ddpg(env, settings, seed, device, tensorboard_log, steps)
-    raise ValueError(f"method {method.name} does not train")
+def build_vl_safe(env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
+    """VL-SAFE-style PPO with a cost critic; its critical LiDAR distance is the scenario reward's."""
+    from baselines.fuse_ppo import policy_kwargs
+    from baselines.vl_safe import CostCriticPolicy, VLSafePPO
+
+    return VLSafePPO(
+        CostCriticPolicy,
+        env,
+        d_crit_m=env.get_attr("scenario")[0].reward.d_crit_m,
+        cost_gamma=settings.cost_gamma,
+        lagrangian=settings.lagrangian,
+        cost_limit=settings.cost_limit,
+        lagrange_lr=settings.lagrange_lr,
+        policy_kwargs=policy_kwargs(),
+        tensorboard_log=tensorboard_log,
+        seed=seed,
+        device=device,
+        **_ppo_kwargs(settings),
+    )
+
+
+def build_ddpg(env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
+    """stable-baselines3 DDPG over the fused extractor (see :mod:`baselines.ddpg`)."""
+    from baselines.ddpg import build_ddpg as build
+
+    return build(env, settings, seed, device, tensorboard_log, steps)
 
 
 def policy_controller(model):

@@ -6,12 +6,22 @@ Every method of the benchmark is one :class:`Method` row; the runner knows nothi
 from __future__ import annotations
 
 import difflib
+import importlib
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["Method", "METHODS", "PPOSettings", "DDPGSettings", "VLSafeSettings", "get_method", "UnknownMethod"]
+__all__ = [
+    "Method",
+    "Learner",
+    "METHODS",
+    "PPOSettings",
+    "DDPGSettings",
+    "VLSafeSettings",
+    "get_method",
+    "UnknownMethod",
+]
 
 
 class _Settings(BaseModel):
@@ -63,7 +73,42 @@ class VLSafeSettings(PPOSettings):
     lagrange_lr: float = Field(default=0.05, gt=0)
 
 
-Family = Literal["ppo", "ddpg", "vl-safe", "classical"]
+def _resolve(path: str) -> Any:
+    """``module:attribute`` imported now (the learners' torch code loads on first use, not on import)."""
+    module, _, attribute = path.partition(":")
+    return getattr(importlib.import_module(module), attribute)
+
+
+@dataclass(frozen=True)
+class Learner:
+    """How a family of methods learns: its settings, how a fresh model is built, what loads a saved one.
+
+    :param builder: ``module:function(env, settings, seed, device, tensorboard_log, steps)`` returning
+        a fresh stable-baselines3 model on the vectorised ``env``.
+    :param model_class: ``module:Class`` whose ``load`` reads the saved model.
+    :param learns_in_rollouts: on-policy: trains in whole rollouts of ``settings.n_steps`` per env.
+    :param scores_safety: the environment adds the VLM safety scorer (``info['safety_p']``).
+    """
+
+    name: str
+    settings: type[_Settings]
+    builder: str
+    model_class: str
+    learns_in_rollouts: bool
+    scores_safety: bool = False
+
+    def build(self, env, settings: BaseModel, seed: int, device: str, tensorboard_log: str | None, steps: int):
+        return _resolve(self.builder)(env, settings, seed, device, tensorboard_log, steps)
+
+    def load(self, path, device: str = "cpu", **kwargs):
+        return _resolve(self.model_class).load(path, device=device, **kwargs)
+
+
+MIRROR_PPO = Learner("ppo", PPOSettings, "baselines.agents:build_mirror_ppo", "baselines.fuse_ppo:MirrorPPO", True)
+VL_SAFE = Learner(
+    "vl-safe", VLSafeSettings, "baselines.agents:build_vl_safe", "baselines.vl_safe:VLSafePPO", True, scores_safety=True
+)
+DDPG = Learner("ddpg", DDPGSettings, "baselines.agents:build_ddpg", "stable_baselines3:DDPG", False)
 
 
 @dataclass(frozen=True)
@@ -71,22 +116,39 @@ class Method:
     """One method of the benchmark.
 
     :param observation: observation keys its policy sees (a subset of image, lidar, pid, semantic).
+    :param learner: how it learns; None for the classical controller, which does not.
     :param reward_variant: ``hybrid`` (the paper's) or ``linear`` (the reward ablation).
-    :param settings: the pydantic settings class; ``defaults`` overrides some of its fields.
+    :param defaults: overrides of some of its learner's settings.
     """
 
     name: str
     summary: str
-    family: Family
     observation: tuple[str, ...]
+    learner: Learner | None
     reward_variant: str = "hybrid"
-    settings: type[_Settings] | None = None
     defaults: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def family(self) -> str:
+        """The learner's name, or ``classical`` (recorded in ``config.yaml``)."""
+        return self.learner.name if self.learner else "classical"
 
     @property
     def trains(self) -> bool:
         """Whether ``lkbench run`` trains this method (the classical controller does not)."""
-        return self.family != "classical"
+        return self.learner is not None
+
+    @property
+    def settings(self) -> type[_Settings] | None:
+        return self.learner.settings if self.learner else None
+
+    @property
+    def learns_in_rollouts(self) -> bool:
+        return self.learner is not None and self.learner.learns_in_rollouts
+
+    @property
+    def scores_safety(self) -> bool:
+        return self.learner is not None and self.learner.scores_safety
 
     @property
     def uses_semantic(self) -> bool:
@@ -94,11 +156,24 @@ class Method:
 
     def resolve_settings(self, overrides: dict[str, Any]) -> _Settings:
         """The method's settings with ``overrides`` applied (validated; raises pydantic's error)."""
-        if self.settings is None:
+        if self.learner is None:
             if overrides:
                 raise ValueError(f"method {self.name} has no settings (got {sorted(overrides)})")
             return _Settings()
-        return self.settings.model_validate({**dict(self.defaults), **overrides})
+        return self.learner.settings.model_validate({**dict(self.defaults), **overrides})
+
+    def _learner(self) -> Learner:
+        if self.learner is None:
+            raise ValueError(f"method {self.name} does not train")
+        return self.learner
+
+    def build_model(self, env, settings: BaseModel, seed: int, device: str, tensorboard_log: str | None, steps: int):
+        """A fresh model on the vectorised ``env`` (threads: one per process, set by the caller)."""
+        return self._learner().build(env, settings, seed, device, tensorboard_log, steps)
+
+    def load_model(self, path, device: str = "cpu", **kwargs):
+        """A saved model; ``kwargs`` go to stable-baselines3's ``load`` (``env=`` to train on)."""
+        return self._learner().load(path, device=device, **kwargs)
 
 
 FULL = ("image", "lidar", "pid", "semantic")
@@ -108,49 +183,41 @@ METHODS: dict[str, Method] = {
         Method(
             "blip-fuseppo",
             "PPO on image + LiDAR + PID + BLIP caption tokens, hybrid reward, mirror augmentation",
-            "ppo",
             FULL,
-            settings=PPOSettings,
+            MIRROR_PPO,
         ),
         Method(
             "ppo-pid",
             "the same without the semantic branch (the paper's 'no VLM' ablation)",
-            "ppo",
             ("image", "lidar", "pid"),
-            settings=PPOSettings,
+            MIRROR_PPO,
         ),
         Method(
             "ppo",
             "the same without semantic and PID branches (the paper's image + LiDAR agent)",
-            "ppo",
             ("image", "lidar"),
-            settings=PPOSettings,
+            MIRROR_PPO,
         ),
         Method(
             "blip-fuseppo-linear",
             "blip-fuseppo with the linear reward (the paper's reward ablation)",
-            "ppo",
             FULL,
+            MIRROR_PPO,
             reward_variant="linear",
-            settings=PPOSettings,
         ),
         Method(
             "ddpg",
             "stable-baselines3 DDPG on image + LiDAR, same reward: the vision-based baseline",
-            "ddpg",
             ("image", "lidar"),
-            settings=DDPGSettings,
+            DDPG,
         ),
         Method(
             "vl-safe",
             "VL-SAFE-style PPO: reward and cost critics, advantage gated by a VLM safety score",
-            "vl-safe",
             ("image", "lidar"),
-            settings=VLSafeSettings,
+            VL_SAFE,
         ),
-        Method(
-            "pid", "the classical lane-keeping assistant on ground truth; no training, same evaluation", "classical", ()
-        ),
+        Method("pid", "the classical lane-keeping assistant on ground truth; no training, same evaluation", (), None),
     ]
 }
 

@@ -192,7 +192,6 @@ def bench_train(scenario: Scenario, method: str = "blip-fuseppo", budget: str = 
     import torch
     from stable_baselines3.common.env_util import make_vec_env
 
-    from baselines.agents import build_model
     from lkbench.runner import method_env, plan_run
 
     torch.set_num_threads(1)
@@ -208,7 +207,7 @@ def bench_train(scenario: Scenario, method: str = "blip-fuseppo", budget: str = 
     elapsed = {"floor": 0.0, "env": 0.0}
     for _ in range(2):
         for side, make in makers.items():
-            model = build_model(plan.method, make_vec_env(make, n_envs=1, seed=0), settings, 0, "cpu", None, steps)
+            model = plan.method.build_model(make_vec_env(make, n_envs=1, seed=0), settings, 0, "cpu", None, steps)
             start = time.perf_counter()
             model.learn(steps)
             elapsed[side] += time.perf_counter() - start

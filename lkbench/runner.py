@@ -203,9 +203,9 @@ def plan_run(
         raise ScenarioError([f"--set: scenario.{line.removeprefix(prefix)}" for line in exc.problems]) from None
     if captioner is not None:
         resolved = with_captioner(resolved, captioner)
-    check_semantic(resolved, captions=chosen.uses_semantic, safety=chosen.family == "vl-safe")
+    check_semantic(resolved, captions=chosen.uses_semantic, safety=chosen.scores_safety)
 
-    if chosen.family in ("ppo", "vl-safe") and preset.ppo_n_steps and "n_steps" not in method_overrides:
+    if chosen.learns_in_rollouts and preset.ppo_n_steps and "n_steps" not in method_overrides:
         method_overrides["n_steps"] = preset.ppo_n_steps
     try:
         settings = chosen.resolve_settings(method_overrides)
@@ -244,7 +244,7 @@ def method_env(method: Method, scenario: Scenario, **kwargs):
     from lkbench.semantic import safety_sensor
 
     sensors = sensors_for(scenario, method.observation)
-    if method.family == "vl-safe":
+    if method.scores_safety:
         sensors.append(safety_sensor(scenario))
     return LaneKeepingEnv(scenario, sensors=sensors, **kwargs)
 
@@ -504,12 +504,10 @@ def load_policy(method: Method, model_path: Path, device: str = "cpu", **kwargs)
     :class:`RunInputError` naming it."""
     import zipfile
 
-    from baselines.agents import model_class
-
     if not Path(model_path).is_file():
         raise RunInputError(f"{model_path}: missing (allowed: the model file lkbench run saved)")
     try:
-        return model_class(method).load(model_path, device=device, **kwargs)
+        return method.load_model(model_path, device=device, **kwargs)
     except (zipfile.BadZipFile, EOFError, KeyError, ValueError, RuntimeError, OSError) as exc:
         raise RunInputError(
             f"{model_path}: not a readable {method.name} model ({type(exc).__name__}: "
@@ -649,7 +647,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     """
     import torch
 
-    from baselines.agents import build_model, policy_controller
+    from baselines.agents import policy_controller
     from baselines.classical import LaneKeepingAssistant
 
     out = Path(out)
@@ -684,8 +682,8 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                 lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs, seed=plan.seed + done_steps
             )
             if checkpoint is None:
-                model = build_model(
-                    plan.method, vec_env, plan.settings, plan.seed, plan.device, str(out / "tb"), plan.steps
+                model = plan.method.build_model(
+                    vec_env, plan.settings, plan.seed, plan.device, str(out / "tb"), plan.steps
                 )
             else:
                 model = load_policy(plan.method, checkpoint, plan.device, env=vec_env, tensorboard_log=str(out / "tb"))
