@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from lkbench.metrics import METRIC_KEYS, bootstrap_draws, percentile_interval
-from lkbench.runner import RunInputError, read_json_file, read_yaml_file, run_state
+from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError, read_json_file, read_yaml_file
 
 __all__ = [
     "Evaluation",
@@ -93,14 +93,19 @@ class Evaluation:
 
     @property
     def label(self) -> str:
-        return f"{self.folder}/eval{self.suffix}.json"
+        return str(self.files.json_path)
+
+    @property
+    def files(self) -> EvaluationFiles:
+        return EvaluationFiles(self.folder, self.suffix)
+
+    @property
+    def run(self) -> RunFolder:
+        return RunFolder(self.folder)
 
     def logs(self) -> tuple[pd.DataFrame, pd.DataFrame]:
         """The per-step and per-trial logs of this evaluation."""
-        return (
-            pd.read_parquet(self.folder / f"eval_steps{self.suffix}.parquet"),
-            pd.read_parquet(self.folder / f"eval_episodes{self.suffix}.parquet"),
-        )
+        return pd.read_parquet(self.files.steps_path), pd.read_parquet(self.files.episodes_path)
 
 
 def find_run_folders(paths: Iterable[Path]) -> tuple[list[Path], list[LeftOut]]:
@@ -114,15 +119,13 @@ def find_run_folders(paths: Iterable[Path]) -> tuple[list[Path], list[LeftOut]]:
         if not path.is_dir():
             raise CompareInputError(f"{path}: no such folder (allowed: run folders, or folders that hold them)")
         candidates = (
-            [path]
-            if (path / "status.json").is_file()
-            else sorted(p for p in path.iterdir() if (p / "status.json").is_file())
+            [path] if RunFolder.holds_run(path) else sorted(p for p in path.iterdir() if RunFolder.holds_run(p))
         )
         if not candidates:
             raise CompareInputError(f"{path}: not a run folder and holds none (a run folder has a status.json)")
         for folder in candidates:
             try:
-                state = run_state(folder)
+                state = RunFolder(folder).state()
             except RunInputError as exc:
                 left_out.append(LeftOut(str(folder), str(exc)))
                 continue
@@ -147,21 +150,22 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
     evaluations: list[Evaluation] = []
     left_out: list[LeftOut] = []
     for folder in folders:
+        run = RunFolder(folder)
         try:
-            config = _readable_run(folder)
+            config = _readable_run(run)
         except RunInputError as exc:
             left_out.append(LeftOut(str(folder), str(exc)))
             continue
-        for path in sorted(folder.glob("eval*.json")):
-            suffix = path.stem[len("eval") :]
+        for files in run.evaluations():
+            path, suffix = files.json_path, files.suffix
             try:
                 data = read_json_file(path)
             except RunInputError as exc:
                 left_out.append(LeftOut(str(path), str(exc).removeprefix(f"{path}: ")))
                 continue
             missing = sorted(REQUIRED_KEYS - set(data))
-            if not (folder / f"eval_episodes{suffix}.parquet").is_file():
-                missing.append(f"eval_episodes{suffix}.parquet")
+            if not files.episodes_path.is_file():
+                missing.append(files.episodes_path.name)
             if missing:
                 again = f" --scenario {data.get('scenario')}" if suffix else ""
                 left_out.append(
@@ -173,8 +177,8 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                 )
                 continue
             try:
-                for log in (f"eval_steps{suffix}.parquet", f"eval_episodes{suffix}.parquet"):
-                    _check_parquet(folder / log)
+                for log in (files.steps_path, files.episodes_path):
+                    _check_parquet(log)
                 evaluations.append(
                     Evaluation(
                         folder=folder,
@@ -202,15 +206,15 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
     return evaluations, left_out
 
 
-def _readable_run(folder: Path) -> dict:
+def _readable_run(run: RunFolder) -> dict:
     """The run's ``config.yaml``, having checked that it and ``train.csv`` can be read."""
-    config = read_yaml_file(folder / "config.yaml")
+    config = read_yaml_file(run.config_path)
     try:
-        header = pd.read_csv(folder / "train.csv", nrows=0).columns
+        header = pd.read_csv(run.train_log_path, nrows=0).columns
     except (OSError, ValueError, UnicodeDecodeError) as exc:
-        raise RunInputError(f"{folder / 'train.csv'}: not readable CSV ({exc})") from None
+        raise RunInputError(f"{run.train_log_path}: not readable CSV ({exc})") from None
     if not {"timestep", "return"} <= set(header):
-        raise RunInputError(f"{folder / 'train.csv'}: no timestep and return columns (found: {', '.join(header)})")
+        raise RunInputError(f"{run.train_log_path}: no timestep and return columns (found: {', '.join(header)})")
     return config
 
 

@@ -198,17 +198,18 @@ def _cmd_run(args) -> int:
 
 
 def _resume_run(args) -> int:
-    from lkbench.runner import RunInputError, execute_run, last_checkpoint, plan_from_folder, run_state
-    from lkbench.sweep import run_lock
+    from lkbench.run_folder import RunFolder
+    from lkbench.runner import RunInputError, execute_run, plan_from_folder
 
     out = Path(args.resume)
+    run = RunFolder(out)
     try:
         plan = plan_from_folder(out)
-        _, steps = last_checkpoint(out)
-        with run_lock(out) as mine:
+        _, steps = run.last_checkpoint()
+        with run.lock() as mine:
             if not mine:
                 raise RunInputError(f"--resume: {out} is being run by another process (a sweep); wait for it")
-            if not args.json and run_state(out) != "complete":
+            if not args.json and run.state() != "complete":
                 print(f"resuming {out} from step {steps} of {plan.steps}", file=sys.stderr)
             result = execute_run(plan, out, show_progress=not args.json, resume=True)
     except RunInputError as exc:

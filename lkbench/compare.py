@@ -8,7 +8,6 @@ is written atomically; what was left out is listed with the reason in the summar
 
 from __future__ import annotations
 
-import json
 import shlex
 import time
 from collections.abc import Sequence
@@ -34,7 +33,7 @@ from lkbench.aggregate import (
 )
 from lkbench.atomic import write_with
 from lkbench.metrics import METRIC_KEYS
-from lkbench.runner import RunInputError, read_json_file, require_complete
+from lkbench.run_folder import RunFolder, RunInputError, read_json_file
 
 __all__ = ["compare", "CompareReport", "CompareInputError", "read_run", "metrics_table", "FIGURES"]
 
@@ -70,7 +69,7 @@ def _write_text(path: Path, text: str, written: list[Path]) -> None:
 
 
 def _train_logs(groups: list[Group]) -> dict[str, list[pd.DataFrame]]:
-    return {g.method: [pd.read_csv(e.folder / "train.csv") for e in g.evaluations] for g in groups}
+    return {g.method: [pd.read_csv(e.run.train_log_path) for e in g.evaluations] for g in groups}
 
 
 def _steering_deg(group: Group) -> np.ndarray:
@@ -197,10 +196,7 @@ def _wall_times(aggs: list[Aggregate]) -> list[str]:
     for agg in aggs:
         if agg.group.scenario != agg.group.trained_on:
             continue
-        walls = [
-            json.loads((e.folder / "status.json").read_text()).get("wall_s", float("nan"))
-            for e in agg.group.evaluations
-        ]
+        walls = [e.run.read_status().get("wall_s", float("nan")) for e in agg.group.evaluations]
         others = [elsewhere.get(e.folder, 0.0) for e in agg.group.evaluations]
         lines.append(
             f"| {agg.group.method} | {len(walls)} | {np.nanmean(walls):.0f} | {np.mean(others):.0f} | "
@@ -226,7 +222,7 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
     if out.exists() and not out.is_dir():
         raise CompareInputError(f"--out: {out} is a file (allowed: a folder)")
     for folder in (out.resolve(), *out.resolve().parents):
-        if (folder / "status.json").is_file():
+        if RunFolder.holds_run(folder):
             raise CompareInputError(
                 f"--out: {out} is inside the run folder {folder} (allowed: a folder outside "
                 "every run folder, e.g. beside them)"
@@ -275,8 +271,9 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
 
 def read_run(folder: Path) -> dict:
     """The ``eval.json`` of a finished run folder; a folder that is not finished is refused."""
-    require_complete(folder)
-    path = Path(folder) / "eval.json"
+    run = RunFolder(folder)
+    run.require_complete()
+    path = run.evaluation().json_path
     data = read_json_file(path)
     missing = [key for key in ("method", "seed", "budget", "steps_trained", *METRIC_KEYS) if key not in data]
     if missing:

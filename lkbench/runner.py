@@ -10,7 +10,6 @@ is never a finished run.
 from __future__ import annotations
 
 import csv
-import json
 import logging
 import math
 import os
@@ -29,6 +28,7 @@ from pydantic import BaseModel, ValidationError
 
 from baselines.registry import Method, PPOSettings, get_method
 from lkbench.atomic import write_json, write_with, write_yaml
+from lkbench.run_folder import TRAIN_LOG_COLUMNS, EvaluationFiles, RunFolder, RunInputError
 from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
 
 __all__ = [
@@ -39,13 +39,7 @@ __all__ = [
     "plan_run",
     "plan_from_folder",
     "execute_run",
-    "last_checkpoint",
     "evaluate_run",
-    "run_state",
-    "require_complete",
-    "read_config",
-    "read_json_file",
-    "read_yaml_file",
     "EVAL_SEED_BASE",
     "TORCH_THREADS",
     "method_env",
@@ -84,10 +78,6 @@ BUDGETS = {
 }
 CAMERA_VIEW_M = 96 * 0.3
 """Every budget's camera sees the same ground width as the default 96 px at 0.3 m/px."""
-
-
-class RunInputError(ValueError):
-    """Bad input to ``lkbench run``: the message names the value and what is allowed (exit 2)."""
 
 
 @dataclass(frozen=True)
@@ -300,82 +290,14 @@ def _config(plan: RunPlan) -> dict[str, Any]:
     }
 
 
-def read_json_file(path: Path) -> dict[str, Any]:
-    """A JSON object from ``path``; :class:`RunInputError` naming the file when it is unreadable or not an object."""
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RunInputError(f"{path}: not readable JSON ({exc}) (allowed: the file as lkbench wrote it)") from None
-    if not isinstance(data, dict):
-        raise RunInputError(
-            f"{path}: a JSON {type(data).__name__}, not an object (allowed: the file as lkbench wrote it)"
-        )
-    return data
-
-
-def read_yaml_file(path: Path) -> dict[str, Any]:
-    """A YAML mapping from ``path``; :class:`RunInputError` naming the file when it is unreadable or not a mapping."""
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise RunInputError(f"{path}: not readable YAML ({' '.join(str(exc).split())})") from None
-    if not isinstance(data, dict):
-        raise RunInputError(f"{path}: not a mapping (allowed: the file as lkbench wrote it)")
-    return data
-
-
-def _require_folder(folder: Path) -> Path:
-    folder = Path(folder)
-    if not folder.is_dir():
-        what = "a file" if folder.exists() else "no such folder"
-        raise RunInputError(f"{folder}: {what} (allowed: a run folder written by lkbench run)")
-    return folder
-
-
-def run_state(folder: Path) -> str | None:
-    """The ``state`` in a run folder's ``status.json`` (running, complete, failed, interrupted), or None."""
-    status = Path(folder) / "status.json"
-    return read_json_file(status).get("state") if status.is_file() else None
-
-
-def require_complete(folder: Path) -> None:
-    """Refuse a folder whose run did not finish: only ``complete`` runs are read as results."""
-    state = run_state(_require_folder(folder))
-    if state != "complete":
-        raise RunInputError(
-            f"{folder}: not a finished run (state: {state or 'no status.json'}) (allowed: a complete run folder)"
-        )
-
-
-def read_config(folder: Path) -> tuple[dict[str, Any], Method]:
-    """A run folder's ``config.yaml`` and the method it names; :class:`RunInputError` naming the file
-    (and field) for a missing or unreadable file or an unknown method."""
-    from baselines.registry import UnknownMethod
-
-    path = _require_folder(folder) / "config.yaml"
-    if not path.is_file():
-        raise RunInputError(f"{path}: missing (allowed: a run folder that lkbench run started)")
-    config = read_yaml_file(path)
-    missing = [key for key in CONFIG_KEYS if key not in config]
-    if missing:
-        raise RunInputError(f"{path}: missing {', '.join(missing)} (allowed: the file as lkbench run wrote it)")
-    try:
-        return config, get_method(config["method"], where=f"{path}: method")
-    except UnknownMethod as exc:
-        raise RunInputError(str(exc)) from None
-
-
-CONFIG_KEYS = ("method", "method_settings", "seed", "steps", "budget", "evaluation", "scenario", "device", "n_envs")
-"""Keys of ``config.yaml`` that resuming and re-evaluating a run read."""
-
-
 def _check_out_dir(out: Path) -> None:
     """Refuse an ``--out`` that is a file, holds something, or cannot be made and written (then make it)."""
     if out.exists() and not out.is_dir():
         raise RunInputError(f"--out: {out} is a file (allowed: a new or empty folder)")
     if out.is_dir() and any(out.iterdir()):
         raise RunInputError(
-            f"--out: {out} already holds a run (state: {run_state(out) or 'unknown'}) (allowed: a new or empty folder)"
+            f"--out: {out} already holds a run (state: {RunFolder(out).state() or 'unknown'}) "
+            "(allowed: a new or empty folder)"
         )
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -391,8 +313,6 @@ def _check_out_dir(out: Path) -> None:
 class _TrainLog:
     """Callback pieces: per-episode rows of train.csv, a progress bar, TensorBoard charts."""
 
-    COLUMNS = ("timestep", "return", "length", "mean_abs_offset_m", "mean_speed_kmh")
-
     def __init__(self, path: Path, total_steps: int, n_envs: int, show_progress: bool, resume_from: int = 0):
         self.path = path
         kept = []
@@ -402,7 +322,7 @@ class _TrainLog:
                 kept = [row for row in list(csv.reader(old))[1:] if row and int(row[0]) <= resume_from]
         self.file = path.open("w", newline="", encoding="utf-8")
         self.writer = csv.writer(self.file)
-        self.writer.writerow(self.COLUMNS)
+        self.writer.writerow(TRAIN_LOG_COLUMNS)
         self.writer.writerows(kept)
         self.file.flush()
         self.offsets: list[list[float]] = [[] for _ in range(n_envs)]
@@ -453,7 +373,7 @@ class _TrainLog:
         self.file.close()
 
 
-def _callback(train_log: _TrainLog, checkpoint_dir: Path, every_steps: int, rollout_steps: int | None):
+def _callback(train_log: _TrainLog, folder: RunFolder, every_steps: int, rollout_steps: int | None):
     """Feeds the train log and saves a checkpoint each time training passes a multiple of ``every_steps``.
 
     With ``rollout_steps`` (on-policy methods, which learn in whole rollouts) ``every_steps`` is a
@@ -469,8 +389,7 @@ def _callback(train_log: _TrainLog, checkpoint_dir: Path, every_steps: int, roll
 
         def _checkpoint(self) -> None:
             if self.num_timesteps // every_steps > self.saved_at // every_steps:
-                path = checkpoint_dir / f"model_{self.num_timesteps}_steps.zip"
-                write_with(path, lambda tmp: self.model.save(tmp))
+                write_with(folder.checkpoint_path(self.num_timesteps), lambda tmp: self.model.save(tmp))
                 self.saved_at = self.num_timesteps
 
         def _on_rollout_start(self) -> None:
@@ -517,12 +436,11 @@ def load_policy(method: Method, model_path: Path, device: str = "cpu", **kwargs)
 
 
 def _evaluate(
-    method: Method, scenario: Scenario, controller, trials: int, out: Path, suffix: str, identity: dict[str, Any]
+    method: Method, scenario: Scenario, controller, trials: int, files: EvaluationFiles, identity: dict[str, Any]
 ) -> dict[str, Any]:
     """The evaluation protocol: ``trials`` deterministic drives from ``random`` starts, trial i reset with
-    seed EVAL_SEED_BASE + i (the same drives for every method); writes ``eval{suffix}.json``,
-    ``eval_steps{suffix}.parquet`` and ``eval_episodes{suffix}.parquet`` (one row per trial: seed,
-    steps, return, end flags, completion, end reason) into ``out``."""
+    seed EVAL_SEED_BASE + i (the same drives for every method); writes the evaluation's ``files``
+    (metrics, per-step log, one row per trial: seed, steps, return, end flags, completion, end reason)."""
     from lkbench.evaluation import run_episodes
     from lkbench.metrics import bootstrap_ci
 
@@ -542,9 +460,9 @@ def _evaluate(
         "target_speed_kmh": rollout.target_speed_kmh,
         "wall_s": wall_s,
     }
-    write_with(out / f"eval_steps{suffix}.parquet", lambda tmp: rollout.steps.to_parquet(tmp, index=False))
-    write_with(out / f"eval_episodes{suffix}.parquet", lambda tmp: rollout.episodes.to_parquet(tmp, index=False))
-    write_json(out / f"eval{suffix}.json", result)
+    write_with(files.steps_path, lambda tmp: rollout.steps.to_parquet(tmp, index=False))
+    write_with(files.episodes_path, lambda tmp: rollout.episodes.to_parquet(tmp, index=False))
+    write_json(files.json_path, result)
     return result
 
 
@@ -566,28 +484,23 @@ def evaluate_run(folder: Path, trials: int = 100, other: Scenario | None = None)
     from baselines.agents import policy_controller
     from baselines.classical import LaneKeepingAssistant
 
-    folder = Path(folder)
+    run = RunFolder(folder)
     _checked_trials(trials)
-    require_complete(folder)
+    run.require_complete()
     torch.set_num_threads(TORCH_THREADS)
-    config, method = read_config(folder)
-    scenario = scenario_from_dict(config["scenario"], source=str(folder / "config.yaml"))
-    suffix = ""
+    config, method = run.read_config()
+    scenario = scenario_from_dict(config["scenario"], source=str(run.config_path))
     if other is not None:
         data = other.to_dict()
         data.update({key: config["scenario"][key] for key in SENSING_SECTIONS})
         scenario = scenario_from_dict(data, source=other.source)
-        suffix = f"-{other.name}"
-    controller = (
-        policy_controller(load_policy(method, folder / "model.zip")) if method.trains else LaneKeepingAssistant()
-    )
+    controller = policy_controller(load_policy(method, run.model_path)) if method.trains else LaneKeepingAssistant()
     return _evaluate(
         method,
         scenario,
         controller,
         trials,
-        folder,
-        suffix,
+        run.evaluation(other.name if other is not None else None),
         {
             "method": method.name,
             "seed": config["seed"],
@@ -598,23 +511,11 @@ def evaluate_run(folder: Path, trials: int = 100, other: Scenario | None = None)
     )
 
 
-def last_checkpoint(folder: Path) -> tuple[Path | None, int]:
-    """The newest ``checkpoints/model_N_steps.zip`` of a run folder and its step count N (None, 0 if none)."""
-    found = []
-    for path in (Path(folder) / "checkpoints").glob("model_*_steps.zip"):
-        middle = path.stem[len("model_") : -len("_steps")]
-        if middle.isdigit():
-            found.append((int(middle), path))
-    if not found:
-        return None, 0
-    steps, path = max(found)
-    return path, steps
-
-
 def plan_from_folder(folder: Path) -> RunPlan:
     """The plan a run folder was started with, read back from its ``config.yaml`` (for ``--resume``)."""
-    config, method = read_config(folder)
-    config_path = Path(folder) / "config.yaml"
+    run = RunFolder(folder)
+    config, method = run.read_config()
+    config_path = run.config_path
     try:
         settings = method.resolve_settings(config["method_settings"] or {})
         budget = BUDGETS[config["budget"]]
@@ -651,29 +552,28 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     from baselines.classical import LaneKeepingAssistant
 
     out = Path(out)
+    run = RunFolder(out)
     checkpoint, done_steps, trained = None, 0, False
     if resume:
-        state = run_state(out)
-        if state == "complete":
+        if run.state() == "complete":
             raise RunInputError(f"--resume: {out} is already complete (allowed: an unfinished run folder)")
         # model.zip is written once training has ended: then only the evaluation is left to do.
-        trained = plan.method.trains and (out / "model.zip").is_file()
-        checkpoint, done_steps = last_checkpoint(out) if plan.method.trains and not trained else (None, 0)
+        trained = plan.method.trains and run.model_path.is_file()
+        checkpoint, done_steps = run.last_checkpoint() if plan.method.trains and not trained else (None, 0)
         done_steps = plan.steps if trained else done_steps
     else:
         _check_out_dir(out)
-    status = out / "status.json"
     started = time.time()
-    write_json(status, {"state": "running", "started_unix": started, "resumed_from_step": done_steps})
+    run.write_status("running", started_unix=started, resumed_from_step=done_steps)
     if not resume:
-        write_yaml(out / "config.yaml", _config(plan))
+        write_yaml(run.config_path, _config(plan))
     torch.set_num_threads(TORCH_THREADS)
     torch.manual_seed(plan.seed)
     np.random.seed(plan.seed % 2**32)
     train_log = None
     try:
         if trained:
-            controller = policy_controller(load_policy(plan.method, out / "model.zip", plan.device))
+            controller = policy_controller(load_policy(plan.method, run.model_path, plan.device))
         elif plan.method.trains:
             from stable_baselines3.common.env_util import make_vec_env
 
@@ -683,32 +583,33 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
             )
             if checkpoint is None:
                 model = plan.method.build_model(
-                    vec_env, plan.settings, plan.seed, plan.device, str(out / "tb"), plan.steps
+                    vec_env, plan.settings, plan.seed, plan.device, str(run.tensorboard_dir), plan.steps
                 )
             else:
-                model = load_policy(plan.method, checkpoint, plan.device, env=vec_env, tensorboard_log=str(out / "tb"))
-            train_log = _TrainLog(out / "train.csv", plan.steps, plan.n_envs, show_progress, resume_from=done_steps)
+                model = load_policy(
+                    plan.method, checkpoint, plan.device, env=vec_env, tensorboard_log=str(run.tensorboard_dir)
+                )
+            train_log = _TrainLog(run.train_log_path, plan.steps, plan.n_envs, show_progress, resume_from=done_steps)
             every, rollout = _checkpoint_every(plan)
             model.learn(
                 plan.steps - done_steps,
-                callback=_callback(train_log, out / "checkpoints", every, rollout),
+                callback=_callback(train_log, run, every, rollout),
                 tb_log_name="run",
                 reset_num_timesteps=checkpoint is None,
             )
             train_log.close()
-            write_with(out / "model.zip", lambda tmp: model.save(tmp))
+            write_with(run.model_path, lambda tmp: model.save(tmp))
             controller = policy_controller(model)
             vec_env.close()
         else:
-            write_with(out / "train.csv", lambda tmp: tmp.write_text(",".join(_TrainLog.COLUMNS) + "\n"))
+            write_with(run.train_log_path, lambda tmp: tmp.write_text(",".join(TRAIN_LOG_COLUMNS) + "\n"))
             controller = LaneKeepingAssistant()
         result = _evaluate(
             plan.method,
             plan.scenario,
             controller,
             plan.eval_trials,
-            out,
-            "",
+            run.evaluation(),
             {
                 "method": plan.method.name,
                 "seed": plan.seed,
@@ -716,29 +617,21 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                 "steps_trained": plan.steps if plan.method.trains else 0,
             },
         )
-        write_json(
-            status,
-            {
-                "state": "complete",
-                "started_unix": started,
-                "finished_unix": time.time(),
-                "wall_s": time.time() - started,
-                "resumed_from_step": done_steps,
-            },
+        finished = time.time()
+        run.write_status(
+            "complete",
+            started_unix=started,
+            finished_unix=finished,
+            wall_s=finished - started,
+            resumed_from_step=done_steps,
         )
         return result
     except KeyboardInterrupt:
-        write_json(status, {"state": "interrupted", "started_unix": started, "stopped_unix": time.time()})
+        run.write_status("interrupted", started_unix=started, stopped_unix=time.time())
         raise
     except Exception as exc:
-        write_json(
-            status,
-            {
-                "state": "failed",
-                "started_unix": started,
-                "error": f"{type(exc).__name__}: {exc}",
-                "traceback": traceback.format_exc(),
-            },
+        run.write_status(
+            "failed", started_unix=started, error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc()
         )
         raise
     finally:

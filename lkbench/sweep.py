@@ -9,15 +9,11 @@ two sweeps on one folder refuse rather than interleave. The scheduling is an exi
 
 from __future__ import annotations
 
-import fcntl
-import json
 import logging
 import os
 import shutil
 import time
 import traceback
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -27,7 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from baselines.registry import METHODS
 from lkbench.atomic import write_json
-from lkbench.runner import BUDGETS, EVAL_SEED_BASE, run_state
+from lkbench.run_folder import RunFolder, exclusive_lock, read_json_file
+from lkbench.runner import BUDGETS, EVAL_SEED_BASE
 from lkbench.scenario import SCENARIO_DIR, InputProblems, format_errors
 
 __all__ = [
@@ -39,7 +36,6 @@ __all__ = [
     "sweep_from_dict",
     "plan_tasks",
     "run_task",
-    "run_lock",
     "run_sweep",
     "open_backend",
     "LocalBackend",
@@ -219,43 +215,15 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
     ]
 
 
-@contextmanager
-def _exclusive(lock_path: Path) -> Iterator[bool]:
-    """Hold an exclusive, non-blocking lock on ``lock_path`` (yields False if someone else holds it).
-
-    The kernel drops the lock when its process dies, even by SIGKILL, so it never goes stale.
-    """
-    lock_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(lock_path, "a+") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            yield False
-            return
-        handle.seek(0)
-        handle.truncate()
-        handle.write(f"{os.getpid()}\n")
-        handle.flush()
-        try:
-            yield True
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
-def run_lock(folder: Path):
-    """The lock a run folder is worked on under (``PARENT/.locks/NAME.lock``), by sweeps and ``run --resume``."""
-    folder = Path(folder).resolve()
-    return _exclusive(folder.parent / ".locks" / f"{folder.name}.lock")
-
-
 def _train_or_resume(task: Task, folder: Path) -> OutcomeState:
     from lkbench.runner import execute_run, plan_from_folder, plan_run
     from lkbench.scenario import load_scenario
 
-    state = run_state(folder)
+    run = RunFolder(folder)
+    state = run.state()
     if state == "complete":
         return "skipped"
-    if state in ("running", "interrupted") and (folder / "config.yaml").is_file():
+    if state in ("running", "interrupted") and run.config_path.is_file():
         # Nobody else holds the lock, so a "running" folder is a run whose process died.
         execute_run(plan_from_folder(folder), folder, show_progress=False, resume=True)
         return "done"
@@ -294,10 +262,7 @@ def _train_or_resume(task: Task, folder: Path) -> OutcomeState:
     except Exception as exc:
         # The run cannot even start (a broken scenario, bad settings): record it in its own folder.
         folder.mkdir(parents=True, exist_ok=True)
-        write_json(
-            folder / "status.json",
-            {"state": "failed", "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()},
-        )
+        run.write_status("failed", error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
         raise
     execute_run(plan, folder, show_progress=False)
     return "done"
@@ -313,16 +278,17 @@ def run_task(task: Task) -> Outcome:
     from lkbench.scenario import load_scenario
 
     folder = Path(task.folder)
+    run = RunFolder(folder)
     started = time.perf_counter()
-    with run_lock(folder) as mine:
+    with run.lock() as mine:
         if not mine:
             return Outcome(task.folder, "locked", 0.0, "another process is running this folder")
         try:
             state: OutcomeState = _train_or_resume(task, folder)
             for other in task.eval_scenarios:
                 scenario = load_scenario(other)
-                if not (folder / f"eval_episodes-{scenario.name}.parquet").is_file():
-                    trials = task.eval_trials or json.loads((folder / "eval.json").read_text())["trials"]
+                if not run.evaluation(scenario.name).episodes_path.is_file():
+                    trials = task.eval_trials or read_json_file(run.evaluation().json_path)["trials"]
                     evaluate_run(folder, trials=trials, other=scenario)
                     state = "done"
             return Outcome(task.folder, state, time.perf_counter() - started)
@@ -452,17 +418,6 @@ def open_backend(backend: str, workers: int, address: str | None = None) -> Loca
     return RayBackend(workers, address) if backend == "ray" else LocalBackend(workers)
 
 
-def _steps_trained(folder: Path) -> int:
-    """Latest timestep in a run's train log (the progress of a running task)."""
-    try:
-        with (folder / "train.csv").open("rb") as log:
-            log.seek(max(0, log.seek(0, os.SEEK_END) - 200))
-            last = log.read().decode(errors="ignore").strip().splitlines()[-1]
-        return int(last.split(",")[0])
-    except (OSError, IndexError, ValueError):
-        return 0
-
-
 @dataclass
 class _Progress:
     """The live one-line view of a sweep: runs finished / running / failed, steps/s, time left."""
@@ -477,11 +432,11 @@ class _Progress:
             state: sum(o.state == state for o in self.outcomes) for state in ("done", "skipped", "failed", "locked")
         }
         elapsed = time.perf_counter() - self.started
-        steps = sum(_steps_trained(Path(t.folder)) for t in running)
-        steps += sum(_steps_trained(Path(o.folder)) for o in self.outcomes if o.state == "done")
+        steps = sum(RunFolder(t.folder).last_logged_step() for t in running)
+        steps += sum(RunFolder(o.folder).last_logged_step() for o in self.outcomes if o.state == "done")
         walls = [o.wall_s for o in self.outcomes if o.state == "done"]
         # Queued runs already finished will be skipped in no time: they add nothing to the time left.
-        left = self.total - len(self.outcomes) - sum(run_state(Path(t.folder)) == "complete" for t in queued)
+        left = self.total - len(self.outcomes) - sum(RunFolder(t.folder).state() == "complete" for t in queued)
         eta = f", ~{sum(walls) / len(walls) * left / self.workers / 60:.0f} min left" if walls and left else ""
         return (
             f"sweep: {len(self.outcomes)}/{self.total} finished ({counts['done']} done, {counts['skipped']} "
@@ -505,7 +460,7 @@ def run_sweep(
     if out.exists() and not out.is_dir():
         raise SweepError([f"--out: {out} is a file (allowed: a folder)"])
     tasks = plan_tasks(spec)
-    with _exclusive(out / ".locks" / "sweep.lock") as mine:
+    with exclusive_lock(out / ".locks" / "sweep.lock") as mine:
         if not mine:
             holder = (out / ".locks" / "sweep.lock").read_text().strip()
             raise SweepError(

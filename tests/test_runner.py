@@ -12,6 +12,7 @@ import yaml
 
 from baselines.agents import policy_controller
 from baselines.registry import METHODS
+from lkbench.run_folder import RunFolder
 from lkbench.runner import EVAL_SEED_BASE, RunInputError, execute_run, load_policy, method_env, plan_run
 from lkbench.scenario import scenario_from_dict
 
@@ -245,8 +246,8 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypat
     with pytest.raises(KeyboardInterrupt):
         execute_run(plan, out, show_progress=False)
     monkeypatch.setattr(runner._TrainLog, "step", real_step)
-    assert runner.run_state(out) == "interrupted" and not (out / "model.zip").exists()
-    checkpoint, steps = runner.last_checkpoint(out)
+    assert RunFolder(out).state() == "interrupted" and not (out / "model.zip").exists()
+    checkpoint, steps = RunFolder(out).last_checkpoint()
     # PPO learns in rollouts of 32: checkpoints every whole rollout, saved after its update.
     assert steps == 32 and checkpoint.name == "model_32_steps.zip"
     logged = pd.read_csv(out / "train.csv")
@@ -269,5 +270,5 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypat
     model_bytes, log_bytes = (out / "model.zip").read_bytes(), (out / "train.csv").read_bytes()
     (out / "status.json").write_text('{"state": "running"}')
     execute_run(runner.plan_from_folder(out), out, show_progress=False, resume=True)
-    assert runner.run_state(out) == "complete"
+    assert RunFolder(out).state() == "complete"
     assert (out / "model.zip").read_bytes() == model_bytes and (out / "train.csv").read_bytes() == log_bytes

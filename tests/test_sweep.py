@@ -10,19 +10,17 @@ import time
 
 import pytest
 
-from lkbench.runner import run_state
+from lkbench.run_folder import RunFolder, exclusive_lock
 from lkbench.sweep import (
     RAY_INSTALL,
     RAY_LEAN_ENVIRONMENT,
     Outcome,
     RayBackend,
     SweepError,
-    _exclusive,
     _Progress,
     load_sweep,
     open_backend,
     plan_tasks,
-    run_lock,
     run_sweep,
     run_task,
     start_local_ray,
@@ -143,17 +141,17 @@ def test_finished_runs_are_skipped_and_a_broken_scenario_fails_alone(tmp_path, s
 
 def test_two_sweeps_on_one_folder_refuse_and_a_locked_run_is_not_touched(tmp_path, scenarios):
     sweep = spec(tmp_path)
-    with _exclusive(tmp_path / "out" / ".locks" / "sweep.lock") as mine:
+    with exclusive_lock(tmp_path / "out" / ".locks" / "sweep.lock") as mine:
         assert mine
         with pytest.raises(SweepError, match=r"is in use by another sweep \(process \d+\)"):
             run_sweep(sweep, show=False)
     task = plan_tasks(sweep)[0]
-    with run_lock(task.folder):
+    with RunFolder(task.folder).lock():
         assert run_task(task).state == "locked"
     assert not (tmp_path / "out" / task.name).exists()
-    assert run_task(task).state == "done" and run_state(tmp_path / "out" / task.name) == "complete"
+    assert run_task(task).state == "done" and RunFolder(tmp_path / "out" / task.name).state() == "complete"
     (tmp_path / "out" / task.name / "status.json").write_text('{"state": "interrupted"}')
-    with run_lock(task.folder):
+    with RunFolder(task.folder).lock():
         resumed = subprocess.run(
             [sys.executable, "-m", "lkbench.cli", "run", "--resume", task.folder], capture_output=True, text=True
         )
@@ -186,8 +184,10 @@ def test_a_sweep_killed_halfway_finishes_on_rerun_without_redoing_finished_runs(
         time.sleep(0.1)
     os.killpg(process.pid, signal.SIGKILL)
     process.wait()
-    assert run_state(tmp_path / "out" / "tiny__pid__seed0") == "complete"
-    assert run_state(ppo) == "running" and not (ppo / "model.zip").exists()  # half-written: not taken as finished
+    assert RunFolder(tmp_path / "out" / "tiny__pid__seed0").state() == "complete"
+    assert (
+        RunFolder(ppo).state() == "running" and not (ppo / "model.zip").exists()
+    )  # half-written: not taken as finished
     finished = (tmp_path / "out" / "tiny__pid__seed0" / "status.json").read_text()
     rerun = cli(*args)
     assert rerun.returncode == 0, rerun.stderr
@@ -214,7 +214,7 @@ def test_two_sweeps_share_one_open_pool_of_workers(tmp_path, scenarios):
     finally:
         pool.close()
     assert [o.state for o in first + second] == ["done", "done"]
-    assert run_state(tmp_path / "b" / "tiny__pid__seed1") == "complete"
+    assert RunFolder(tmp_path / "b" / "tiny__pid__seed1").state() == "complete"
 
 
 def test_ray_and_local_backends_make_the_same_run_folders(tmp_path, scenarios):

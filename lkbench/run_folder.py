@@ -1,0 +1,227 @@
+"""The run folder: the one owner of its file names, state, config, evaluations, checkpoints, training log and lock.
+
+Layout::
+
+    config.yaml           the resolved scenario, method settings, seed, versions, command
+    status.json           {"state": running | complete | failed | interrupted, ...}
+    model.zip             the trained model (written once training has ended)
+    train.csv             one row per training episode (TRAIN_LOG_COLUMNS)
+    tb/                   TensorBoard
+    checkpoints/          model_N_steps.zip
+    eval.json, eval_steps.parquet, eval_episodes.parquet          on the scenario it was trained on
+    eval-NAME.json, eval_steps-NAME.parquet, eval_episodes-NAME.parquet   driven on scenario NAME
+
+and, beside it, ``PARENT/.locks/NAME.lock`` while a process works on it. Every file is written
+atomically and ``status.json`` says ``complete`` only once the last one is in place, so a folder
+whose state is anything else is never read as a finished run.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from baselines.registry import Method, UnknownMethod, get_method
+from lkbench.atomic import write_json
+
+__all__ = [
+    "RunFolder",
+    "RunInputError",
+    "EvaluationFiles",
+    "TRAIN_LOG_COLUMNS",
+    "CONFIG_KEYS",
+    "read_json_file",
+    "read_yaml_file",
+    "exclusive_lock",
+]
+
+TRAIN_LOG_COLUMNS = ("timestep", "return", "length", "mean_abs_offset_m", "mean_speed_kmh")
+"""Columns of ``train.csv``: one row per finished training episode."""
+CONFIG_KEYS = ("method", "method_settings", "seed", "steps", "budget", "evaluation", "scenario", "device", "n_envs")
+"""Keys of ``config.yaml`` that resuming and re-evaluating a run read."""
+
+
+class RunInputError(ValueError):
+    """Bad input to a run, or a run folder that cannot be used: the message names the value or file and
+    what is allowed (exit 2)."""
+
+
+def read_json_file(path: Path) -> dict[str, Any]:
+    """A JSON object from ``path``; :class:`RunInputError` naming the file when it is unreadable or not an object."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunInputError(f"{path}: not readable JSON ({exc}) (allowed: the file as lkbench wrote it)") from None
+    if not isinstance(data, dict):
+        raise RunInputError(
+            f"{path}: a JSON {type(data).__name__}, not an object (allowed: the file as lkbench wrote it)"
+        )
+    return data
+
+
+def read_yaml_file(path: Path) -> dict[str, Any]:
+    """A YAML mapping from ``path``; :class:`RunInputError` naming the file when it is unreadable or not a mapping."""
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise RunInputError(f"{path}: not readable YAML ({' '.join(str(exc).split())})") from None
+    if not isinstance(data, dict):
+        raise RunInputError(f"{path}: not a mapping (allowed: the file as lkbench wrote it)")
+    return data
+
+
+@contextmanager
+def exclusive_lock(lock_path: Path) -> Iterator[bool]:
+    """Hold an exclusive, non-blocking lock on ``lock_path`` (yields False if someone else holds it).
+
+    The kernel drops the lock when its process dies, even by SIGKILL, so it never goes stale.
+    """
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_path, "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        try:
+            yield True
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@dataclass(frozen=True)
+class EvaluationFiles:
+    """The three files of one evaluation: ``suffix`` is "" on the run's own scenario, else ``-NAME``."""
+
+    folder: Path
+    suffix: str
+
+    @property
+    def json_path(self) -> Path:
+        return self.folder / f"eval{self.suffix}.json"
+
+    @property
+    def steps_path(self) -> Path:
+        return self.folder / f"eval_steps{self.suffix}.parquet"
+
+    @property
+    def episodes_path(self) -> Path:
+        return self.folder / f"eval_episodes{self.suffix}.parquet"
+
+
+class RunFolder:
+    """One run's folder (see the module's docstring for its layout).
+
+    :param path: the folder; it need not exist yet.
+    """
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
+        self.config_path = self.path / "config.yaml"
+        self.status_path = self.path / "status.json"
+        self.model_path = self.path / "model.zip"
+        self.train_log_path = self.path / "train.csv"
+        self.tensorboard_dir = self.path / "tb"
+        self.checkpoints_dir = self.path / "checkpoints"
+
+    def __repr__(self) -> str:
+        return f"RunFolder({str(self.path)!r})"
+
+    @staticmethod
+    def holds_run(path: Path) -> bool:
+        """Whether ``path`` is a run folder (it has a ``status.json``)."""
+        return (Path(path) / "status.json").is_file()
+
+    # --- state ------------------------------------------------------------------------------
+    def state(self) -> str | None:
+        """The ``state`` in ``status.json`` (running, complete, failed, interrupted), or None."""
+        return self.read_status().get("state") if self.status_path.is_file() else None
+
+    def read_status(self) -> dict[str, Any]:
+        return read_json_file(self.status_path)
+
+    def write_status(self, state: str, **fields: Any) -> None:
+        write_json(self.status_path, {"state": state, **fields})
+
+    def require_folder(self) -> None:
+        if not self.path.is_dir():
+            what = "a file" if self.path.exists() else "no such folder"
+            raise RunInputError(f"{self.path}: {what} (allowed: a run folder written by lkbench run)")
+
+    def require_complete(self) -> None:
+        """Refuse a folder whose run did not finish: only ``complete`` runs are read as results."""
+        self.require_folder()
+        state = self.state()
+        if state != "complete":
+            raise RunInputError(
+                f"{self.path}: not a finished run (state: {state or 'no status.json'}) (allowed: a complete run folder)"
+            )
+
+    def lock(self):
+        """The lock the folder is worked on under (``PARENT/.locks/NAME.lock``), by sweeps and ``run --resume``."""
+        resolved = self.path.resolve()
+        return exclusive_lock(resolved.parent / ".locks" / f"{resolved.name}.lock")
+
+    # --- config -----------------------------------------------------------------------------
+    def read_config(self) -> tuple[dict[str, Any], Method]:
+        """``config.yaml`` and the method it names; :class:`RunInputError` naming the file (and field)
+        for a missing or unreadable file or an unknown method."""
+        self.require_folder()
+        path = self.config_path
+        if not path.is_file():
+            raise RunInputError(f"{path}: missing (allowed: a run folder that lkbench run started)")
+        config = read_yaml_file(path)
+        missing = [key for key in CONFIG_KEYS if key not in config]
+        if missing:
+            raise RunInputError(f"{path}: missing {', '.join(missing)} (allowed: the file as lkbench run wrote it)")
+        try:
+            return config, get_method(config["method"], where=f"{path}: method")
+        except UnknownMethod as exc:
+            raise RunInputError(str(exc)) from None
+
+    # --- evaluations ------------------------------------------------------------------------
+    def evaluation(self, scenario: str | None = None) -> EvaluationFiles:
+        """The files of the evaluation on the run's own scenario (None) or on the scenario called ``scenario``."""
+        return EvaluationFiles(self.path, f"-{scenario}" if scenario else "")
+
+    def evaluations(self) -> list[EvaluationFiles]:
+        """Every evaluation whose ``eval*.json`` is present, the run's own first."""
+        return [EvaluationFiles(self.path, p.stem[len("eval") :]) for p in sorted(self.path.glob("eval*.json"))]
+
+    # --- training ---------------------------------------------------------------------------
+    def checkpoint_path(self, steps: int) -> Path:
+        return self.checkpoints_dir / f"model_{steps}_steps.zip"
+
+    def last_checkpoint(self) -> tuple[Path | None, int]:
+        """The newest checkpoint and its step count N (None, 0 if none)."""
+        found = []
+        for path in self.checkpoints_dir.glob("model_*_steps.zip"):
+            middle = path.stem[len("model_") : -len("_steps")]
+            if middle.isdigit():
+                found.append((int(middle), path))
+        if not found:
+            return None, 0
+        steps, path = max(found)
+        return path, steps
+
+    def last_logged_step(self) -> int:
+        """The latest timestep in ``train.csv`` (a running run's progress; 0 when there is none)."""
+        try:
+            with self.train_log_path.open("rb") as log:
+                log.seek(max(0, log.seek(0, os.SEEK_END) - 200))
+                last = log.read().decode(errors="ignore").strip().splitlines()[-1]
+            return int(last.split(",")[0])
+        except (OSError, IndexError, ValueError):
+            return 0
