@@ -192,7 +192,8 @@ def bench_train(scenario: Scenario, method: str = "blip-fuseppo", budget: str = 
     import torch
     from stable_baselines3.common.env_util import make_vec_env
 
-    from lkbench.runner import method_env, plan_run
+    from lkbench.plan import plan_run
+    from lkbench.protocol import method_env
 
     torch.set_num_threads(1)
     plan = plan_run(method, scenario, seed=0, budget=budget, device="cpu")

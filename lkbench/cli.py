@@ -154,7 +154,9 @@ def _cmd_run(args) -> int:
     import time
 
     from baselines.registry import UnknownMethod
-    from lkbench.runner import RunInputError, execute_run, plan_run
+    from lkbench.plan import plan_run
+    from lkbench.run_folder import RunInputError
+    from lkbench.runner import execute_run
 
     if args.resume:
         return _resume_run(args)
@@ -198,8 +200,9 @@ def _cmd_run(args) -> int:
 
 
 def _resume_run(args) -> int:
-    from lkbench.run_folder import RunFolder
-    from lkbench.runner import RunInputError, execute_run, plan_from_folder
+    from lkbench.plan import plan_from_folder
+    from lkbench.run_folder import RunFolder, RunInputError
+    from lkbench.runner import execute_run
 
     out = Path(args.resume)
     run = RunFolder(out)
@@ -226,7 +229,8 @@ def _resume_run(args) -> int:
 
 
 def _cmd_eval(args) -> int:
-    from lkbench.runner import RunInputError, evaluate_run
+    from lkbench.protocol import evaluate_run
+    from lkbench.run_folder import RunInputError
 
     other = load_scenario(args.scenario) if args.scenario else None
     try:

@@ -23,8 +23,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from baselines.registry import METHODS
 from lkbench.atomic import write_json
+from lkbench.plan import BUDGETS
+from lkbench.protocol import EVAL_SEED_BASE
 from lkbench.run_folder import RunFolder, exclusive_lock, read_json_file
-from lkbench.runner import BUDGETS, EVAL_SEED_BASE
 from lkbench.scenario import SCENARIO_DIR, InputProblems, format_errors
 
 __all__ = [
@@ -216,7 +217,8 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
 
 
 def _train_or_resume(task: Task, folder: Path) -> OutcomeState:
-    from lkbench.runner import execute_run, plan_from_folder, plan_run
+    from lkbench.plan import plan_from_folder, plan_run
+    from lkbench.runner import execute_run
     from lkbench.scenario import load_scenario
 
     run = RunFolder(folder)
@@ -274,7 +276,7 @@ def run_task(task: Task) -> Outcome:
     Never raises: a failure is recorded in the folder's ``status.json`` (error and traceback) and
     returned as a ``failed`` outcome, so it does not stop the other tasks.
     """
-    from lkbench.runner import evaluate_run  # it and execute_run set the run's torch threads
+    from lkbench.protocol import evaluate_run  # it and execute_run set the run's torch threads
     from lkbench.scenario import load_scenario
 
     folder = Path(task.folder)

@@ -10,7 +10,8 @@ import yaml
 
 from lkbench.atomic import write_json
 from lkbench.cli import build_parser, main
-from lkbench.runner import execute_run, plan_run
+from lkbench.plan import plan_run
+from lkbench.runner import execute_run
 from lkbench.scenario import scenario_from_dict
 
 TINY = scenario_from_dict(

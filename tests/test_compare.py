@@ -14,7 +14,7 @@ import yaml
 from lkbench.aggregate import CompareInputError, aggregate, find_run_folders, group_evaluations, read_evaluations
 from lkbench.compare import compare
 from lkbench.metrics import compute_metrics
-from lkbench.runner import EVAL_SEED_BASE
+from lkbench.protocol import EVAL_SEED_BASE
 from lkbench.tables import PAPER_REPORTED
 
 LANE_M = 4.0
@@ -298,7 +298,9 @@ def test_cli_compare_json_and_exit_codes(tmp_path):
 
 
 def test_compare_reads_real_run_folders(tmp_path):
-    from lkbench.runner import evaluate_run, execute_run, plan_run
+    from lkbench.plan import plan_run
+    from lkbench.protocol import evaluate_run
+    from lkbench.runner import execute_run
     from lkbench.scenario import scenario_from_dict
 
     torch.set_num_threads(1)

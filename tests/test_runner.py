@@ -12,8 +12,10 @@ import yaml
 
 from baselines.agents import policy_controller
 from baselines.registry import METHODS
-from lkbench.run_folder import RunFolder
-from lkbench.runner import EVAL_SEED_BASE, RunInputError, execute_run, load_policy, method_env, plan_run
+from lkbench.plan import plan_from_folder, plan_run
+from lkbench.protocol import EVAL_SEED_BASE, load_policy, method_env
+from lkbench.run_folder import RunFolder, RunInputError
+from lkbench.runner import execute_run
 from lkbench.scenario import scenario_from_dict
 
 TINY = scenario_from_dict(
@@ -192,7 +194,7 @@ def test_missing_blip_weights_fail_before_anything_is_written(tmp_path):
 
 
 def test_eval_rewrites_its_own_evaluation_and_puts_another_scenario_beside_it(tmp_path):
-    from lkbench.runner import evaluate_run
+    from lkbench.protocol import evaluate_run
     from lkbench.scenario import load_scenario
 
     out = tmp_path / "run"
@@ -254,7 +256,7 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypat
     with pytest.raises(RunInputError, match="already holds a run"):
         execute_run(plan, out, show_progress=False)
 
-    result = execute_run(runner.plan_from_folder(out), out, show_progress=False, resume=True)
+    result = execute_run(plan_from_folder(out), out, show_progress=False, resume=True)
     status = json.loads((out / "status.json").read_text())
     assert status["state"] == "complete" and status["resumed_from_step"] == 32 and result["episodes"] == 1
     model = load_policy(METHODS["ppo"], out / "model.zip")
@@ -264,11 +266,11 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypat
     assert resumed.iloc[: len(kept)].equals(kept) and resumed.timestep.is_monotonic_increasing
     assert resumed.timestep.max() <= 96
     with pytest.raises(RunInputError, match="already complete"):
-        execute_run(runner.plan_from_folder(out), out, show_progress=False, resume=True)
+        execute_run(plan_from_folder(out), out, show_progress=False, resume=True)
 
     # Killed after training and evaluation but before its status said so: resuming trains nothing.
     model_bytes, log_bytes = (out / "model.zip").read_bytes(), (out / "train.csv").read_bytes()
     (out / "status.json").write_text('{"state": "running"}')
-    execute_run(runner.plan_from_folder(out), out, show_progress=False, resume=True)
+    execute_run(plan_from_folder(out), out, show_progress=False, resume=True)
     assert RunFolder(out).state() == "complete"
     assert (out / "model.zip").read_bytes() == model_bytes and (out / "train.csv").read_bytes() == log_bytes

@@ -1,0 +1,268 @@
+"""Planning a run: budgets, ``--set`` overrides, validation of everything before anything is written,
+and the provenance recorded in ``config.yaml``; a plan is read back from a run folder to resume it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from baselines.registry import Method, PPOSettings, get_method
+from lkbench.protocol import EVAL_SEED_BASE, TORCH_THREADS, checked_trials
+from lkbench.run_folder import RunFolder, RunInputError
+from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
+
+__all__ = ["Budget", "BUDGETS", "RunPlan", "parse_overrides", "plan_run", "plan_from_folder", "run_config"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Budget:
+    """A named preset of training steps, camera size and evaluation trials."""
+
+    name: str
+    steps: int
+    camera_px: int
+    eval_trials: int
+    ppo_n_steps: int | None = None
+    """Rollout length forced on PPO-family methods (None: the method's own, the paper's 2048)."""
+    checkpoints: int = 5
+
+
+BUDGETS = {
+    b.name: b
+    for b in [
+        Budget("smoke", steps=256, camera_px=32, eval_trials=2, ppo_n_steps=128),
+        Budget("quick", steps=8_192, camera_px=64, eval_trials=20, ppo_n_steps=1024),
+        Budget("paper", steps=100_000, camera_px=224, eval_trials=100),
+    ]
+}
+CAMERA_VIEW_M = 96 * 0.3
+"""Every budget's camera sees the same ground width as the default 96 px at 0.3 m/px."""
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """Everything a run needs, resolved and validated before anything is written."""
+
+    method: Method
+    scenario: Scenario
+    settings: BaseModel
+    seed: int
+    steps: int
+    budget: Budget
+    eval_trials: int
+    device: str
+    n_envs: int
+    command: tuple[str, ...] = field(default_factory=tuple)
+
+
+def _parse_value(text: str) -> Any:
+    # YAML reads "3e-4" as a string: numbers get a second chance as floats.
+    value = yaml.safe_load(text) if text.strip() else ""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
+def parse_overrides(pairs: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Split ``--set key=value`` pairs into method settings and ``scenario.``-prefixed scenario fields."""
+    method: dict[str, Any] = {}
+    scenario: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or not all(key.split(".")):
+            raise RunInputError(
+                f"--set: {pair!r} is not key=value (allowed: name=value or scenario.section.field=value)"
+            )
+        if key.startswith("scenario."):
+            target = scenario
+            parts = key.split(".")[1:]
+            for part in parts[:-1]:
+                target = target.setdefault(part, {})
+            target[parts[-1]] = _parse_value(text)
+        else:
+            method[key] = _parse_value(text)
+    return method, scenario
+
+
+def _resolve_device(device: str) -> str:
+    from lkbench.device import resolve_device
+
+    try:
+        return resolve_device(device)
+    except ValueError as exc:
+        raise RunInputError(f"--device: {exc}") from None
+
+
+def plan_run(
+    method: str,
+    scenario: Scenario,
+    steps: int | None = None,
+    seed: int | None = None,
+    budget: str = "smoke",
+    captioner: str | None = None,
+    device: str = "auto",
+    n_envs: int = 1,
+    overrides: list[str] | None = None,
+    command: tuple[str, ...] = (),
+    eval_trials: int | None = None,
+) -> RunPlan:
+    """Validate and resolve a run; raises :class:`RunInputError` (or ScenarioError) on bad input.
+
+    Models the run needs (a BLIP folder, the embedding package) are checked here, before anything
+    is written; ``captioner`` overrides the scenario's ``semantic.captioner``.
+    """
+    from lkbench.semantic import check_semantic, with_captioner
+
+    chosen = get_method(method)
+    if budget not in BUDGETS:
+        raise RunInputError(f"--budget: {budget!r} (allowed: {', '.join(BUDGETS)})")
+    preset = BUDGETS[budget]
+    steps = preset.steps if steps is None else steps
+    if steps < 1:
+        raise RunInputError(f"--steps: {steps} (allowed: >= 1)")
+    eval_trials = checked_trials(preset.eval_trials if eval_trials is None else eval_trials)
+    if n_envs < 1 or n_envs > 64:
+        raise RunInputError(f"--n-envs: {n_envs} (allowed: 1..64)")
+    drawn = seed is None
+    if seed is None:
+        seed = int(np.random.default_rng().integers(EVAL_SEED_BASE))
+    if not 0 <= seed < EVAL_SEED_BASE:
+        raise RunInputError(f"--seed: {seed} (allowed: 0..{EVAL_SEED_BASE - 1}; higher seeds are kept for evaluation)")
+    method_overrides, scenario_overrides = parse_overrides(overrides or [])
+
+    view_px = preset.camera_px
+    data = scenario.to_dict()
+    data["camera"] = {**data["camera"], "width_px": view_px, "height_px": view_px, "m_per_px": CAMERA_VIEW_M / view_px}
+    data["reward"] = {**data["reward"], "variant": chosen.reward_variant}
+    data = deep_merge(data, scenario_overrides)
+    try:
+        resolved = scenario_from_dict(data, source=scenario.source)
+    except ScenarioError as exc:
+        # The scenario itself was valid: what is wrong now came from --set.
+        prefix = f"{scenario.source}: "
+        raise ScenarioError([f"--set: scenario.{line.removeprefix(prefix)}" for line in exc.problems]) from None
+    if captioner is not None:
+        resolved = with_captioner(resolved, captioner)
+    check_semantic(resolved, captions=chosen.uses_semantic, safety=chosen.scores_safety)
+
+    if chosen.learns_in_rollouts and preset.ppo_n_steps and "n_steps" not in method_overrides:
+        method_overrides["n_steps"] = preset.ppo_n_steps
+    try:
+        settings = chosen.resolve_settings(method_overrides)
+    except ValidationError as exc:
+        lines = format_errors(exc, "--set", chosen.settings or BaseModel)
+        raise RunInputError("\n".join(line.replace("--set: ", "--set ", 1) for line in lines)) from None
+    except ValueError as exc:
+        raise RunInputError(f"--set: {exc}") from None
+    if isinstance(settings, PPOSettings):  # the PPO family and VL-SAFE learn in rollouts
+        rollout = settings.n_steps * n_envs
+        if steps < rollout:
+            raise RunInputError(
+                f"--steps: {steps} is less than one PPO rollout of n_steps x n_envs = {rollout} "
+                f"(allowed: --steps >= {rollout}, or --set n_steps=N with N <= {steps // n_envs})"
+            )
+        if settings.batch_size > rollout:
+            raise RunInputError(
+                f"--set batch_size: {settings.batch_size} exceeds the rollout of {rollout} steps "
+                f"(allowed: <= {rollout})"
+            )
+    plan = RunPlan(
+        chosen, resolved, settings, seed, steps, preset, eval_trials, _resolve_device(device), n_envs, command
+    )
+    if drawn:
+        log.info("seed: %d (drawn at random; pass --seed %d to repeat this run)", seed, seed)
+    return plan
+
+
+def _versions() -> dict[str, str]:
+    names = [
+        "lkbench",
+        "torch",
+        "stable-baselines3",
+        "highway-env",
+        "gymnasium",
+        "numpy",
+        "transformers",
+        "opencv-python-headless",
+    ]
+    found = {"python": platform.python_version()}
+    for name in names:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = "not installed"
+    return found
+
+
+def run_config(plan: RunPlan) -> dict[str, Any]:
+    return {
+        "method": plan.method.name,
+        "family": plan.method.family,
+        "observation": list(plan.method.observation),
+        "method_settings": plan.settings.model_dump(mode="json"),
+        "seed": plan.seed,
+        "steps": plan.steps,
+        "budget": plan.budget.name,
+        "captioner": plan.scenario.semantic.captioner if plan.method.uses_semantic else None,
+        "n_envs": plan.n_envs,
+        "device": plan.device,
+        "evaluation": {
+            "trials": plan.eval_trials,
+            "seed_base": EVAL_SEED_BASE,
+            "start": "random",
+            "deterministic": True,
+        },
+        "scenario_source": plan.scenario.source,
+        "scenario": plan.scenario.to_dict(),
+        "command": list(plan.command),
+        "versions": _versions(),
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(),
+            "torch_threads": TORCH_THREADS,
+        },
+    }
+
+
+def plan_from_folder(folder: Path) -> RunPlan:
+    """The plan a run folder was started with, read back from its ``config.yaml`` (for ``--resume``)."""
+    run = RunFolder(folder)
+    config, method = run.read_config()
+    config_path = run.config_path
+    try:
+        settings = method.resolve_settings(config["method_settings"] or {})
+        budget = BUDGETS[config["budget"]]
+        numbers = int(config["seed"]), int(config["steps"]), int(config["evaluation"]["trials"]), int(config["n_envs"])
+    except (ValidationError, KeyError, TypeError, ValueError) as exc:
+        raise RunInputError(
+            f"{config_path}: not as lkbench run wrote it ({type(exc).__name__}: {' '.join(str(exc).split())[:200]})"
+        ) from None
+    seed, steps, trials, n_envs = numbers
+    return RunPlan(
+        method,
+        scenario_from_dict(config["scenario"], source=str(config_path)),
+        settings,
+        seed,
+        steps,
+        budget,
+        trials,
+        _resolve_device(config["device"]),
+        n_envs,
+        tuple(config.get("command") or ()),
+    )

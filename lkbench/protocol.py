@@ -1,0 +1,150 @@
+"""The evaluation protocol: the same seeded trials for every method, its environment, its files.
+
+Trial i of every evaluation resets with seed ``EVAL_SEED_BASE + i`` from a ``random`` start and the
+policy acts deterministically, so every method meets the same drives; the metrics and the logs go
+into the run folder's evaluation files (``eval.json`` on the run's own scenario, ``eval-NAME.json``
+on another one).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from baselines.registry import Method
+from lkbench.atomic import write_json, write_with
+from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError
+from lkbench.scenario import Scenario, scenario_from_dict
+
+__all__ = [
+    "EVAL_SEED_BASE",
+    "checked_trials",
+    "TORCH_THREADS",
+    "SENSING_SECTIONS",
+    "method_env",
+    "load_policy",
+    "evaluate",
+    "evaluate_run",
+]
+
+EVAL_SEED_BASE = 1_000_000
+"""Evaluation trial i resets with seed EVAL_SEED_BASE + i; training seeds must stay below it."""
+TORCH_THREADS = 1
+"""Torch threads of a run and of its evaluations: on 2 cores a second thread slows small networks and
+BLIP down, and results depend on the thread count, so every run and evaluation uses the same."""
+
+
+def checked_trials(trials: int) -> int:
+    if trials < 1:
+        raise RunInputError(f"--trials: {trials} (allowed: >= 1)")
+    return trials
+
+
+def method_env(method: Method, scenario: Scenario, **kwargs):
+    """The environment a method is trained and evaluated in: its observation keys, its reward variant.
+
+    ``vl-safe`` also gets the safety scorer, which adds ``info['safety_p']`` and no observation.
+    """
+    from baselines.agents import sensors_for
+    from lkbench.env import LaneKeepingEnv
+    from lkbench.semantic import safety_sensor
+
+    sensors = sensors_for(scenario, method.observation)
+    if method.scores_safety:
+        sensors.append(safety_sensor(scenario))
+    return LaneKeepingEnv(scenario, sensors=sensors, **kwargs)
+
+
+def load_policy(method: Method, model_path: Path, device: str = "cpu", **kwargs):
+    """Load a saved model of ``method`` (the registry knows its class); ``kwargs`` go to SB3's ``load``
+    (``env=`` and ``tensorboard_log=`` to train on). A missing, truncated or foreign file is a
+    :class:`RunInputError` naming it."""
+    import zipfile
+
+    if not Path(model_path).is_file():
+        raise RunInputError(f"{model_path}: missing (allowed: the model file lkbench run saved)")
+    try:
+        return method.load_model(model_path, device=device, **kwargs)
+    except (zipfile.BadZipFile, EOFError, KeyError, ValueError, RuntimeError, OSError) as exc:
+        raise RunInputError(
+            f"{model_path}: not a readable {method.name} model ({type(exc).__name__}: "
+            f"{' '.join(str(exc).split())[:200]}) (allowed: the model file lkbench run saved; "
+            "train it again)"
+        ) from None
+
+
+def evaluate(
+    method: Method, scenario: Scenario, controller, trials: int, files: EvaluationFiles, identity: dict[str, Any]
+) -> dict[str, Any]:
+    """The evaluation protocol: ``trials`` deterministic drives from ``random`` starts, trial i reset with
+    seed EVAL_SEED_BASE + i (the same drives for every method); writes the evaluation's ``files``
+    (metrics, per-step log, one row per trial: seed, steps, return, end flags, completion, end reason)."""
+    from lkbench.evaluation import run_episodes
+    from lkbench.metrics import bootstrap_ci
+
+    eval_scenario = scenario.model_copy(update={"ego": scenario.ego.model_copy(update={"start": "random"})})
+    started = time.perf_counter()
+    rollout = run_episodes(method_env(method, eval_scenario), controller, trials, EVAL_SEED_BASE)
+    wall_s = time.perf_counter() - started
+    ci = bootstrap_ci(rollout.steps, rollout.episodes, rollout.lane_width_m, rollout.target_speed_kmh, seed=0)
+    result = {
+        **rollout.metrics(),
+        "ci95": {k: list(v) for k, v in ci.items()},
+        **identity,
+        "scenario": scenario.name,
+        "trials": trials,
+        "eval_seed_base": EVAL_SEED_BASE,
+        "lane_width_m": rollout.lane_width_m,
+        "target_speed_kmh": rollout.target_speed_kmh,
+        "wall_s": wall_s,
+    }
+    write_with(files.steps_path, lambda tmp: rollout.steps.to_parquet(tmp, index=False))
+    write_with(files.episodes_path, lambda tmp: rollout.episodes.to_parquet(tmp, index=False))
+    write_json(files.json_path, result)
+    return result
+
+
+SENSING_SECTIONS = ("camera", "lidar", "lane_detector", "pid", "semantic", "reward", "termination")
+"""Scenario sections a trained model depends on: kept from the run when it is driven on another scenario."""
+
+
+def evaluate_run(folder: Path, trials: int = 100, other: Scenario | None = None) -> dict[str, Any]:
+    """Re-evaluate the finished run in ``folder`` with ``trials`` trials, on its scenario or on ``other``.
+
+    On its own scenario the run's ``eval.json`` and ``eval_steps.parquet`` are rewritten; on another
+    one the results go beside them as ``eval-NAME.json``, ``eval_steps-NAME.parquet`` and
+    ``eval_episodes-NAME.parquet``. ``other`` supplies the road, traffic, ego, episode and
+    conditions; the run keeps its sensing, reward and termination settings
+    (:data:`SENSING_SECTIONS`) because its model was trained on them.
+    """
+    import torch
+
+    from baselines.agents import policy_controller
+    from baselines.classical import LaneKeepingAssistant
+
+    run = RunFolder(folder)
+    checked_trials(trials)
+    run.require_complete()
+    torch.set_num_threads(TORCH_THREADS)
+    config, method = run.read_config()
+    scenario = scenario_from_dict(config["scenario"], source=str(run.config_path))
+    if other is not None:
+        data = other.to_dict()
+        data.update({key: config["scenario"][key] for key in SENSING_SECTIONS})
+        scenario = scenario_from_dict(data, source=other.source)
+    controller = policy_controller(load_policy(method, run.model_path)) if method.trains else LaneKeepingAssistant()
+    return evaluate(
+        method,
+        scenario,
+        controller,
+        trials,
+        run.evaluation(other.name if other is not None else None),
+        {
+            "method": method.name,
+            "seed": config["seed"],
+            "budget": config["budget"],
+            "steps_trained": config["steps"] if method.trains else 0,
+            "trained_on": config["scenario"]["name"],
+        },
+    )
