@@ -11,7 +11,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from baselines.ddpg import build_ddpg as build
+from baselines.fuse_ppo import MirrorPPO, policy_kwargs
 from baselines.registry import PPOSettings
+from baselines.vl_safe import CostCriticPolicy, VLSafePPO
 from lkbench.scenario import Scenario
 from lkbench.semantic import semantic_sensors
 from lkbench.sensors.suite import ImageSensor, LidarSensor, PidSensor, Sensor
@@ -40,7 +43,6 @@ def _ppo_kwargs(settings: PPOSettings) -> dict[str, Any]:
 
 def build_mirror_ppo(env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
     """BLIP-FusePPO and its ablations: MirrorPPO over the fused extractor."""
-    from baselines.fuse_ppo import MirrorPPO, policy_kwargs
 
     return MirrorPPO(
         "MultiInputPolicy",
@@ -56,8 +58,6 @@ def build_mirror_ppo(env, settings, seed: int, device: str, tensorboard_log: str
 
 def build_vl_safe(env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
     """VL-SAFE-style PPO with a cost critic; its critical LiDAR distance is the scenario reward's."""
-    from baselines.fuse_ppo import policy_kwargs
-    from baselines.vl_safe import CostCriticPolicy, VLSafePPO
 
     return VLSafePPO(
         CostCriticPolicy,
@@ -77,7 +77,6 @@ def build_vl_safe(env, settings, seed: int, device: str, tensorboard_log: str | 
 
 def build_ddpg(env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
     """stable-baselines3 DDPG over the fused extractor (see :mod:`baselines.ddpg`)."""
-    from baselines.ddpg import build_ddpg as build
 
     return build(env, settings, seed, device, tensorboard_log, steps)
 

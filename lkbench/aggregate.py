@@ -20,6 +20,8 @@ from typing import TypeVar
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
+from rliable.metrics import aggregate_iqm
 
 from lkbench.metrics import METRIC_KEYS, bootstrap_draws, percentile_interval
 from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError, read_json_file, read_yaml_file
@@ -219,7 +221,6 @@ def _readable_run(run: RunFolder) -> dict:
 
 
 def _check_parquet(path: Path) -> None:
-    import pyarrow.parquet as pq
 
     try:
         pq.read_metadata(path)
@@ -313,7 +314,6 @@ class Aggregate:
 
 def _iqm(values: np.ndarray) -> np.ndarray:
     """Interquartile mean along the last axis (rliable's ``aggregate_iqm``)."""
-    from rliable.metrics import aggregate_iqm
 
     return np.apply_along_axis(aggregate_iqm, -1, values)
 

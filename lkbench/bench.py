@@ -7,13 +7,30 @@ process and reported as ratios beside the absolute figures.
 from __future__ import annotations
 
 import json
+import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import torch
+from highway_env.road.road import RoadNetwork
+from stable_baselines3.common.env_util import make_vec_env
 
+from baselines.classical import LaneKeepingAssistant
+from lkbench.env import LaneKeepingEnv
+from lkbench.evaluation import run_episodes
+from lkbench.plan import plan_run
+from lkbench.protocol import method_env
 from lkbench.scenario import Scenario, load_scenario
+from lkbench.semantic.captioners import BlipCaptioner, build_captioner, with_captioner
+from lkbench.semantic.channel import TokenEncoding, semantic_sensors
+from lkbench.semantic.tiny import write_tiny_blip
+from lkbench.sensors.lane_detector import measure_accuracy
+from lkbench.sensors.suite import default_sensors
+from lkbench.sweep import SweepError, open_backend, run_sweep, sweep_from_dict
 
 __all__ = ["run", "bench_env", "bench_lane_detector", "bench_semantic", "bench_train", "bench_sweep"]
 
@@ -54,10 +71,6 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
     are then timed one by one on the last pose of the full side, and the closest-lane look-up of
     every vehicle there, lkbench's vectorised one beside highway-env's loop.
     """
-    from highway_env.road.road import RoadNetwork
-
-    from baselines.classical import LaneKeepingAssistant
-    from lkbench.env import LaneKeepingEnv
 
     driver = LaneKeepingAssistant()
     full_env, bare_env = LaneKeepingEnv(scenario), LaneKeepingEnv(scenario)
@@ -141,10 +154,6 @@ def bench_lane_detector(samples: int = 400, seed: int = 0) -> dict:
     Static: single frames at random lanes, positions and offsets in [-0.8, 0.8] m (no smoothing).
     Driving: every step of ``pid`` drives with the scenario's smoothing, as the PID feature sees it.
     """
-    from baselines.classical import LaneKeepingAssistant
-    from lkbench.env import LaneKeepingEnv
-    from lkbench.evaluation import run_episodes
-    from lkbench.sensors.lane_detector import measure_accuracy
 
     result: dict = {}
     for name in ("straight-clear", "curved-clear", "night-rain", "fog-worn-markings"):
@@ -189,11 +198,6 @@ def bench_train(scenario: Scenario, method: str = "blip-fuseppo", budget: str = 
     alternating stand-in, real, stand-in, real; the ratio real / stand-in says how much of the
     training time the environment takes (1 = none).
     """
-    import torch
-    from stable_baselines3.common.env_util import make_vec_env
-
-    from lkbench.plan import plan_run
-    from lkbench.protocol import method_env
 
     torch.set_num_threads(1)
     plan = plan_run(method, scenario, seed=0, budget=budget, device="cpu")
@@ -270,18 +274,6 @@ def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) 
     checkpoint is timed too (``blip_ms_per_caption``). BLIP runs on one torch thread, as in
     training: on 2 shared cores, two threads made the tiny BLIP 20 times slower.
     """
-    import tempfile
-    from dataclasses import replace
-    from pathlib import Path
-
-    import torch
-
-    from baselines.classical import LaneKeepingAssistant
-    from lkbench.env import LaneKeepingEnv
-    from lkbench.semantic.captioners import BlipCaptioner, build_captioner, with_captioner
-    from lkbench.semantic.channel import TokenEncoding, semantic_sensors
-    from lkbench.semantic.tiny import write_tiny_blip
-    from lkbench.sensors.suite import default_sensors
 
     configured = build_captioner(scenario.semantic, scenario.source) if scenario.semantic.captioner == "blip" else None
     template_scenario = with_captioner(scenario, "template")
@@ -370,10 +362,6 @@ def bench_sweep(
     (first run submitted to last result), every ratio beside it; ``*_warm_up_s`` is the opening
     and the warm-up, which a user waits for once per sweep.
     """
-    import tempfile
-    from pathlib import Path
-
-    from lkbench.sweep import SweepError, open_backend, run_sweep, sweep_from_dict
 
     result: dict = {
         "method": method,

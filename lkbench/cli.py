@@ -1,6 +1,8 @@
 """The ``lkbench`` command line: parse arguments, call one function, print. No logic lives here.
 
 Exit codes: 0 success, 2 bad input (a message, never a traceback), 1 an internal failure.
+Each command imports what it needs when it runs, so that ``lkbench scenarios`` or ``validate``
+start without torch.
 """
 
 from __future__ import annotations

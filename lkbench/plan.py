@@ -17,9 +17,11 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from baselines.registry import Method, PPOSettings, get_method
+from lkbench.device import resolve_device
 from lkbench.protocol import EVAL_SEED_BASE, TORCH_THREADS, checked_trials
 from lkbench.run_folder import RunFolder, RunInputError
 from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
+from lkbench.semantic import check_semantic, with_captioner
 
 __all__ = ["Budget", "BUDGETS", "RunPlan", "parse_overrides", "plan_run", "plan_from_folder", "run_config"]
 
@@ -100,7 +102,6 @@ def parse_overrides(pairs: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
 
 
 def _resolve_device(device: str) -> str:
-    from lkbench.device import resolve_device
 
     try:
         return resolve_device(device)
@@ -126,7 +127,6 @@ def plan_run(
     Models the run needs (a BLIP folder, the embedding package) are checked here, before anything
     is written; ``captioner`` overrides the scenario's ``semantic.captioner``.
     """
-    from lkbench.semantic import check_semantic, with_captioner
 
     chosen = get_method(method)
     if budget not in BUDGETS:

@@ -5,11 +5,19 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
+import matplotlib
 
-from lkbench import road as roads
-from lkbench.atomic import write_with
-from lkbench.scenario import Scenario
+matplotlib.use("Agg")  # files only, no display
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.patches import FancyArrow, Polygon  # noqa: E402
+from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar  # noqa: E402
+
+from lkbench import road as roads  # noqa: E402
+from lkbench.atomic import write_with  # noqa: E402
+from lkbench.env import LaneKeepingEnv  # noqa: E402
+from lkbench.scenario import Scenario  # noqa: E402
 
 __all__ = ["draw_preview"]
 
@@ -23,16 +31,6 @@ def _scale_bar_m(span_m: float) -> float:
 
 def draw_preview(scenario: Scenario, out: Path, seed: int = 0) -> Path:
     """Draw ``scenario`` to the PNG ``out`` (traffic placed as at a reset with ``seed``)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
-    from matplotlib.patches import FancyArrow, Polygon
-    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
-
-    from lkbench.env import LaneKeepingEnv
-
     env = LaneKeepingEnv(scenario)
     env.reset(seed=seed)
     geometry = env.geometry

@@ -9,13 +9,22 @@ on another one).
 from __future__ import annotations
 
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
+import torch
+
+from baselines.agents import policy_controller, sensors_for
+from baselines.classical import LaneKeepingAssistant
 from baselines.registry import Method
 from lkbench.atomic import write_json, write_with
+from lkbench.env import LaneKeepingEnv
+from lkbench.evaluation import run_episodes
+from lkbench.metrics import bootstrap_ci
 from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError
 from lkbench.scenario import Scenario, scenario_from_dict
+from lkbench.semantic import safety_sensor
 
 __all__ = [
     "EVAL_SEED_BASE",
@@ -46,9 +55,6 @@ def method_env(method: Method, scenario: Scenario, **kwargs):
 
     ``vl-safe`` also gets the safety scorer, which adds ``info['safety_p']`` and no observation.
     """
-    from baselines.agents import sensors_for
-    from lkbench.env import LaneKeepingEnv
-    from lkbench.semantic import safety_sensor
 
     sensors = sensors_for(scenario, method.observation)
     if method.scores_safety:
@@ -60,7 +66,6 @@ def load_policy(method: Method, model_path: Path, device: str = "cpu", **kwargs)
     """Load a saved model of ``method`` (the registry knows its class); ``kwargs`` go to SB3's ``load``
     (``env=`` and ``tensorboard_log=`` to train on). A missing, truncated or foreign file is a
     :class:`RunInputError` naming it."""
-    import zipfile
 
     if not Path(model_path).is_file():
         raise RunInputError(f"{model_path}: missing (allowed: the model file lkbench run saved)")
@@ -80,8 +85,6 @@ def evaluate(
     """The evaluation protocol: ``trials`` deterministic drives from ``random`` starts, trial i reset with
     seed EVAL_SEED_BASE + i (the same drives for every method); writes the evaluation's ``files``
     (metrics, per-step log, one row per trial: seed, steps, return, end flags, completion, end reason)."""
-    from lkbench.evaluation import run_episodes
-    from lkbench.metrics import bootstrap_ci
 
     eval_scenario = scenario.model_copy(update={"ego": scenario.ego.model_copy(update={"start": "random"})})
     started = time.perf_counter()
@@ -118,10 +121,6 @@ def evaluate_run(folder: Path, trials: int = 100, other: Scenario | None = None)
     conditions; the run keeps its sensing, reward and termination settings
     (:data:`SENSING_SECTIONS`) because its model was trained on them.
     """
-    import torch
-
-    from baselines.agents import policy_controller
-    from baselines.classical import LaneKeepingAssistant
 
     run = RunFolder(folder)
     checked_trials(trials)

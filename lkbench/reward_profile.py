@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from lkbench.atomic import write_with
+from lkbench.env import LaneKeepingEnv
 from lkbench.reward import REWARD_TERMS, compute_rewards
 from lkbench.road import StartPose
 from lkbench.scenario import Scenario, scenario_from_dict
@@ -96,7 +97,6 @@ def reward_profile(scenario: Scenario, step_m: float = 0.01) -> list[LaneProfile
     :param scenario: any valid scenario; only its cross-section, sensors and reward matter.
     :param step_m: spacing of the offsets (metres).
     """
-    from lkbench.env import LaneKeepingEnv
 
     straight = _straight_cross_section(scenario)
     cfg = straight.reward

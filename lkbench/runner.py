@@ -17,7 +17,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from tqdm import tqdm
 
+from baselines.agents import policy_controller
+from baselines.classical import LaneKeepingAssistant
 from lkbench.atomic import write_with, write_yaml
 from lkbench.plan import RunPlan, run_config
 from lkbench.protocol import TORCH_THREADS, evaluate, load_policy, method_env
@@ -69,8 +75,6 @@ class _TrainLog:
         self.started = time.perf_counter()
         self.bar = None
         if show_progress:
-            from tqdm import tqdm
-
             self.bar = tqdm(total=total_steps, initial=resume_from, unit="step", dynamic_ncols=True, file=sys.stderr)
         self.resume_from = resume_from
 
@@ -117,7 +121,6 @@ def _callback(train_log: _TrainLog, folder: RunFolder, every_steps: int, rollout
     the last one: a checkpoint of step N holds what N steps taught, and resuming from it trains the
     same rollouts an uninterrupted run would (a save at the rollout's last step would lose its update).
     """
-    from stable_baselines3.common.callbacks import BaseCallback
 
     class RunCallback(BaseCallback):
         def _on_training_start(self) -> None:
@@ -160,10 +163,6 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     checkpoint (the step count, weights and optimiser state; DDPG's replay buffer is not saved and
     starts empty), or from scratch when it has none.
     """
-    import torch
-
-    from baselines.agents import policy_controller
-    from baselines.classical import LaneKeepingAssistant
 
     out = Path(out)
     run = RunFolder(out)
@@ -189,8 +188,6 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
         if trained:
             controller = policy_controller(load_policy(plan.method, run.model_path, plan.device))
         elif plan.method.trains:
-            from stable_baselines3.common.env_util import make_vec_env
-
             # A resumed run seeds its environments by the checkpoint's step, not to replay the first episodes.
             vec_env = make_vec_env(
                 lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs, seed=plan.seed + done_steps

@@ -10,10 +10,13 @@ two sweeps on one folder refuse rather than interleave. The scheduling is an exi
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import shutil
+import signal
 import time
 import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -23,10 +26,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from baselines.registry import METHODS
 from lkbench.atomic import write_json
-from lkbench.plan import BUDGETS
-from lkbench.protocol import EVAL_SEED_BASE
+from lkbench.plan import BUDGETS, plan_from_folder, plan_run
+from lkbench.protocol import EVAL_SEED_BASE, evaluate_run
 from lkbench.run_folder import RunFolder, exclusive_lock, read_json_file
-from lkbench.scenario import SCENARIO_DIR, InputProblems, format_errors
+from lkbench.runner import execute_run
+from lkbench.scenario import SCENARIO_DIR, InputProblems, format_errors, load_scenario
 
 __all__ = [
     "SweepSpec",
@@ -217,9 +221,6 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
 
 
 def _train_or_resume(task: Task, folder: Path) -> OutcomeState:
-    from lkbench.plan import plan_from_folder, plan_run
-    from lkbench.runner import execute_run
-    from lkbench.scenario import load_scenario
 
     run = RunFolder(folder)
     state = run.state()
@@ -276,8 +277,6 @@ def run_task(task: Task) -> Outcome:
     Never raises: a failure is recorded in the folder's ``status.json`` (error and traceback) and
     returned as a ``failed`` outcome, so it does not stop the other tasks.
     """
-    from lkbench.protocol import evaluate_run  # it and execute_run set the run's torch threads
-    from lkbench.scenario import load_scenario
 
     folder = Path(task.folder)
     run = RunFolder(folder)
@@ -302,8 +301,6 @@ class LocalBackend:
     """Worker processes of a ``concurrent.futures`` pool (spawned: no torch state crosses a fork)."""
 
     def __init__(self, workers: int):
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
 
         self.pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_stop_on_sigterm
@@ -313,7 +310,6 @@ class LocalBackend:
         return self.pool.submit(run_task, task)
 
     def wait(self, handles: list, timeout_s: float) -> list:
-        from concurrent.futures import FIRST_COMPLETED, wait
 
         done, _ = wait(handles, timeout=timeout_s, return_when=FIRST_COMPLETED)
         return list(done)
@@ -346,7 +342,6 @@ def _raise_interrupt(signum, frame) -> None:
 
 def _stop_on_sigterm() -> None:
     """Worker set-up: SIGTERM interrupts the run as Ctrl-C does (a background job may ignore SIGINT)."""
-    import signal
 
     signal.signal(signal.SIGTERM, _raise_interrupt)
 
