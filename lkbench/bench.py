@@ -280,15 +280,15 @@ def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) 
     semantic = [_TimedSensor(sensor) for sensor in semantic_sensors(template_scenario)]
     env = LaneKeepingEnv(template_scenario, sensors=[*default_sensors(template_scenario), *semantic])
     facts_s = [0.0]
-    build_facts = env._scene_facts
+    build_facts = env.scene_observer.facts
 
-    def timed_facts(*args):
+    def timed_facts(**kwargs):
         start = time.perf_counter()
-        facts = build_facts(*args)
+        facts = build_facts(**kwargs)
         facts_s[0] += time.perf_counter() - start
         return facts
 
-    env._scene_facts = timed_facts  # type: ignore[method-assign]  # timed in place for this measurement
+    env.scene_observer.facts = timed_facts  # type: ignore[method-assign]  # timed in place for this measurement
     driver = LaneKeepingAssistant()
     counted = replace(semantic[0].sensor.counts)  # from our reset on, not the constructor's
     obs, _ = env.reset(seed=0)

@@ -32,10 +32,10 @@ from lkbench.sensors.camera import CameraRenderer
 from lkbench.sensors.lane_detector import LaneDetector
 from lkbench.sensors.lidar import LidarScanner
 from lkbench.sensors.pid import PIDFeature
+from lkbench.sensors.scene import SceneFacts, SceneObserver
 from lkbench.sensors.suite import (
     EgoState,
     Measurements,
-    SceneFacts,
     Sensor,
     default_sensors,
     observation_space,
@@ -54,12 +54,6 @@ SPEED_GAIN_PER_S = 1 / 0.6
 MAX_ACCELERATION_MPS2 = 5.0
 END_REASONS = tuple(reason.value for reason in EndReason)
 """Values of ``info['end_reason']`` (None while the episode goes on); see :mod:`lkbench.termination`."""
-LOOKAHEAD_M = 30.0
-"""Stretch of road ahead of the ego over which ``SceneFacts.curvature_ahead_1pm`` is averaged."""
-LEADER_RANGE_M = 60.0
-"""A car in the ego's lane counts as its leader within this straight-line distance."""
-NEARBY_AHEAD_M, NEARBY_BEHIND_M = 30.0, 6.0
-"""Cars in other lanes count as ``cars_left`` / ``cars_right`` between these distances along the heading."""
 
 
 class LaneKeepingVehicle(Vehicle):
@@ -152,10 +146,7 @@ class LaneKeepingEnv(AbstractEnv):
         self.lidar = LidarScanner(sc.lidar)
         self.lane_detector = LaneDetector(sc.camera, sc.road.lane_width_m, sc.lane_detector.ema_alpha)
         self.pid = PIDFeature(sc.pid, 1.0 / sc.episode.policy_hz)
-        # Centre-line arc length where each piece starts (lanes sit symmetrically about it) and its
-        # unwrapped heading, for the curvature of the road ahead.
-        self._centre_starts_m = self.lane_starts_m.mean(axis=0)
-        self._centre_heading = np.unwrap(self.geometry.centerline_heading)
+        self.scene_observer = SceneObserver(sc, self.lane_starts_m, self.geometry)
         self._episode = -1
         self._start_seed: int | None = None
         self._last_reset_seeded = False
@@ -292,51 +283,16 @@ class LaneKeepingEnv(AbstractEnv):
         )
         return observe(self.sensors, state, self.measurements)
 
-    def _curvature_ahead_1pm(self) -> float:
-        """Mean curvature of the road centre line over the next LOOKAHEAD_M (heading change / distance)."""
-        piece = int(self._ego_lane_index[0])
-        lane_length = self.lane_starts_m[self.ego_lane, piece + 1] - self.lane_starts_m[self.ego_lane, piece]
-        centre_length = self._centre_starts_m[piece + 1] - self._centre_starts_m[piece]
-        s_m = self._centre_starts_m[piece] + self._ego_lane_s * centre_length / max(lane_length, 1e-9)
-        end_m = min(s_m + LOOKAHEAD_M, self.geometry.length_m)
-        if end_m - s_m < 1.0:
-            return 0.0
-        centre_s = self.geometry.centerline_s
-        turn = np.interp(end_m, centre_s, self._centre_heading) - np.interp(s_m, centre_s, self._centre_heading)
-        return float(turn / (end_m - s_m))
-
     def _scene_facts(self, state: EgoState, boxes: np.ndarray, lidar_min_m: float) -> SceneFacts:
-        """Ground truth for the semantic channel. Distances are straight lines from the ego's centre."""
-        sc, ego = self.scenario, self.vehicle
-        others = [v for v in self.road.vehicles if v is not ego]  # the rows of ``boxes``
-        gap_m, closing_mps, left, right = math.inf, 0.0, 0, 0
-        if others:
-            lanes = np.array([v.lane_index[2] for v in others])
-            delta = boxes[:, :2] - ego.position
-            along = delta @ np.array([math.cos(ego.heading), math.sin(ego.heading)])
-            distance = np.hypot(delta[:, 0], delta[:, 1])
-            ahead = (lanes == self.ego_lane) & (along > 0) & (distance < LEADER_RANGE_M)
-            if ahead.any():
-                nearest = int(np.flatnonzero(ahead)[np.argmin(distance[ahead])])
-                gap_m = float(distance[nearest] - (ego.LENGTH + boxes[nearest, 3]) / 2)
-                closing_mps = float(ego.speed - others[nearest].speed)
-            nearby = (along < NEARBY_AHEAD_M) & (along > -NEARBY_BEHIND_M)
-            left = int(np.count_nonzero(nearby & (lanes < self.ego_lane)))
-            right = int(np.count_nonzero(nearby & (lanes > self.ego_lane)))
-        return SceneFacts(
-            step=int(round(self.time * sc.episode.policy_hz)),
-            lanes=sc.road.lanes,
-            lane_width_m=sc.road.lane_width_m,
+        ego = self.vehicle
+        return self.scene_observer.facts(
+            step=int(round(self.time * self.scenario.episode.policy_hz)),
+            ego=ego,
+            others=[v for v in self.road.vehicles if v is not ego],  # the rows of ``boxes``
+            boxes=boxes,
             ego_lane=self.ego_lane,
-            curvature_ahead_1pm=self._curvature_ahead_1pm(),
-            leader_gap_m=gap_m,
-            leader_closing_mps=closing_mps,
-            cars_left=left,
-            cars_right=right,
-            guardrails=sc.road.guardrails,
-            lighting=sc.conditions.lighting,
-            weather=sc.conditions.weather,
-            marking_wear=sc.conditions.marking_wear,
+            piece=int(self._ego_lane_index[0]),
+            lane_s_m=self._ego_lane_s,
             offset_m=state.offset_m,
             lidar_min_m=lidar_min_m,
         )

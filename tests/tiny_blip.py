@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from lkbench.semantic.tiny import write_tiny_blip
-from lkbench.sensors.suite import SceneFacts
+from lkbench.sensors.scene import SceneFacts
 
 
 def bert_vocab_file() -> Path | None:

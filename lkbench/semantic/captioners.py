@@ -1,7 +1,7 @@
 """Captioners: one interface, a camera frame and the scene's facts in, one caption out.
 
 - ``template`` (the offline default) is an idealised VLM: it writes what a good captioner would
-  say of the frame, from the simulator's ground truth (:class:`~lkbench.sensors.suite.SceneFacts`),
+  say of the frame, from the simulator's ground truth (:class:`~lkbench.sensors.scene.SceneFacts`),
   in a small fixed grammar. It never states the ego's offset in its lane (the PID channel's job).
 - ``blip`` runs transformers' ``BlipForConditionalGeneration`` on the RGB frame: greedy, short,
   and the conditional prompt (if any) is cut from the caption.
@@ -22,7 +22,7 @@ from lkbench.scenario import Scenario, ScenarioError, Semantic, format_errors
 from lkbench.semantic.frames import image_key
 from lkbench.semantic.models import load_blip, resolve_device
 from lkbench.semantic.vocabulary import ClosedVocabulary, TokenizerVocabulary, Vocabulary
-from lkbench.sensors.suite import SceneFacts
+from lkbench.sensors.scene import SceneFacts
 
 __all__ = [
     "Captioner",

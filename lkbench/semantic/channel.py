@@ -28,7 +28,8 @@ from lkbench.semantic.captioners import Captioner, build_captioner
 from lkbench.semantic.frames import mirror_image
 from lkbench.semantic.models import ModelUnavailableError, embedding_missing, resolve_device
 from lkbench.semantic.vocabulary import Vocabulary
-from lkbench.sensors.suite import EgoState, Measurements, SceneFacts, Sensor
+from lkbench.sensors.scene import SceneFacts
+from lkbench.sensors.suite import EgoState, Measurements, Sensor
 
 __all__ = [
     "LruCache",

@@ -23,7 +23,8 @@ from lkbench.semantic.channel import CadencedStream, LruCache, RefreshCounts
 from lkbench.semantic.frames import image_key
 from lkbench.semantic.models import load_blip, resolve_device
 from lkbench.sensors.camera import EGO_COLOUR_NAME
-from lkbench.sensors.suite import EgoState, Measurements, SceneFacts
+from lkbench.sensors.scene import SceneFacts
+from lkbench.sensors.suite import EgoState, Measurements
 
 __all__ = [
     "SafetyScorer",

@@ -6,15 +6,15 @@ readings whatever the policy observes. A :class:`Sensor` then turns the ego stat
 measurements into one entry of the observation ``Dict``. The built-in sensors are ``image``,
 ``lidar`` and ``pid``; to add one of your own, pass any object with the :class:`Sensor` methods in
 ``LaneKeepingEnv(..., sensors=[...])``; to drop one, leave it out of that list. The semantic
-channel's sensors (:mod:`lkbench.semantic`) also read :class:`SceneFacts`, the scene's ground truth:
-a sensor that does says so with ``reads_scene = True``, and without one the facts are not built.
+channel's sensors (:mod:`lkbench.semantic`) also read the scene's ground truth
+(:class:`~lkbench.sensors.scene.SceneFacts`): a sensor that does says so with
+``reads_scene = True``, and without one the facts are not built.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Protocol, cast, runtime_checkable
 
 import numpy as np
@@ -23,10 +23,10 @@ from gymnasium import spaces
 from lkbench.scenario import Scenario
 from lkbench.sensors.lane_detector import LaneEstimate
 from lkbench.sensors.lidar import normalise
+from lkbench.sensors.scene import SceneFacts
 
 __all__ = [
     "EgoState",
-    "SceneFacts",
     "Measurements",
     "Sensor",
     "ImageSensor",
@@ -52,50 +52,6 @@ class EgoState:
     heading_error_rad: float  # heading minus the lane's heading, right +
     lane_width_m: float
     curvature_1pm: float  # of the assigned lane at the ego, right turns +
-
-
-@dataclass(frozen=True)
-class SceneFacts:
-    """Ground truth of the scene around the ego this step, as an ideal observer of the camera would state it.
-
-    The ``template`` captioner writes its words from these (never from ``offset_m``, which belongs
-    to the PID channel); the ``template`` safety scorer reads the risk terms. Left and right are
-    the ego's, in its direction of travel.
-    """
-
-    step: int  # policy steps since the reset
-    lanes: int
-    lane_width_m: float
-    ego_lane: int  # the ego's assigned lane, 0 = leftmost
-    curvature_ahead_1pm: float  # mean of the road's curvature over the next stretch, right turns +
-    leader_gap_m: float  # bumper to bumper to the nearest car ahead in the ego's lane; inf when none
-    leader_closing_mps: float  # ego speed minus the leader's (> 0: closing in); 0 when none
-    cars_left: int  # vehicles in lanes left of the ego's lane, around the ego
-    cars_right: int
-    guardrails: bool
-    lighting: str  # day | dusk | night
-    weather: str  # clear | rain | fog
-    marking_wear: float  # fraction of the paint missing
-    offset_m: float  # signed distance to the lane centre, right + (safety template only)
-    lidar_min_m: float  # shortest LiDAR range this step
-
-    @property
-    def time_to_collision_s(self) -> float:
-        """Gap over closing speed to the leader; inf when there is none or it is not closing in."""
-        if self.leader_closing_mps <= 0.0 or not math.isfinite(self.leader_gap_m):
-            return math.inf
-        return max(self.leader_gap_m, 0.0) / self.leader_closing_mps
-
-    def mirrored(self) -> SceneFacts:
-        """The facts of the left-right mirrored scene (what the mirrored camera frame shows)."""
-        return replace(
-            self,
-            ego_lane=self.lanes - 1 - self.ego_lane,
-            curvature_ahead_1pm=-self.curvature_ahead_1pm,
-            cars_left=self.cars_right,
-            cars_right=self.cars_left,
-            offset_m=-self.offset_m,
-        )
 
 
 @dataclass(frozen=True)
