@@ -41,24 +41,29 @@ def _ppo_kwargs(settings: PPOSettings) -> dict[str, Any]:
     return settings.model_dump(include=set(PPOSettings.model_fields) - {"mirror"})
 
 
+def _ppo_family_kwargs(settings: PPOSettings, seed: int, device: str, tensorboard_log: str | None) -> dict[str, Any]:
+    """What every PPO-family model is built with: the fused extractor, the PPO table, seed and device."""
+    return {
+        "policy_kwargs": policy_kwargs(),
+        "tensorboard_log": tensorboard_log,
+        "seed": seed,
+        "device": device,
+        **_ppo_kwargs(settings),
+    }
+
+
 def build_mirror_ppo(env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
     """BLIP-FusePPO and its ablations: MirrorPPO over the fused extractor."""
-
     return MirrorPPO(
         "MultiInputPolicy",
         env,
         mirror=settings.mirror,
-        policy_kwargs=policy_kwargs(),
-        tensorboard_log=tensorboard_log,
-        seed=seed,
-        device=device,
-        **_ppo_kwargs(settings),
+        **_ppo_family_kwargs(settings, seed, device, tensorboard_log),
     )
 
 
 def build_vl_safe(env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
     """VL-SAFE-style PPO with a cost critic; its critical LiDAR distance is the scenario reward's."""
-
     return VLSafePPO(
         CostCriticPolicy,
         env,
@@ -67,17 +72,12 @@ def build_vl_safe(env, settings, seed: int, device: str, tensorboard_log: str | 
         lagrangian=settings.lagrangian,
         cost_limit=settings.cost_limit,
         lagrange_lr=settings.lagrange_lr,
-        policy_kwargs=policy_kwargs(),
-        tensorboard_log=tensorboard_log,
-        seed=seed,
-        device=device,
-        **_ppo_kwargs(settings),
+        **_ppo_family_kwargs(settings, seed, device, tensorboard_log),
     )
 
 
 def build_ddpg(env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
     """stable-baselines3 DDPG over the fused extractor (see :mod:`baselines.ddpg`)."""
-
     return build(env, settings, seed, device, tensorboard_log, steps)
 
 

@@ -314,7 +314,6 @@ class Aggregate:
 
 def _iqm(values: np.ndarray) -> np.ndarray:
     """Interquartile mean along the last axis (rliable's ``aggregate_iqm``)."""
-
     return np.apply_along_axis(aggregate_iqm, -1, values)
 
 

@@ -71,7 +71,6 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
     are then timed one by one on the last pose of the full side, and the closest-lane look-up of
     every vehicle there, lkbench's vectorised one beside highway-env's loop.
     """
-
     driver = LaneKeepingAssistant()
     full_env, bare_env = LaneKeepingEnv(scenario), LaneKeepingEnv(scenario)
     full_env.reset(seed=0)
@@ -154,7 +153,6 @@ def bench_lane_detector(samples: int = 400, seed: int = 0) -> dict:
     Static: single frames at random lanes, positions and offsets in [-0.8, 0.8] m (no smoothing).
     Driving: every step of ``pid`` drives with the scenario's smoothing, as the PID feature sees it.
     """
-
     result: dict = {}
     for name in ("straight-clear", "curved-clear", "night-rain", "fog-worn-markings"):
         scenario = load_scenario(name)
@@ -198,7 +196,6 @@ def bench_train(scenario: Scenario, method: str = "blip-fuseppo", budget: str = 
     alternating stand-in, real, stand-in, real; the ratio real / stand-in says how much of the
     training time the environment takes (1 = none).
     """
-
     torch.set_num_threads(1)
     plan = plan_run(method, scenario, seed=0, budget=budget, device="cpu")
     settings = plan.settings
@@ -274,7 +271,6 @@ def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) 
     checkpoint is timed too (``blip_ms_per_caption``). BLIP runs on one torch thread, as in
     training: on 2 shared cores, two threads made the tiny BLIP 20 times slower.
     """
-
     configured = build_captioner(scenario.semantic, scenario.source) if scenario.semantic.captioner == "blip" else None
     template_scenario = with_captioner(scenario, "template")
     semantic = [_TimedSensor(sensor) for sensor in semantic_sensors(template_scenario)]
@@ -362,7 +358,6 @@ def bench_sweep(
     (first run submitted to last result), every ratio beside it; ``*_warm_up_s`` is the opening
     and the warm-up, which a user waits for once per sweep.
     """
-
     result: dict = {
         "method": method,
         "scenario": scenario.name,

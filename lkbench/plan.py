@@ -127,7 +127,6 @@ def plan_run(
     Models the run needs (a BLIP folder, the embedding package) are checked here, before anything
     is written; ``captioner`` overrides the scenario's ``semantic.captioner``.
     """
-
     chosen = get_method(method)
     if budget not in BUDGETS:
         raise RunInputError(f"--budget: {budget!r} (allowed: {', '.join(BUDGETS)})")

@@ -55,7 +55,6 @@ def method_env(method: Method, scenario: Scenario, **kwargs):
 
     ``vl-safe`` also gets the safety scorer, which adds ``info['safety_p']`` and no observation.
     """
-
     sensors = sensors_for(scenario, method.observation)
     if method.scores_safety:
         sensors.append(safety_sensor(scenario))
@@ -66,7 +65,6 @@ def load_policy(method: Method, model_path: Path, device: str = "cpu", **kwargs)
     """Load a saved model of ``method`` (the registry knows its class); ``kwargs`` go to SB3's ``load``
     (``env=`` and ``tensorboard_log=`` to train on). A missing, truncated or foreign file is a
     :class:`RunInputError` naming it."""
-
     if not Path(model_path).is_file():
         raise RunInputError(f"{model_path}: missing (allowed: the model file lkbench run saved)")
     try:
@@ -85,7 +83,6 @@ def evaluate(
     """The evaluation protocol: ``trials`` deterministic drives from ``random`` starts, trial i reset with
     seed EVAL_SEED_BASE + i (the same drives for every method); writes the evaluation's ``files``
     (metrics, per-step log, one row per trial: seed, steps, return, end flags, completion, end reason)."""
-
     eval_scenario = scenario.model_copy(update={"ego": scenario.ego.model_copy(update={"start": "random"})})
     started = time.perf_counter()
     rollout = run_episodes(method_env(method, eval_scenario), controller, trials, EVAL_SEED_BASE)
@@ -121,7 +118,6 @@ def evaluate_run(folder: Path, trials: int = 100, other: Scenario | None = None)
     conditions; the run keeps its sensing, reward and termination settings
     (:data:`SENSING_SECTIONS`) because its model was trained on them.
     """
-
     run = RunFolder(folder)
     checked_trials(trials)
     run.require_complete()

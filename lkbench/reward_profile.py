@@ -97,7 +97,6 @@ def reward_profile(scenario: Scenario, step_m: float = 0.01) -> list[LaneProfile
     :param scenario: any valid scenario; only its cross-section, sensors and reward matter.
     :param step_m: spacing of the offsets (metres).
     """
-
     straight = _straight_cross_section(scenario)
     cfg = straight.reward
     reach_m = straight.termination.d_reset_m

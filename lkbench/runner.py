@@ -163,7 +163,6 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     checkpoint (the step count, weights and optimiser state; DDPG's replay buffer is not saved and
     starts empty), or from scratch when it has none.
     """
-
     out = Path(out)
     run = RunFolder(out)
     checkpoint, done_steps, trained = None, 0, False

@@ -277,7 +277,6 @@ def run_task(task: Task) -> Outcome:
     Never raises: a failure is recorded in the folder's ``status.json`` (error and traceback) and
     returned as a ``failed`` outcome, so it does not stop the other tasks.
     """
-
     folder = Path(task.folder)
     run = RunFolder(folder)
     started = time.perf_counter()
@@ -342,7 +341,6 @@ def _raise_interrupt(signum, frame) -> None:
 
 def _stop_on_sigterm() -> None:
     """Worker set-up: SIGTERM interrupts the run as Ctrl-C does (a background job may ignore SIGINT)."""
-
     signal.signal(signal.SIGTERM, _raise_interrupt)
 
 
