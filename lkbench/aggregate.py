@@ -221,7 +221,6 @@ def _readable_run(run: RunFolder) -> dict:
 
 
 def _check_parquet(path: Path) -> None:
-
     try:
         pq.read_metadata(path)
     except (OSError, ValueError) as exc:

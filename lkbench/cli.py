@@ -204,18 +204,19 @@ def _cmd_run(args) -> int:
 def _resume_run(args) -> int:
     from lkbench.plan import plan_from_folder
     from lkbench.run_folder import RunFolder, RunInputError
-    from lkbench.runner import execute_run
+    from lkbench.runner import execute_run, resume_point
 
     out = Path(args.resume)
     run = RunFolder(out)
     try:
         plan = plan_from_folder(out)
-        _, steps = run.last_checkpoint()
+        _, steps, trained = resume_point(plan, run)
         with run.lock() as mine:
             if not mine:
                 raise RunInputError(f"--resume: {out} is being run by another process (a sweep); wait for it")
             if not args.json and run.state() != "complete":
-                print(f"resuming {out} from step {steps} of {plan.steps}", file=sys.stderr)
+                doing = "evaluating (training had ended)" if trained else f"from step {steps} of {plan.steps}"
+                print(f"resuming {out}: {doing}", file=sys.stderr)
             result = execute_run(plan, out, show_progress=not args.json, resume=True)
     except RunInputError as exc:
         raise UsageError(str(exc)) from None

@@ -68,6 +68,16 @@ class RunPlan:
     n_envs: int
     command: tuple[str, ...] = field(default_factory=tuple)
 
+    @property
+    def rollout_steps(self) -> int | None:
+        """Steps of one rollout for the methods that learn in rollouts, else None."""
+        return rollout_steps(self.settings, self.n_envs)
+
+
+def rollout_steps(settings: BaseModel, n_envs: int) -> int | None:
+    """Steps of one rollout, ``n_steps x n_envs``, for the PPO family and VL-SAFE (PPO settings); else None."""
+    return settings.n_steps * n_envs if isinstance(settings, PPOSettings) else None
+
 
 def _parse_value(text: str) -> Any:
     # YAML reads "3e-4" as a string: numbers get a second chance as floats.
@@ -102,7 +112,6 @@ def parse_overrides(pairs: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
 
 
 def _resolve_device(device: str) -> str:
-
     try:
         return resolve_device(device)
     except ValueError as exc:
@@ -168,8 +177,8 @@ def plan_run(
         raise RunInputError("\n".join(line.replace("--set: ", "--set ", 1) for line in lines)) from None
     except ValueError as exc:
         raise RunInputError(f"--set: {exc}") from None
-    if isinstance(settings, PPOSettings):  # the PPO family and VL-SAFE learn in rollouts
-        rollout = settings.n_steps * n_envs
+    rollout = rollout_steps(settings, n_envs)
+    if rollout is not None and isinstance(settings, PPOSettings):
         if steps < rollout:
             raise RunInputError(
                 f"--steps: {steps} is less than one PPO rollout of n_steps x n_envs = {rollout} "

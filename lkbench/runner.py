@@ -29,7 +29,7 @@ from lkbench.plan import RunPlan, run_config
 from lkbench.protocol import TORCH_THREADS, evaluate, load_policy, method_env
 from lkbench.run_folder import TRAIN_LOG_COLUMNS, RunFolder, RunInputError
 
-__all__ = ["execute_run"]
+__all__ = ["execute_run", "resume_point"]
 
 
 def _check_out_dir(out: Path) -> None:
@@ -149,11 +149,21 @@ def _callback(train_log: _TrainLog, folder: RunFolder, every_steps: int, rollout
 def _checkpoint_every(plan: RunPlan) -> tuple[int, int | None]:
     """Steps between checkpoints and, for methods that learn in rollouts, the rollout length."""
     every = max(plan.steps // plan.budget.checkpoints, 1)
-    n_steps = getattr(plan.settings, "n_steps", None)
-    if n_steps is None:
+    rollout = plan.rollout_steps
+    if rollout is None:
         return every, None
-    rollout = n_steps * plan.n_envs
     return max(rollout, every // rollout * rollout), rollout
+
+
+def resume_point(plan: RunPlan, run: RunFolder) -> tuple[Path | None, int, bool]:
+    """Where an unfinished run goes on: (checkpoint or None, steps trained, whether training has ended).
+
+    ``model.zip`` is written once training has ended: then only the evaluation is left to do.
+    """
+    if plan.method.trains and run.model_path.is_file():
+        return None, plan.steps, True
+    checkpoint, steps = run.last_checkpoint() if plan.method.trains else (None, 0)
+    return checkpoint, steps, False
 
 
 def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bool = False) -> dict[str, Any]:
@@ -169,10 +179,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     if resume:
         if run.state() == "complete":
             raise RunInputError(f"--resume: {out} is already complete (allowed: an unfinished run folder)")
-        # model.zip is written once training has ended: then only the evaluation is left to do.
-        trained = plan.method.trains and run.model_path.is_file()
-        checkpoint, done_steps = run.last_checkpoint() if plan.method.trains and not trained else (None, 0)
-        done_steps = plan.steps if trained else done_steps
+        checkpoint, done_steps, trained = resume_point(plan, run)
     else:
         _check_out_dir(out)
     started = time.time()

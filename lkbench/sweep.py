@@ -221,7 +221,6 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
 
 
 def _train_or_resume(task: Task, folder: Path) -> OutcomeState:
-
     run = RunFolder(folder)
     state = run.state()
     if state == "complete":
@@ -300,7 +299,6 @@ class LocalBackend:
     """Worker processes of a ``concurrent.futures`` pool (spawned: no torch state crosses a fork)."""
 
     def __init__(self, workers: int):
-
         self.pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_stop_on_sigterm
         )
@@ -309,7 +307,6 @@ class LocalBackend:
         return self.pool.submit(run_task, task)
 
     def wait(self, handles: list, timeout_s: float) -> list:
-
         done, _ = wait(handles, timeout=timeout_s, return_when=FIRST_COMPLETED)
         return list(done)
 
