@@ -1,9 +1,9 @@
 """The reward against lateral offset: where a scenario's reward peaks in each lane.
 
-The profile is measured, not derived: for every lane and every offset the real environment is reset
-at that pose on a straight stretch of the scenario's own cross-section (its lanes, widths, shoulders,
-kerbs or guardrails, sensors and reward), without traffic and at the reward's target speed, and the
-LiDAR scan decides the LiDAR term. A reward whose maximum is not the lane centre teaches learners to
+The profile is measured, not derived: for every lane and every offset the real environment's car
+stands at that pose on a straight stretch of the scenario's own cross-section (its lanes, widths,
+shoulders, kerbs or guardrails, sensors and reward), without traffic and at the reward's target
+speed, and its LiDAR scan decides the LiDAR term. A reward whose maximum is not the lane centre teaches learners to
 drive off it. So does one that peaks on the centre beside a cliff: the 1 m shoulder of 4 m lanes once
 put the kerb 3.0 m away, the very edge of the paper's [3, 4] m bonus band, so 1 cm towards the kerb
 lost 0.15 a step and a car wandering +-0.1 m did best 0.15 m inwards, where the learners drove.
@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lkbench import road as roads
 from lkbench.atomic import write_with
 from lkbench.env import LaneKeepingEnv
 from lkbench.reward import REWARD_TERMS, compute_rewards
@@ -104,10 +105,17 @@ def reward_profile(scenario: Scenario, step_m: float = 0.01) -> list[LaneProfile
     env = LaneKeepingEnv(straight, sensors=[])
     profiles = []
     for lane in range(straight.road.lanes):
+        # Reset on the lane centre, then slide the car across it: each offset is scanned by the env's
+        # own LiDAR from its own bumper, without re-rendering the camera at every offset.
+        env.reset(seed=0, options={"start": StartPose(lane, STRAIGHT_LENGTH_M / 2)})
+        lane_index, local_s = roads.locate(env.network, STRAIGHT_LENGTH_M / 2, lane)
+        lane_piece = env.network.get_lane(lane_index)
+        heading = float(env.vehicle.heading)
         lidar_min = np.empty(len(offsets))
         for i, offset in enumerate(offsets):
-            _, info = env.reset(seed=0, options={"start": StartPose(lane, STRAIGHT_LENGTH_M / 2, float(offset))})
-            lidar_min[i] = info["lidar_min_m"]
+            env.vehicle.position = lane_piece.position(local_s, float(offset))
+            scan = env.lidar.scan(env.lidar_origin(), heading, env.geometry.boundary_segments, env.traffic_boxes())
+            lidar_min[i] = scan.min()
         total, terms = compute_rewards(offsets, cfg.v_target_kmh, lidar_min, False, cfg)
         weights = {
             "lane": cfg.w_lane,
