@@ -21,7 +21,6 @@ from typing import TypeVar
 import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
-from rliable.metrics import aggregate_iqm
 
 from lkbench.metrics import METRIC_KEYS, bootstrap_draws, percentile_interval
 from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError, read_json_file, read_yaml_file
@@ -313,6 +312,9 @@ class Aggregate:
 
 def _iqm(values: np.ndarray) -> np.ndarray:
     """Interquartile mean along the last axis (rliable's ``aggregate_iqm``)."""
+    # rliable (scipy, arch) takes ~0.7 s to import: only groups of 4 or more seeds need it.
+    from rliable.metrics import aggregate_iqm
+
     return np.apply_along_axis(aggregate_iqm, -1, values)
 
 
