@@ -158,7 +158,6 @@ def _cmd_run(args) -> int:
     from baselines.registry import UnknownMethod
     from lkbench.plan import plan_run
     from lkbench.run_folder import RunInputError
-    from lkbench.runner import execute_run
 
     if args.resume:
         return _resume_run(args)
@@ -181,6 +180,8 @@ def _cmd_run(args) -> int:
         )
     except (RunInputError, UnknownMethod) as exc:
         raise UsageError(str(exc)) from None
+    from lkbench.runner import execute_run  # torch and SB3: only once the plan is valid
+
     out = Path(
         args.out or f"runs/{plan.scenario.name}__{plan.method.name}__{plan.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     )

@@ -21,7 +21,6 @@ from lkbench.device import resolve_device
 from lkbench.protocol import EVAL_SEED_BASE, TORCH_THREADS, checked_trials
 from lkbench.run_folder import RunFolder, RunInputError
 from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
-from lkbench.semantic import check_semantic, with_captioner
 
 __all__ = ["Budget", "BUDGETS", "RunPlan", "parse_overrides", "plan_run", "plan_from_folder", "run_config"]
 
@@ -136,6 +135,8 @@ def plan_run(
     Models the run needs (a BLIP folder, the embedding package) are checked here, before anything
     is written; ``captioner`` overrides the scenario's ``semantic.captioner``.
     """
+    from lkbench.semantic import check_semantic, with_captioner  # with the road and sensors: not for bad flags
+
     chosen = get_method(method)
     if budget not in BUDGETS:
         raise RunInputError(f"--budget: {budget!r} (allowed: {', '.join(BUDGETS)})")

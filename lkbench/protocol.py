@@ -4,6 +4,9 @@ Trial i of every evaluation resets with seed ``EVAL_SEED_BASE + i`` from a ``ran
 policy acts deterministically, so every method meets the same drives; the metrics and the logs go
 into the run folder's evaluation files (``eval.json`` on the run's own scenario, ``eval-NAME.json``
 on another one).
+
+The torch, agent and environment modules are imported by the functions that drive them, so that
+planning a run (which reads this module's constants) and a sweep's driver start without them.
 """
 
 from __future__ import annotations
@@ -13,18 +16,11 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
-import torch
-
-from baselines.agents import policy_controller, sensors_for
-from baselines.classical import LaneKeepingAssistant
 from baselines.registry import Method
 from lkbench.atomic import write_json, write_with
-from lkbench.env import LaneKeepingEnv
-from lkbench.evaluation import run_episodes
 from lkbench.metrics import bootstrap_ci
 from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError
 from lkbench.scenario import Scenario, scenario_from_dict
-from lkbench.semantic import safety_sensor
 
 __all__ = [
     "EVAL_SEED_BASE",
@@ -55,6 +51,10 @@ def method_env(method: Method, scenario: Scenario, **kwargs):
 
     ``vl-safe`` also gets the safety scorer, which adds ``info['safety_p']`` and no observation.
     """
+    from baselines.agents import sensors_for
+    from lkbench.env import LaneKeepingEnv
+    from lkbench.semantic import safety_sensor
+
     sensors = sensors_for(scenario, method.observation)
     if method.scores_safety:
         sensors.append(safety_sensor(scenario))
@@ -83,6 +83,8 @@ def evaluate(
     """The evaluation protocol: ``trials`` deterministic drives from ``random`` starts, trial i reset with
     seed EVAL_SEED_BASE + i (the same drives for every method); writes the evaluation's ``files``
     (metrics, per-step log, one row per trial: seed, steps, return, end flags, completion, end reason)."""
+    from lkbench.evaluation import run_episodes
+
     eval_scenario = scenario.model_copy(update={"ego": scenario.ego.model_copy(update={"start": "random"})})
     started = time.perf_counter()
     rollout = run_episodes(method_env(method, eval_scenario), controller, trials, EVAL_SEED_BASE)
@@ -118,6 +120,11 @@ def evaluate_run(folder: Path, trials: int = 100, other: Scenario | None = None)
     conditions; the run keeps its sensing, reward and termination settings
     (:data:`SENSING_SECTIONS`) because its model was trained on them.
     """
+    import torch
+
+    from baselines.agents import policy_controller
+    from baselines.classical import LaneKeepingAssistant
+
     run = RunFolder(folder)
     checked_trials(trials)
     run.require_complete()

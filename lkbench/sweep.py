@@ -27,9 +27,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from baselines.registry import METHODS
 from lkbench.atomic import write_json
 from lkbench.plan import BUDGETS, plan_from_folder, plan_run
-from lkbench.protocol import EVAL_SEED_BASE, evaluate_run
+from lkbench.protocol import EVAL_SEED_BASE
 from lkbench.run_folder import RunFolder, exclusive_lock, read_json_file
-from lkbench.runner import execute_run
 from lkbench.scenario import SCENARIO_DIR, InputProblems, format_errors, load_scenario
 
 __all__ = [
@@ -221,6 +220,8 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
 
 
 def _train_or_resume(task: Task, folder: Path) -> OutcomeState:
+    from lkbench.runner import execute_run  # torch: in the workers, not the sweep's driver
+
     run = RunFolder(folder)
     state = run.state()
     if state == "complete":
@@ -276,6 +277,8 @@ def run_task(task: Task) -> Outcome:
     Never raises: a failure is recorded in the folder's ``status.json`` (error and traceback) and
     returned as a ``failed`` outcome, so it does not stop the other tasks.
     """
+    from lkbench.protocol import evaluate_run  # torch: in the workers, not the sweep's driver
+
     folder = Path(task.folder)
     run = RunFolder(folder)
     started = time.perf_counter()
