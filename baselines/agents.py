@@ -13,13 +13,14 @@ import torch
 
 from baselines.ddpg import build_ddpg as build
 from baselines.fuse_ppo import MirrorPPO, policy_kwargs
+from baselines.precision import resolve_precision
 from baselines.registry import PPOSettings
 from baselines.vl_safe import CostCriticPolicy, VLSafePPO
 from lkbench.scenario import Scenario
 from lkbench.semantic import semantic_sensors
 from lkbench.sensors.suite import ImageSensor, LidarSensor, PidSensor, Sensor
 
-__all__ = ["build_mirror_ppo", "build_vl_safe", "build_ddpg", "policy_controller", "sensors_for"]
+__all__ = ["build_mirror_ppo", "build_vl_safe", "build_ddpg", "BatchedPolicy", "sensors_for"]
 
 
 def sensors_for(scenario: Scenario, keys: Sequence[str]) -> list[Sensor]:
@@ -38,13 +39,13 @@ def sensors_for(scenario: Scenario, keys: Sequence[str]) -> list[Sensor]:
 
 def _ppo_kwargs(settings: PPOSettings) -> dict[str, Any]:
     """SB3 PPO keyword arguments: the PPO table's fields only (VL-SAFE's own go to its constructor)."""
-    return settings.model_dump(include=set(PPOSettings.model_fields) - {"mirror"})
+    return settings.model_dump(include=set(PPOSettings.model_fields) - {"mirror", "precision"})
 
 
 def _ppo_family_kwargs(settings: PPOSettings, seed: int, device: str, tensorboard_log: str | None) -> dict[str, Any]:
     """What every PPO-family model is built with: the fused extractor, the PPO table, seed and device."""
     return {
-        "policy_kwargs": policy_kwargs(),
+        "policy_kwargs": policy_kwargs(precision=resolve_precision(settings.precision, device)),
         "tensorboard_log": tensorboard_log,
         "seed": seed,
         "device": device,
@@ -81,12 +82,22 @@ def build_ddpg(env, settings, seed: int, device: str, tensorboard_log: str | Non
     return build(env, settings, seed, device, tensorboard_log, steps)
 
 
-def policy_controller(model):
-    """``act(obs, env)`` for evaluation: the model's deterministic action."""
+class BatchedPolicy:
+    """A model's deterministic actions, always computed on a batch of exactly ``width`` rows.
 
-    def act(obs, env) -> np.ndarray:
+    A forward's numbers depend on the batch shape (a batch of 1 and a batch of 16 differ by ~1e-9
+    in fp32), so every forward of an evaluation has the same width, whether one trial drives or
+    ``width`` drive in lockstep (:func:`~lkbench.evaluation.run_trials_batched`).
+
+    :param model: a stable-baselines3 model (PPO family, VL-SAFE, DDPG).
+    :param width: rows of every forward.
+    """
+
+    def __init__(self, model, width: int):
+        self.model, self.width = model, width
+
+    def __call__(self, batch: dict[str, np.ndarray]) -> np.ndarray:
+        """``width`` observations (one row each) -> ``(width, action_dim)`` deterministic actions."""
         with torch.no_grad():
-            action, _ = model.predict(obs, deterministic=True)
-        return action
-
-    return act
+            actions, _ = self.model.predict(batch, deterministic=True)
+        return actions

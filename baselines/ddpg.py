@@ -11,7 +11,8 @@ from gymnasium import spaces
 from stable_baselines3 import DDPG
 from stable_baselines3.common.noise import NormalActionNoise
 
-from baselines.extractor import FusedExtractor
+from baselines.extractor import FUSED_ADAM, FusedExtractor
+from baselines.precision import resolve_precision
 from baselines.registry import DDPGSettings
 
 __all__ = ["build_ddpg", "replay_capacity"]
@@ -43,7 +44,12 @@ def build_ddpg(env, settings: DDPGSettings, seed: int, device: str, tensorboard_
         train_freq=settings.train_freq,
         gradient_steps=settings.gradient_steps,
         action_noise=NormalActionNoise(np.zeros(action_dim), settings.action_noise_std * np.ones(action_dim)),
-        policy_kwargs={"features_extractor_class": FusedExtractor, "net_arch": [64, 64]},
+        policy_kwargs={
+            "features_extractor_class": FusedExtractor,
+            "features_extractor_kwargs": {"precision": resolve_precision(settings.precision, device)},
+            "net_arch": [64, 64],
+            "optimizer_kwargs": FUSED_ADAM,
+        },
         tensorboard_log=tensorboard_log,
         seed=seed,
         device=device,

@@ -21,6 +21,7 @@ mirror augmentation) is ignored; any other key is refused, so that no sensor is 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 import torch as th
@@ -30,12 +31,15 @@ from torch import nn
 
 from baselines.augmentation import SEMANTIC_MIRROR_KEY
 
-__all__ = ["FusedExtractor", "BRANCH_KEYS", "FEATURES_DIM"]
+__all__ = ["FusedExtractor", "BRANCH_KEYS", "FEATURES_DIM", "FUSED_ADAM"]
 
 BRANCH_KEYS = ("image", "lidar", "pid", "semantic")
 """The keys the extractor has a branch for, in the order their features are concatenated."""
 FEATURES_DIM = 128
 """Width of the fused features handed to the policy and value heads (the authors' value)."""
+FUSED_ADAM = {"fused": True}
+"""Adam keyword arguments of every learner over this extractor: torch's fused Adam, a single kernel for
+all parameters (0.48 against 1.96 ms a step for this network's parameters on one CPU thread)."""
 TOKEN_EMBEDDING_DIM = 32
 """Width of each token's learned embedding (the authors' ``Embedding(30522, 32)``)."""
 
@@ -97,6 +101,13 @@ def _branch(observation_space: spaces.Dict, key: str) -> tuple[nn.Module, int]:
     return _semantic_branch(_box(observation_space, key, 1))
 
 
+def _lay_out(cnn: nn.Module, layout: th.memory_format) -> None:
+    """Store the CNN's convolution weights in ``layout``, in place: optimisers keep the same Parameters."""
+    for conv in cnn.modules():
+        if isinstance(conv, nn.Conv2d):
+            conv.weight.data = conv.weight.data.contiguous(memory_format=layout)
+
+
 class FusedExtractor(BaseFeaturesExtractor):
     """Camera CNN + LiDAR, PID and semantic branches, fused to ``features_dim`` = 128 features.
 
@@ -106,9 +117,16 @@ class FusedExtractor(BaseFeaturesExtractor):
         ``(L,)`` in ``[0, vocab - 1]`` or a float embedding ``(D,)``.
     :param ignored_keys: keys to leave unused; ``semantic_mirror`` by default (it serves the
         mirror augmentation, not the policy). Keys neither known nor ignored raise ``ValueError``.
+    :param precision: ``fp32``, or ``bf16``: the branches and the fusion run under bfloat16 autocast
+        with a channels-last CNN (:mod:`baselines.precision`); the features returned are fp32 either way.
     """
 
-    def __init__(self, observation_space: spaces.Dict, ignored_keys: Sequence[str] = (SEMANTIC_MIRROR_KEY,)):
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        ignored_keys: Sequence[str] = (SEMANTIC_MIRROR_KEY,),
+        precision: Literal["fp32", "bf16"] = "fp32",
+    ):
         unknown = sorted(set(observation_space.spaces) - set(BRANCH_KEYS) - set(ignored_keys))
         if unknown:
             raise ValueError(
@@ -126,6 +144,20 @@ class FusedExtractor(BaseFeaturesExtractor):
             self.extractors[key], width = _branch(observation_space, key)
             total += width
         self.fusion = nn.Sequential(nn.Linear(total, FEATURES_DIM), nn.ReLU())
+        self.precision: Literal["fp32", "bf16"] = "fp32"
+        self.set_precision(precision)
+
+    def set_precision(self, precision: Literal["fp32", "bf16"]) -> None:
+        """Run from now on in ``precision`` (the weights stay fp32; only the CNN's memory layout changes)."""
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(f"FusedExtractor: precision {precision!r} (allowed: fp32, bf16)")
+        self.precision = precision
+        # oneDNN's bf16 convolutions are fastest on channels-last weights and inputs. The weights are
+        # laid out so on the first bf16 forward, not here: stable-baselines3 initialises them (with
+        # views that need torch's default layout) after this constructor. fp32 keeps the default.
+        self._channels_last_pending = precision == "bf16" and "image" in self.extractors
+        if precision == "fp32" and "image" in self.extractors:
+            _lay_out(self.extractors["image"], th.contiguous_format)
 
     @property
     def branches(self) -> tuple[str, ...]:
@@ -133,5 +165,17 @@ class FusedExtractor(BaseFeaturesExtractor):
         return tuple(self.extractors.keys())
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
-        """Preprocessed observations (batch first) -> ``(N, 128)`` fused features."""
-        return self.fusion(th.cat([branch(observations[key]) for key, branch in self.extractors.items()], dim=1))
+        """Preprocessed observations (batch first) -> ``(N, 128)`` fused fp32 features."""
+        if self.precision == "fp32":
+            return self.fusion(th.cat([branch(observations[key]) for key, branch in self.extractors.items()], dim=1))
+        if self._channels_last_pending:
+            _lay_out(self.extractors["image"], th.channels_last)
+            self._channels_last_pending = False
+        device_type = next(iter(observations.values())).device.type
+        with th.autocast(device_type, dtype=th.bfloat16):
+            inputs = {**observations}
+            if "image" in self.extractors:
+                inputs["image"] = observations["image"].contiguous(memory_format=th.channels_last)
+            parts = [branch(inputs[key]) for key, branch in self.extractors.items()]
+            fused = self.fusion(th.cat(parts, dim=1))
+        return fused.float()

@@ -30,17 +30,20 @@ from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
 from baselines.augmentation import mirror_action, mirror_observation
-from baselines.extractor import FusedExtractor
+from baselines.extractor import FUSED_ADAM, FusedExtractor
 from baselines.registry import PPOSettings
 
 __all__ = ["MirrorPPO", "MirroredDictRolloutBuffer", "PAPER_PPO_SETTINGS", "policy_kwargs"]
 
-PAPER_PPO_SETTINGS: dict[str, Any] = PPOSettings().model_dump(exclude={"mirror"})
+PAPER_PPO_SETTINGS: dict[str, Any] = PPOSettings().model_dump(exclude={"mirror", "precision"})
 """The paper's PPO table, as keyword arguments of :class:`MirrorPPO` / SB3's ``PPO``."""
 
 
 def policy_kwargs(**extractor_kwargs: Any) -> dict[str, Any]:
     """``policy_kwargs`` of the authors' network: the fused extractor, then [64, 64] policy and value heads.
+
+    The optimiser is SB3's PPO default (Adam, eps 1e-5) in torch's fused form: one kernel for all
+    parameters instead of ~10 per tensor, 4x faster on the CPU (:data:`FUSED_ADAM`).
 
     :param extractor_kwargs: passed to :class:`~baselines.extractor.FusedExtractor` (e.g. ``ignored_keys``).
     """
@@ -48,6 +51,7 @@ def policy_kwargs(**extractor_kwargs: Any) -> dict[str, Any]:
         "features_extractor_class": FusedExtractor,
         "features_extractor_kwargs": extractor_kwargs,
         "net_arch": {"pi": [64, 64], "vf": [64, 64]},
+        "optimizer_kwargs": {"eps": 1e-5, **FUSED_ADAM},
     }
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import difflib
 import importlib
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -16,6 +16,7 @@ __all__ = [
     "Method",
     "Learner",
     "METHODS",
+    "LearnerSettings",
     "PPOSettings",
     "DDPGSettings",
     "VLSafeSettings",
@@ -28,7 +29,15 @@ class _Settings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class PPOSettings(_Settings):
+class LearnerSettings(_Settings):
+    """What every learner's settings hold."""
+
+    precision: Literal["auto", "fp32", "bf16"] = "auto"
+    """Numeric path of the networks (``baselines/precision.py``): ``auto`` is bf16 mixed precision where
+    the device has native bf16, else fp32; a run records the resolved value in ``config.yaml``."""
+
+
+class PPOSettings(LearnerSettings):
     """The paper's PPO table (overridable with ``--set name=value``)."""
 
     learning_rate: float = Field(default=3e-4, gt=0)
@@ -45,7 +54,7 @@ class PPOSettings(_Settings):
     """Mirror augmentation (the ``blip-fuseppo`` family; off for plain ``ppo``-style ablations only if set)."""
 
 
-class DDPGSettings(_Settings):
+class DDPGSettings(LearnerSettings):
     """stable-baselines3 DDPG with Gaussian exploration noise."""
 
     learning_rate: float = Field(default=1e-3, gt=0)

@@ -11,6 +11,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import gymnasium as gym
@@ -19,11 +20,13 @@ import torch
 from highway_env.road.road import RoadNetwork
 from stable_baselines3.common.env_util import make_vec_env
 
+from baselines.agents import BatchedPolicy
 from baselines.classical import LaneKeepingAssistant
+from baselines.precision import resolve_precision
 from lkbench.env import LaneKeepingEnv
-from lkbench.evaluation import run_episodes
-from lkbench.plan import plan_run
-from lkbench.protocol import method_env
+from lkbench.evaluation import run_episodes, run_trials_batched
+from lkbench.plan import BUDGETS, plan_run
+from lkbench.protocol import EVAL_BATCH, EVAL_SEED_BASE, TORCH_THREADS, load_policy, method_env
 from lkbench.scenario import Scenario, load_scenario
 from lkbench.semantic.captioners import BlipCaptioner, build_captioner, with_captioner
 from lkbench.semantic.channel import TokenEncoding, semantic_sensors
@@ -32,7 +35,7 @@ from lkbench.sensors.lane_detector import measure_accuracy
 from lkbench.sensors.suite import default_sensors
 from lkbench.sweep import SweepError, open_backend, run_sweep, sweep_from_dict
 
-__all__ = ["run", "bench_env", "bench_lane_detector", "bench_semantic", "bench_train", "bench_sweep"]
+__all__ = ["run", "bench_env", "bench_lane_detector", "bench_semantic", "bench_train", "bench_eval", "bench_sweep"]
 
 BLOCK_STEPS = 50
 """Calls per block before switching side."""
@@ -189,40 +192,150 @@ class _StandInEnv(gym.Env):
         return self.observation, 0.0, False, self.steps >= self.episode_steps, dict(self.info)
 
 
-def bench_train(scenario: Scenario, method: str = "blip-fuseppo", budget: str = "quick", rollouts: int = 2) -> dict:
-    """Training steps/s of ``method`` on the real env and on a zero-cost stand-in with identical spaces.
+def _learn_seconds(plan, make_env: Callable[[], gym.Env], precision: str, steps: int) -> float:
+    """Wall seconds of ``model.learn(steps)`` of a fresh model of ``plan`` in ``precision`` on ``make_env``."""
+    settings = plan.settings.model_copy(update={"precision": precision})
+    vec_env = make_vec_env(make_env, n_envs=1, seed=0)
+    model = plan.method.build_model(vec_env, settings, 0, plan.device, None, steps)
+    start = time.perf_counter()
+    model.learn(steps)
+    elapsed = time.perf_counter() - start
+    vec_env.close()
+    return elapsed
 
-    Both sides build the same model with the budget's settings and learn ``rollouts`` rollouts,
-    alternating stand-in, real, stand-in, real; the ratio real / stand-in says how much of the
-    training time the environment takes (1 = none).
+
+def bench_train(
+    scenario: Scenario,
+    method: str = "blip-fuseppo",
+    budget: str = "standard",
+    rollouts: int = 1,
+    repeats: int = 2,
+    threads: int = TORCH_THREADS,
+    device: str = "cpu",
+) -> dict:
+    """Training steps/s of ``method`` in fp32 and on the fast path, and the fast path on a zero-cost env.
+
+    Three sides build the same model with the budget's settings and each learn ``rollouts`` rollouts
+    (PPO family) or that many 2,048-step stretches, ``repeats`` times in turn: ``fp32`` and
+    ``fast`` (the precision ``auto`` resolves to on ``device``: bf16 on a CPU with native bf16) on
+    the real environment, ``floor`` the fast path on a stand-in with identical spaces that costs
+    nothing, so ``ratio`` = fast / floor says how much of the training time the environment takes
+    (1 = none). ``standard_run_minutes`` projects one ``standard`` run (100,000 steps, then its 100
+    evaluation trials with ``threads`` worker processes) from the fast rate and the evaluation rate
+    measured by :func:`bench_eval` on this model's trials.
     """
-    torch.set_num_threads(1)
-    plan = plan_run(method, scenario, seed=0, budget=budget, device="cpu")
-    settings = plan.settings
-    steps = rollouts * getattr(settings, "n_steps", 1024)
+    torch.set_num_threads(threads)
+    plan = plan_run(method, scenario, seed=0, budget=budget, device=device, threads=threads)
+    fast = resolve_precision("auto", plan.device)
+    steps = rollouts * (plan.rollout_steps or 2048)
     real = method_env(plan.method, plan.scenario)
     episode_steps = int(plan.scenario.episode.duration_s * plan.scenario.episode.policy_hz)
-    makers = {
-        "floor": lambda: _StandInEnv(real.observation_space, real.action_space, episode_steps),
-        "env": lambda: method_env(plan.method, plan.scenario),
+    sides: dict[str, tuple[Callable[[], gym.Env], str]] = {
+        "fp32": (lambda: method_env(plan.method, plan.scenario), "fp32"),
+        "fast": (lambda: method_env(plan.method, plan.scenario), fast),
+        "floor": (lambda: _StandInEnv(real.observation_space, real.action_space, episode_steps), fast),
     }
-    elapsed = {"floor": 0.0, "env": 0.0}
-    for _ in range(2):
-        for side, make in makers.items():
-            model = plan.method.build_model(make_vec_env(make, n_envs=1, seed=0), settings, 0, "cpu", None, steps)
-            start = time.perf_counter()
-            model.learn(steps)
-            elapsed[side] += time.perf_counter() - start
-    env_rate, floor_rate = 2 * steps / elapsed["env"], 2 * steps / elapsed["floor"]
+    elapsed = dict.fromkeys(sides, 0.0)
+    for repeat in range(repeats):
+        order = list(sides) if repeat % 2 == 0 else list(reversed(sides))  # no side always runs first
+        for side in order:
+            make_env, precision = sides[side]
+            elapsed[side] += _learn_seconds(plan, make_env, precision, steps)
+    rate = {side: repeats * steps / seconds for side, seconds in elapsed.items()}
+    evaluation = bench_eval(scenario, method, EVAL_BATCH, threads, ("batched",), budget)
+    standard = BUDGETS["standard"]
+    # Full-length trials (a trained model's mostly are) at the measured per-step rate.
+    eval_minutes = standard.eval_trials * episode_steps / evaluation["batched_steps_per_s"] / 60
     return {
         "method": method,
         "budget": budget,
         "camera_px": plan.scenario.camera.width_px,
-        "steps_per_side": 2 * steps,
-        "env_steps_per_s": env_rate,
-        "floor_steps_per_s": floor_rate,
-        "ratio": env_rate / floor_rate,
+        "device": plan.device,
+        "threads": threads,
+        "fast_precision": fast,
+        "steps_per_side": repeats * steps,
+        "fp32_steps_per_s": rate["fp32"],
+        "fast_steps_per_s": rate["fast"],
+        "fast_over_fp32": rate["fast"] / rate["fp32"],
+        "floor_steps_per_s": rate["floor"],
+        "ratio": rate["fast"] / rate["floor"],
+        "standard_train_minutes": standard.steps / rate["fast"] / 60,
+        "standard_eval_minutes": eval_minutes,
+        "standard_run_minutes": standard.steps / rate["fast"] / 60 + eval_minutes,
     }
+
+
+def bench_eval(
+    scenario: Scenario,
+    method: str = "blip-fuseppo",
+    trials: int = EVAL_BATCH,
+    workers: int = TORCH_THREADS,
+    sides: tuple[str, ...] = ("serial", "batched"),
+    budget: str = "standard",
+    run: Path | None = None,
+) -> dict:
+    """Evaluation trials per minute, serial and batched, of one model on the same trials.
+
+    ``serial`` is the protocol as it was before batching: one environment, a batch-1 forward per step.
+    ``batched`` is the protocol's (:func:`lkbench.protocol.evaluate`): EVAL_BATCH trials in lockstep,
+    one fixed-width forward per step, their environments in ``workers`` processes (their start-up
+    included). Both drive the same ``trials`` trials of the evaluation (random starts, seeds from
+    EVAL_SEED_BASE). The model is the finished run's in ``run`` on its own scenario, else a fresh
+    ``method`` model with the ``budget``'s camera and the auto precision; an untrained model leaves
+    the lane within seconds, so its trials are short and resets weigh more than in a real evaluation:
+    ``*_steps_per_trial`` shows it, and ``*_steps_per_s`` is the rate per step. ``same_trials`` says
+    whether both sides logged the same trial lengths and end reasons (batch 1 and a batch of
+    EVAL_BATCH differ by ~1e-9 in the actions, which rarely changes a trial).
+    """
+    from lkbench.run_folder import RunFolder, RunInputError
+    from lkbench.scenario import scenario_from_dict
+
+    torch.set_num_threads(TORCH_THREADS)
+    if run is not None:
+        folder = RunFolder(run)
+        folder.require_complete()
+        config, chosen = folder.read_config()
+        if not chosen.trains:
+            raise RunInputError(f"--run: {run} is a {chosen.name} run, which has no model (allowed: a learner's run)")
+        run_scenario = scenario_from_dict(config["scenario"], source=str(folder.config_path))
+        model = load_policy(chosen, folder.model_path)
+        method = chosen.name
+    else:
+        plan = plan_run(method, scenario, seed=0, budget=budget, device="cpu")
+        chosen, run_scenario = plan.method, plan.scenario
+        vec_env = make_vec_env(lambda: method_env(chosen, run_scenario), n_envs=1, seed=0)
+        model = chosen.build_model(vec_env, plan.settings, 0, "cpu", None, 1)
+    eval_scenario = run_scenario.model_copy(update={"ego": run_scenario.ego.model_copy(update={"start": "random"})})
+    make_env = partial(method_env, chosen, eval_scenario)
+    seconds, episodes = {}, {}
+    for side in sides:
+        start = time.perf_counter()
+        if side == "serial":
+            rollout = run_episodes(
+                make_env(), lambda obs, env: model.predict(obs, deterministic=True)[0], trials, EVAL_SEED_BASE
+            )
+        else:
+            policy = BatchedPolicy(model, EVAL_BATCH)
+            rollout = run_trials_batched(eval_scenario, make_env, policy, trials, EVAL_SEED_BASE, EVAL_BATCH, workers)
+        seconds[side] = time.perf_counter() - start
+        episodes[side] = rollout.episodes
+    result: dict = {
+        "method": method,
+        "scenario": eval_scenario.name,
+        "model": str(run) if run is not None else "untrained",
+        "trials": trials,
+        "workers": workers,
+    }
+    for side in sides:
+        steps = int(episodes[side]["steps"].sum())
+        result[f"{side}_trials_per_min"] = 60 * trials / seconds[side]
+        result[f"{side}_steps_per_s"] = steps / seconds[side]
+        result[f"{side}_steps_per_trial"] = steps / trials
+    if len(sides) == 2:
+        result["batched_over_serial"] = seconds["serial"] / seconds["batched"]
+        columns = ["steps", "end_reason"]
+        result["same_trials"] = bool(episodes["serial"][columns].equals(episodes["batched"][columns]))
+    return result
 
 
 class _TimedSensor:
@@ -421,16 +534,21 @@ def run(
     seconds: float = 5.0,
     method: str = "blip-fuseppo",
     repeats: int = BENCH_SWEEP_REPEATS,
+    threads: int = TORCH_THREADS,
+    device: str = "cpu",
+    run_folder: Path | None = None,
 ) -> dict:
     """Dispatch ``lkbench bench WHAT``."""
     if what == "env":
         return bench_env(scenario, seconds)
     if what == "train":
-        return bench_train(scenario, method)
+        return bench_train(scenario, method, threads=threads, device=device)
+    if what == "eval":
+        return bench_eval(scenario, method, trials=BUDGETS["standard"].eval_trials, workers=threads, run=run_folder)
     if what == "lane-detector":
         return bench_lane_detector()
     if what == "semantic":
         return bench_semantic(scenario, seconds)
     if what == "sweep":
         return bench_sweep(scenario, method, repeats=repeats)
-    raise ValueError(f"bench: unknown measurement {what!r} (allowed: env, lane-detector, train, semantic, sweep)")
+    raise ValueError(f"bench: unknown measurement {what!r} (allowed: env, lane-detector, train, eval, semantic, sweep)")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -177,6 +178,7 @@ def _cmd_run(args) -> int:
             overrides=args.set,
             command=("lkbench", *sys.argv[1:]),
             eval_trials=args.trials,
+            threads=args.threads,
         )
     except (RunInputError, UnknownMethod) as exc:
         raise UsageError(str(exc)) from None
@@ -236,9 +238,15 @@ def _cmd_eval(args) -> int:
     from lkbench.protocol import evaluate_run
     from lkbench.run_folder import RunInputError
 
+    if args.precision not in (None, "fp32", "bf16"):
+        raise UsageError(f"--precision: {args.precision!r} (allowed: fp32, bf16)")
+    if not 1 <= args.workers <= (os.cpu_count() or 1):
+        raise UsageError(f"--workers: {args.workers} (allowed: 1..{os.cpu_count() or 1}, this machine's cores)")
     other = load_scenario(args.scenario) if args.scenario else None
     try:
-        result = evaluate_run(Path(args.run), trials=args.trials, other=other)
+        result = evaluate_run(
+            Path(args.run), trials=args.trials, other=other, precision=args.precision, workers=args.workers
+        )
     except RunInputError as exc:
         raise UsageError(str(exc)) from None
     if args.json:
@@ -369,11 +377,35 @@ def _cmd_bench(args) -> int:
         method = get_method(args.method)
     except UnknownMethod as exc:
         raise UsageError(str(exc)) from None
-    if args.what in ("train", "sweep") and not method.trains:
+    cores = os.cpu_count() or 1
+    if not 1 <= args.threads <= cores:
+        raise UsageError(f"--threads: {args.threads} (allowed: 1..{cores}, this machine's cores)")
+    if args.device not in ("cpu", "cuda"):
+        raise UsageError(f"--device: {args.device!r} (allowed: cpu, cuda)")
+    if args.what in ("train", "eval", "sweep") and not method.trains:
         raise UsageError(f"--method: {method.name} does not train (allowed: a method that trains, e.g. blip-fuseppo)")
-    result = bench.run(
-        args.what, scenario=load_scenario(args.scenario), seconds=args.seconds, method=args.method, repeats=args.repeats
-    )
+    from lkbench.device import resolve_device
+    from lkbench.run_folder import RunInputError
+
+    try:
+        resolve_device(args.device)
+    except ValueError as exc:
+        raise UsageError(f"--device: {exc}") from None
+    if args.run and args.what != "eval":
+        raise UsageError(f"--run: only `bench eval` times a run's model (got `bench {args.what}`)")
+    try:
+        result = bench.run(
+            args.what,
+            scenario=load_scenario(args.scenario),
+            seconds=args.seconds,
+            method=args.method,
+            repeats=args.repeats,
+            threads=args.threads,
+            device=args.device,
+            run_folder=Path(args.run) if args.run else None,
+        )
+    except RunInputError as exc:
+        raise UsageError(str(exc)) from None
     if args.json:
         print(json.dumps(result))
     else:
@@ -434,8 +466,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--budget",
         default="smoke",
-        metavar="smoke|quick|paper",
-        help="preset of steps, camera size and evaluation trials (default smoke)",
+        metavar="smoke|quick|standard|paper",
+        help="preset of steps, camera size and evaluation trials (default smoke; see docs/running.md)",
     )
     run.add_argument("--steps", type=int, help="training steps (default: the budget's)")
     run.add_argument("--seed", type=int, help="training seed (default: drawn and printed)")
@@ -444,6 +476,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--device", default="auto", metavar="auto|cpu|cuda")
     run.add_argument("--trials", type=int, help="evaluation trials after training (default: the budget's)")
     run.add_argument("--n-envs", type=int, default=1, dest="n_envs", help="parallel environments")
+    run.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="cores the run may use (torch threads for training, processes for evaluation); default 1, "
+        "as in a sweep; give a run that owns the machine all of them",
+    )
     run.add_argument(
         "--set",
         action="append",
@@ -462,6 +501,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="OTHER",
         help="drive the trained model on another scenario; results go beside the run's own as eval-NAME.json",
     )
+    evaluate.add_argument(
+        "--precision", metavar="fp32|bf16", help="evaluate in another precision than the run trained in"
+    )
+    evaluate.add_argument("--workers", type=int, default=1, help="processes that step the trials' environments")
     evaluate.add_argument("--json", action="store_true")
     evaluate.set_defaults(func=_cmd_eval)
 
@@ -480,7 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--methods", metavar="LIST", help="comma-separated, see `lkbench methods`")
     sweep.add_argument("--scenarios", metavar="LIST", help="comma-separated scenario names or files")
     sweep.add_argument("--seeds", metavar="LIST", help="comma-separated training seeds, e.g. 0,1,2")
-    sweep.add_argument("--budget", metavar="smoke|quick|paper")
+    sweep.add_argument("--budget", metavar="smoke|quick|standard|paper")
     sweep.add_argument("--out", metavar="DIR", help="folder of the run folders")
     sweep.add_argument("--steps", type=int, help="training steps (default: the budget's)")
     sweep.add_argument("--trials", type=int, help="evaluation trials (default: the budget's)")
@@ -499,13 +542,20 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.set_defaults(func=_cmd_sweep)
 
     bench = commands.add_parser("bench", help="measure speeds, side by side in one run")
-    bench.add_argument("what", choices=["env", "lane-detector", "train", "semantic", "sweep"])
-    bench.add_argument("--method", default="blip-fuseppo", help="the method `bench train` and `bench sweep` train")
+    bench.add_argument("what", choices=["env", "lane-detector", "train", "eval", "semantic", "sweep"])
+    bench.add_argument(
+        "--method", default="blip-fuseppo", help="the method `bench train`, `bench eval` and `bench sweep` use"
+    )
     bench.add_argument("--scenario", default="curved-traffic", metavar="FILE")
     bench.add_argument("--seconds", type=float, default=5.0, help="time spent on each measured side")
     bench.add_argument(
         "--repeats", type=int, default=3, help="`bench sweep`: pairs of sweeps (1, 2 workers) per backend"
     )
+    bench.add_argument(
+        "--threads", type=int, default=1, help="`train`: torch threads and evaluation processes; `eval`: processes"
+    )
+    bench.add_argument("--device", default="cpu", metavar="cpu|cuda", help="`bench train`: where the networks run")
+    bench.add_argument("--run", metavar="DIR", help="`bench eval`: time this finished run's model (default: untrained)")
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(func=_cmd_bench)
     return parser

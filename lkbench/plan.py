@@ -16,7 +16,8 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from baselines.registry import Method, PPOSettings, get_method
+from baselines.precision import resolve_precision
+from baselines.registry import LearnerSettings, Method, PPOSettings, get_method
 from lkbench.device import resolve_device
 from lkbench.protocol import EVAL_SEED_BASE, TORCH_THREADS, checked_trials
 from lkbench.run_folder import RunFolder, RunInputError
@@ -45,6 +46,9 @@ BUDGETS = {
     for b in [
         Budget("smoke", steps=256, camera_px=32, eval_trials=2, ppo_n_steps=128),
         Budget("quick", steps=8_192, camera_px=64, eval_trials=20, ppo_n_steps=1024),
+        # The paper's length and trials with the camera CPUs can afford: the budget of reference results.
+        Budget("standard", steps=100_000, camera_px=64, eval_trials=100),
+        # The paper's own camera size too (224 px): for GPUs.
         Budget("paper", steps=100_000, camera_px=224, eval_trials=100),
     ]
 }
@@ -66,6 +70,13 @@ class RunPlan:
     device: str
     n_envs: int
     command: tuple[str, ...] = field(default_factory=tuple)
+    threads: int = TORCH_THREADS
+    """Cores the run may use: torch threads of its training, processes of its evaluation's environments."""
+
+    @property
+    def precision(self) -> str | None:
+        """The learner's resolved precision (``fp32`` or ``bf16``); None for the classical controller."""
+        return self.settings.precision if isinstance(self.settings, LearnerSettings) else None
 
     @property
     def rollout_steps(self) -> int | None:
@@ -129,11 +140,13 @@ def plan_run(
     overrides: list[str] | None = None,
     command: tuple[str, ...] = (),
     eval_trials: int | None = None,
+    threads: int = TORCH_THREADS,
 ) -> RunPlan:
     """Validate and resolve a run; raises :class:`RunInputError` (or ScenarioError) on bad input.
 
     Models the run needs (a BLIP folder, the embedding package) are checked here, before anything
-    is written; ``captioner`` overrides the scenario's ``semantic.captioner``.
+    is written; ``captioner`` overrides the scenario's ``semantic.captioner``. The device and the
+    settings' ``precision`` are resolved (``auto`` becomes what this machine runs).
     """
     from lkbench.semantic import check_semantic, with_captioner  # with the road and sensors: not for bad flags
 
@@ -147,6 +160,9 @@ def plan_run(
     eval_trials = checked_trials(preset.eval_trials if eval_trials is None else eval_trials)
     if n_envs < 1 or n_envs > 64:
         raise RunInputError(f"--n-envs: {n_envs} (allowed: 1..64)")
+    cores = os.cpu_count() or 1
+    if not 1 <= threads <= cores:
+        raise RunInputError(f"--threads: {threads} (allowed: 1..{cores}, this machine's cores)")
     drawn = seed is None
     if seed is None:
         seed = int(np.random.default_rng().integers(EVAL_SEED_BASE))
@@ -178,6 +194,9 @@ def plan_run(
         raise RunInputError("\n".join(line.replace("--set: ", "--set ", 1) for line in lines)) from None
     except ValueError as exc:
         raise RunInputError(f"--set: {exc}") from None
+    resolved_device = _resolve_device(device)
+    if isinstance(settings, LearnerSettings):
+        settings = settings.model_copy(update={"precision": resolve_precision(settings.precision, resolved_device)})
     rollout = rollout_steps(settings, n_envs)
     if rollout is not None and isinstance(settings, PPOSettings):
         if steps < rollout:
@@ -191,7 +210,7 @@ def plan_run(
                 f"(allowed: <= {rollout})"
             )
     plan = RunPlan(
-        chosen, resolved, settings, seed, steps, preset, eval_trials, _resolve_device(device), n_envs, command
+        chosen, resolved, settings, seed, steps, preset, eval_trials, resolved_device, n_envs, command, threads
     )
     if drawn:
         log.info("seed: %d (drawn at random; pass --seed %d to repeat this run)", seed, seed)
@@ -244,7 +263,7 @@ def run_config(plan: RunPlan) -> dict[str, Any]:
             "platform": platform.platform(),
             "processor": platform.processor() or platform.machine(),
             "cpus": os.cpu_count(),
-            "torch_threads": TORCH_THREADS,
+            "torch_threads": plan.threads,
         },
     }
 
@@ -258,6 +277,7 @@ def plan_from_folder(folder: Path) -> RunPlan:
         settings = method.resolve_settings(config["method_settings"] or {})
         budget = BUDGETS[config["budget"]]
         numbers = int(config["seed"]), int(config["steps"]), int(config["evaluation"]["trials"]), int(config["n_envs"])
+        threads = int((config.get("machine") or {}).get("torch_threads", TORCH_THREADS))
     except (ValidationError, KeyError, TypeError, ValueError) as exc:
         raise RunInputError(
             f"{config_path}: not as lkbench run wrote it ({type(exc).__name__}: {' '.join(str(exc).split())[:200]})"
@@ -274,4 +294,5 @@ def plan_from_folder(folder: Path) -> RunPlan:
         _resolve_device(config["device"]),
         n_envs,
         tuple(config.get("command") or ()),
+        min(threads, os.cpu_count() or 1),
     )

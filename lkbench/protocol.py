@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 import zipfile
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,7 @@ __all__ = [
     "EVAL_SEED_BASE",
     "checked_trials",
     "TORCH_THREADS",
+    "EVAL_BATCH",
     "SENSING_SECTIONS",
     "method_env",
     "load_policy",
@@ -36,8 +38,12 @@ __all__ = [
 EVAL_SEED_BASE = 1_000_000
 """Evaluation trial i resets with seed EVAL_SEED_BASE + i; training seeds must stay below it."""
 TORCH_THREADS = 1
-"""Torch threads of a run and of its evaluations: on 2 cores a second thread slows small networks and
-BLIP down, and results depend on the thread count, so every run and evaluation uses the same."""
+"""Torch threads of a run (unless ``--threads``) and of every evaluation's policy forward: on 2 shared
+cores a second thread slows small networks and BLIP down, and results depend on the thread count, so
+every evaluation uses the same."""
+EVAL_BATCH = 20
+"""Trials an evaluation steps in lockstep, and the rows of every policy forward (:class:`BatchedPolicy`):
+a divisor of the 100 trials of the ``standard`` and ``paper`` budgets, so that no slot drives more."""
 
 
 def checked_trials(trials: int) -> int:
@@ -78,16 +84,47 @@ def load_policy(method: Method, model_path: Path, device: str = "cpu", **kwargs)
 
 
 def evaluate(
-    method: Method, scenario: Scenario, controller, trials: int, files: EvaluationFiles, identity: dict[str, Any]
+    method: Method,
+    scenario: Scenario,
+    model,
+    trials: int,
+    files: EvaluationFiles,
+    identity: dict[str, Any],
+    workers: int = 1,
 ) -> dict[str, Any]:
     """The evaluation protocol: ``trials`` deterministic drives from ``random`` starts, trial i reset with
     seed EVAL_SEED_BASE + i (the same drives for every method); writes the evaluation's ``files``
-    (metrics, per-step log, one row per trial: seed, steps, return, end flags, completion, end reason)."""
-    from lkbench.evaluation import run_episodes
+    (metrics, per-step log, one row per trial: seed, steps, return, end flags, completion, end reason).
+
+    A learned ``model`` drives EVAL_BATCH trials at a time in lockstep, one batched forward per step
+    on one torch thread, their environments spread over ``workers`` processes (the results do not
+    depend on ``workers``); the classical controller (``model`` None) drives them one by one.
+    """
+    import torch
+
+    from baselines.agents import BatchedPolicy
+    from baselines.classical import LaneKeepingAssistant
+    from lkbench.evaluation import run_episodes, run_trials_batched
 
     eval_scenario = scenario.model_copy(update={"ego": scenario.ego.model_copy(update={"start": "random"})})
     started = time.perf_counter()
-    rollout = run_episodes(method_env(method, eval_scenario), controller, trials, EVAL_SEED_BASE)
+    if model is None:
+        rollout = run_episodes(method_env(method, eval_scenario), LaneKeepingAssistant(), trials, EVAL_SEED_BASE)
+    else:
+        threads = torch.get_num_threads()
+        torch.set_num_threads(TORCH_THREADS)
+        try:
+            rollout = run_trials_batched(
+                eval_scenario,
+                partial(method_env, method, eval_scenario),
+                BatchedPolicy(model, EVAL_BATCH),
+                trials,
+                EVAL_SEED_BASE,
+                EVAL_BATCH,
+                workers,
+            )
+        finally:
+            torch.set_num_threads(threads)
     wall_s = time.perf_counter() - started
     ci = bootstrap_ci(rollout.steps, rollout.episodes, rollout.lane_width_m, rollout.target_speed_kmh, seed=0)
     result = {
@@ -99,6 +136,8 @@ def evaluate(
         "eval_seed_base": EVAL_SEED_BASE,
         "lane_width_m": rollout.lane_width_m,
         "target_speed_kmh": rollout.target_speed_kmh,
+        "eval_batch": EVAL_BATCH,
+        "eval_workers": workers if model is not None else 1,
         "wall_s": wall_s,
     }
     write_with(files.steps_path, lambda tmp: rollout.steps.to_parquet(tmp, index=False))
@@ -111,19 +150,22 @@ SENSING_SECTIONS = ("camera", "lidar", "lane_detector", "pid", "semantic", "rewa
 """Scenario sections a trained model depends on: kept from the run when it is driven on another scenario."""
 
 
-def evaluate_run(folder: Path, trials: int = 100, other: Scenario | None = None) -> dict[str, Any]:
+def evaluate_run(
+    folder: Path, trials: int = 100, other: Scenario | None = None, precision: str | None = None, workers: int = 1
+) -> dict[str, Any]:
     """Re-evaluate the finished run in ``folder`` with ``trials`` trials, on its scenario or on ``other``.
 
     On its own scenario the run's ``eval.json`` and ``eval_steps.parquet`` are rewritten; on another
     one the results go beside them as ``eval-NAME.json``, ``eval_steps-NAME.parquet`` and
     ``eval_episodes-NAME.parquet``. ``other`` supplies the road, traffic, ego, episode and
     conditions; the run keeps its sensing, reward and termination settings
-    (:data:`SENSING_SECTIONS`) because its model was trained on them.
+    (:data:`SENSING_SECTIONS`) because its model was trained on them. ``precision`` (``fp32``,
+    ``bf16``) evaluates the model in another precision than it was trained in (the result records
+    it); ``workers`` spreads the trials' environments over processes.
     """
     import torch
 
-    from baselines.agents import policy_controller
-    from baselines.classical import LaneKeepingAssistant
+    from baselines.precision import resolve_precision, set_precision
 
     run = RunFolder(folder)
     checked_trials(trials)
@@ -135,18 +177,24 @@ def evaluate_run(folder: Path, trials: int = 100, other: Scenario | None = None)
         data = other.to_dict()
         data.update({key: config["scenario"][key] for key in SENSING_SECTIONS})
         scenario = scenario_from_dict(data, source=other.source)
-    controller = policy_controller(load_policy(method, run.model_path)) if method.trains else LaneKeepingAssistant()
+    model = load_policy(method, run.model_path) if method.trains else None
+    identity = {
+        "method": method.name,
+        "seed": config["seed"],
+        "budget": config["budget"],
+        "steps_trained": config["steps"] if method.trains else 0,
+        "trained_on": config["scenario"]["name"],
+    }
+    if model is not None:
+        trained_in = (config["method_settings"] or {}).get("precision", "fp32")
+        identity["precision"] = trained_in if precision is None else resolve_precision(precision, "cpu")
+        set_precision(model.policy, identity["precision"])
     return evaluate(
         method,
         scenario,
-        controller,
+        model,
         trials,
         run.evaluation(other.name if other is not None else None),
-        {
-            "method": method.name,
-            "seed": config["seed"],
-            "budget": config["budget"],
-            "steps_trained": config["steps"] if method.trains else 0,
-            "trained_on": config["scenario"]["name"],
-        },
+        identity,
+        workers,
     )

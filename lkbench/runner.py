@@ -22,11 +22,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from tqdm import tqdm
 
-from baselines.agents import policy_controller
-from baselines.classical import LaneKeepingAssistant
 from lkbench.atomic import write_with, write_yaml
 from lkbench.plan import RunPlan, run_config
-from lkbench.protocol import TORCH_THREADS, evaluate, load_policy, method_env
+from lkbench.protocol import evaluate, load_policy, method_env
 from lkbench.run_folder import TRAIN_LOG_COLUMNS, RunFolder, RunInputError
 
 __all__ = ["execute_run", "resume_point"]
@@ -186,13 +184,13 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     run.write_status("running", started_unix=started, resumed_from_step=done_steps)
     if not resume:
         write_yaml(run.config_path, run_config(plan))
-    torch.set_num_threads(TORCH_THREADS)
+    torch.set_num_threads(plan.threads)
     torch.manual_seed(plan.seed)
     np.random.seed(plan.seed % 2**32)
     train_log = None
     try:
         if trained:
-            controller = policy_controller(load_policy(plan.method, run.model_path, plan.device))
+            model = load_policy(plan.method, run.model_path, plan.device)
         elif plan.method.trains:
             # A resumed run seeds its environments by the checkpoint's step, not to replay the first episodes.
             vec_env = make_vec_env(
@@ -216,15 +214,14 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
             )
             train_log.close()
             write_with(run.model_path, lambda tmp: model.save(tmp))
-            controller = policy_controller(model)
             vec_env.close()
         else:
             write_with(run.train_log_path, lambda tmp: tmp.write_text(",".join(TRAIN_LOG_COLUMNS) + "\n"))
-            controller = LaneKeepingAssistant()
+            model = None
         result = evaluate(
             plan.method,
             plan.scenario,
-            controller,
+            model,
             plan.eval_trials,
             run.evaluation(),
             {
@@ -232,7 +229,9 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                 "seed": plan.seed,
                 "budget": plan.budget.name,
                 "steps_trained": plan.steps if plan.method.trains else 0,
+                **({"precision": plan.precision} if plan.method.trains else {}),
             },
+            workers=plan.threads,
         )
         finished = time.time()
         run.write_status(

@@ -10,10 +10,10 @@ import pytest
 import torch
 import yaml
 
-from baselines.agents import policy_controller
+from baselines.agents import BatchedPolicy
 from baselines.registry import METHODS
 from lkbench.plan import plan_from_folder, plan_run
-from lkbench.protocol import EVAL_SEED_BASE, load_policy, method_env
+from lkbench.protocol import EVAL_BATCH, EVAL_SEED_BASE, load_policy, method_env
 from lkbench.run_folder import RunFolder, RunInputError
 from lkbench.runner import execute_run
 from lkbench.scenario import scenario_from_dict
@@ -92,8 +92,9 @@ def test_every_method_runs_and_writes_the_run_folder(name, tmp_path):
         assert extractor.branches == METHODS[name].observation and extractor.features_dim == 128
         env = method_env(METHODS[name], plan.scenario)
         obs, _ = env.reset(seed=EVAL_SEED_BASE)
-        first = policy_controller(model)(obs, env)
-        again = policy_controller(load_policy(METHODS[name], out / "model.zip"))(obs, env)
+        batch = {key: np.stack([value] * EVAL_BATCH) for key, value in obs.items()}
+        first = BatchedPolicy(model, EVAL_BATCH)(batch)[0]
+        again = BatchedPolicy(load_policy(METHODS[name], out / "model.zip"), EVAL_BATCH)(batch)[0]
         assert np.array_equal(first, again) and env.action_space.contains(first.astype(np.float32))
     assert result["rmse_m"] == stored["rmse_m"]
 
@@ -122,7 +123,7 @@ def test_same_seed_same_first_actions(tmp_path):
         ),
         ({"method": "ppo", "overrides": ["n_steps=many"]}, r"n_steps: 'many' has the wrong type"),
         ({"method": "ppo", "overrides": ["novalue"]}, r"--set: 'novalue' is not key=value"),
-        ({"method": "ppo", "budget": "huge"}, r"--budget: 'huge' \(allowed: smoke, quick, paper\)"),
+        ({"method": "ppo", "budget": "huge"}, r"--budget: 'huge' \(allowed: smoke, quick, standard, paper\)"),
         ({"method": "ppo", "steps": 100, "overrides": ["n_steps=256"]}, r"less than one PPO rollout"),
         ({"method": "ppo", "steps": 0}, r"--steps: 0 \(allowed: >= 1\)"),
         ({"method": "ppo", "seed": EVAL_SEED_BASE}, r"--seed: .* kept for evaluation"),

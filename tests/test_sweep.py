@@ -70,7 +70,7 @@ def cli(*args, **kwargs):
     [
         ({"methods": ["ppo", "dqn"]}, r"test: methods: .*unknown method\(s\) dqn \(allowed: blip-fuseppo"),
         ({"seeds": [1_000_000]}, r"test: seeds: .*seed\(s\) \[1000000\] \(allowed: 0\.\.999999"),
-        ({"budget": "huge"}, r"test: budget: .*'huge' \(allowed: smoke, quick, paper\)"),
+        ({"budget": "huge"}, r"test: budget: .*'huge' \(allowed: smoke, quick, standard, paper\)"),
         ({"scenarios": ["nowhere"]}, r"test: scenarios: .*no scenario file or shipped scenario nowhere"),
         ({"workers": 0}, r"test: workers: 0 is out of range"),
         ({"backend": "slurm"}, r"test: backend: "),

@@ -1,0 +1,75 @@
+"""The numeric path of the learners' networks: fp32, or bf16 mixed precision where the hardware has it.
+
+``bf16`` runs the fused extractor (the CNN and the fusion layer, nearly all of the arithmetic) under
+torch autocast in bfloat16 with channels-last images, forward and backward; its output, the policy
+and value heads, the distributions (log-probabilities, ratios), advantages, value targets, losses and
+the optimiser state stay fp32, and so do the weights (autocast casts copies). So a model saved in
+one precision loads and runs in the other: only :func:`set_precision` changes.
+
+``auto`` is bf16 where the device computes it natively (a CPU with AVX512-BF16 or AMX, a CUDA GPU
+with bf16 support) and fp32 elsewhere; pick ``fp32`` for results that repeat bit for bit on any CPU.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal
+
+if TYPE_CHECKING:
+    from torch import nn
+
+__all__ = ["PRECISIONS", "Precision", "native_bf16", "resolve_precision", "set_precision"]
+
+log = logging.getLogger(__name__)
+
+Precision = Literal["auto", "fp32", "bf16"]
+PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16")
+_CPU_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        text = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return set()
+    return {flag for line in text.splitlines() if line.startswith("flags") for flag in line.split(":", 1)[1].split()}
+
+
+def native_bf16(device: str) -> bool:
+    """Whether ``device`` (``cpu`` or ``cuda``) computes bfloat16 matrix products natively."""
+    import torch  # here, not at import: planning a run resolves precision before torch is needed
+
+    if device == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if hasattr(torch.cpu, "_is_avx512_bf16_supported") and torch.cpu._is_avx512_bf16_supported():
+        return True
+    return bool(set(_CPU_BF16_FLAGS) & _cpu_flags())
+
+
+def resolve_precision(precision: str, device: str) -> Literal["fp32", "bf16"]:
+    """``auto`` -> ``bf16`` where :func:`native_bf16`, else ``fp32``; ``fp32`` and ``bf16`` stay.
+
+    ``bf16`` on a device without native support is allowed (torch emulates it, slowly) and logged.
+    Raises ValueError naming what is allowed for any other name.
+    """
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    if precision == "fp32":
+        return "fp32"
+    if precision == "bf16":
+        if not native_bf16(device):
+            log.warning("precision bf16 on %s without native bf16: torch emulates it, slower than fp32", device)
+        return "bf16"
+    raise ValueError(f"precision {precision!r} (allowed: {', '.join(PRECISIONS)})")
+
+
+def set_precision(module: nn.Module, precision: Literal["fp32", "bf16"]) -> None:
+    """Switch every fused extractor inside ``module`` (a policy, or a model's ``policy``) to ``precision``."""
+    from baselines.extractor import FusedExtractor
+
+    found = [m for m in module.modules() if isinstance(m, FusedExtractor)]
+    if not found:
+        raise ValueError(f"set_precision: {type(module).__name__} holds no FusedExtractor")
+    for extractor in found:
+        extractor.set_precision(precision)

@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# Does the fast numeric path change what is learned? ppo-pid at the quick budget, seeds 0-2, trained in
+# fp32 and in bf16 mixed precision (same seeds, same everything else), 100 evaluation trials each.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+for precision in fp32 bf16; do
+  .venv/bin/lkbench sweep --methods ppo-pid --scenarios curved-traffic --seeds 0,1,2 --budget quick --trials 100 \
+    --set precision=$precision --workers 2 --no-compare --out runs/precision/$precision
+done
+.venv/bin/lkbench compare runs/precision --out results/precision/comparison
