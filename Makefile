@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN = $(VENV)/bin
 STAMP = $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench clean
+.PHONY: demo test test-all lint bench gpu-check clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,9 @@ lint: $(STAMP)
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -m ''
+
+gpu-check: $(STAMP)
+	BIN=$(BIN) bash scripts/gpu-check.sh
 
 bench: $(STAMP)
 	$(BIN)/lkbench bench env --scenario scenarios/curved-traffic.yaml

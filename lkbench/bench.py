@@ -221,8 +221,8 @@ def bench_train(
     the real environment, ``floor`` the fast path on a stand-in with identical spaces that costs
     nothing, so ``ratio`` = fast / floor says how much of the training time the environment takes
     (1 = none). ``standard_run_minutes`` projects one ``standard`` run (100,000 steps, then its 100
-    evaluation trials with ``threads`` worker processes) from the fast rate and the evaluation rate
-    measured by :func:`bench_eval` on this model's trials.
+    evaluation trials with ``threads`` worker processes) from the fast rate and the per-step rate of
+    :func:`bench_eval` (batched, an untrained model: pessimistic for the evaluation's part).
     """
     torch.set_num_threads(threads)
     plan = plan_run(method, scenario, seed=0, budget=budget, device=device, threads=threads)
@@ -242,9 +242,10 @@ def bench_train(
             make_env, precision = sides[side]
             elapsed[side] += _learn_seconds(plan, make_env, precision, steps)
     rate = {side: repeats * steps / seconds for side, seconds in elapsed.items()}
-    evaluation = bench_eval(scenario, method, EVAL_BATCH, threads, ("batched",), budget)
+    evaluation = bench_eval(scenario, method, 2 * EVAL_BATCH, threads, ("batched",), budget)
     standard = BUDGETS["standard"]
-    # Full-length trials (a trained model's mostly are) at the measured per-step rate.
+    # Full-length trials (a trained model's mostly are) at the per-step rate measured on an untrained
+    # model's short ones, where resets and the workers' start-up weigh more: a pessimistic estimate.
     eval_minutes = standard.eval_trials * episode_steps / evaluation["batched_steps_per_s"] / 60
     return {
         "method": method,
@@ -544,7 +545,7 @@ def run(
     if what == "train":
         return bench_train(scenario, method, threads=threads, device=device)
     if what == "eval":
-        return bench_eval(scenario, method, trials=BUDGETS["standard"].eval_trials, workers=threads, run=run_folder)
+        return bench_eval(scenario, method, trials=2 * EVAL_BATCH, workers=threads, run=run_folder)
     if what == "lane-detector":
         return bench_lane_detector()
     if what == "semantic":

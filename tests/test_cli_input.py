@@ -246,6 +246,17 @@ def test_atomic_writes_follow_the_umask(tmp_path, umask, mode):
             "--captioner: 'nope' is not allowed (allowed: 'template' or 'blip')",
         ),
         (["run", "--method", "ppo", "--set", "scenario.=1"], "lkbench run: --set: 'scenario.=1' is not key=value"),
+        (["run", "--method", "ppo", "--threads", "0"], f"lkbench run: --threads: 0 (allowed: 1..{os.cpu_count()}"),
+        (
+            ["run", "--method", "ppo", "--set", "precision=half"],
+            "lkbench run: --set precision: 'half' is not allowed (allowed: 'auto', 'fp32' or 'bf16')",
+        ),
+        (["eval", "nowhere", "--precision", "fp16"], "lkbench eval: --precision: 'fp16' (allowed: fp32, bf16)"),
+        (["eval", "nowhere", "--workers", "0"], "lkbench eval: --workers: 0 (allowed: 1.."),
+        (["bench", "train", "--threads", "999"], "lkbench bench: --threads: 999 (allowed: 1.."),
+        (["bench", "train", "--run", "x"], "lkbench bench: --run: only `bench eval` times a run's model"),
+        (["bench", "eval", "--run", "nowhere"], "lkbench bench: nowhere"),
+        (["bench", "train", "--device", "tpu"], "lkbench bench: --device: 'tpu' (allowed: cpu, cuda)"),
     ],
 )
 def test_other_commands_refuse_bad_input_in_one_line(argv, needle, capsys):

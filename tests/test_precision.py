@@ -15,6 +15,7 @@ from lkbench.plan import plan_run
 from lkbench.protocol import evaluate_run, load_policy
 from lkbench.run_folder import RunInputError
 from lkbench.runner import execute_run
+from lkbench.scenario import load_scenario
 from tests.test_runner import TINY
 
 SPACE = spaces.Dict(
@@ -114,3 +115,19 @@ def test_a_bf16_model_evaluates_in_fp32_and_back(tmp_path):
     assert model.policy.features_extractor.precision == "fp32"
     with pytest.raises(ValueError, match="holds no FusedExtractor"):
         set_precision(torch.nn.Linear(2, 2), "fp32")
+
+
+@pytest.mark.expensive
+def test_bf16_learns_what_fp32_learns(tmp_path):
+    """ppo-pid at the quick budget, seeds 0 and 1, in both precisions (~15 min on 2 cores)."""
+    rmse: dict[str, list[float]] = {"fp32": [], "bf16": []}
+    for precision, values in rmse.items():
+        for seed in (0, 1):
+            scenario = load_scenario("curved-traffic")
+            plan = plan_run("ppo-pid", scenario, seed=seed, budget="quick", overrides=[f"precision={precision}"])
+            result = execute_run(plan, tmp_path / f"{precision}-{seed}", show_progress=False)
+            assert result["departure_rate"] <= 0.1, (precision, seed, result["departure_rate"])
+            values.append(result["rmse_m"])
+    # Measured (results/precision/): seed-to-seed spread 0.16-0.26 m in either precision.
+    assert abs(np.mean(rmse["bf16"]) - np.mean(rmse["fp32"])) < 0.1, rmse
+    assert max(rmse["bf16"]) < 0.4, rmse

@@ -7,4 +7,6 @@ for precision in fp32 bf16; do
   .venv/bin/lkbench sweep --methods ppo-pid --scenarios curved-traffic --seeds 0,1,2 --budget quick --trials 100 \
     --set precision=$precision --workers 2 --no-compare --out runs/precision/$precision
 done
-.venv/bin/lkbench compare runs/precision --out results/precision/comparison
+for precision in fp32 bf16; do
+  .venv/bin/lkbench compare runs/precision/$precision --out results/precision/$precision
+done
