@@ -303,3 +303,14 @@ def test_an_interrupted_compare_leaves_no_summary_beside_new_tables(runs, tmp_pa
     with pytest.raises(KeyboardInterrupt):
         compare.compare([runs / "pid", runs / "ppo"], out)
     assert not (out / "summary.md").exists()
+
+
+def test_a_reader_that_goes_away_gets_no_traceback():
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "lkbench.cli", "methods"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    process.stdout.close()  # before lkbench has printed anything: its first write meets a closed pipe
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 0 and b"Traceback" not in err, err.decode()
