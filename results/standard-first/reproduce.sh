@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# The first standard-budget runs: blip-fuseppo, seed 0, in bf16 (this CPU's auto) and in fp32, each alone
+# with both cores (16 min and, undisturbed, about 27 min here), then every checkpoint on 20 trials.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+.venv/bin/lkbench run --method blip-fuseppo --budget standard --seed 0 --threads 2 --out runs/standard/blip-fuseppo-s0
+.venv/bin/lkbench run --method blip-fuseppo --budget standard --seed 0 --threads 2 --set precision=fp32 \
+  --out runs/standard/blip-fuseppo-s0-fp32
+.venv/bin/python results/standard-first/checkpoints.py runs/standard/blip-fuseppo-s0 runs/standard/blip-fuseppo-s0-fp32 \
+  --json results/standard-first/checkpoints.json
+.venv/bin/lkbench show runs/standard/blip-fuseppo-s0 runs/standard/blip-fuseppo-s0-fp32 > results/standard-first/show.txt
