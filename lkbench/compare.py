@@ -285,9 +285,13 @@ def read_run(folder: Path) -> dict:
 
 
 def metrics_table(folders: list[Path]) -> str:
-    """A Markdown table: one column per run (method, seed, budget), one row per evaluation metric."""
+    """A Markdown table: one column per run (method, seed, budget, steps, precision), one row per metric."""
     runs = [read_run(folder) for folder in folders]
-    header = ["metric"] + [f"{r['method']} (seed {r['seed']}, {r['budget']}, {r['steps_trained']} steps)" for r in runs]
+    header = ["metric"] + [
+        f"{r['method']} (seed {r['seed']}, {r['budget']}, {r['steps_trained']} steps"
+        + (f", {r['precision']})" if "precision" in r else ")")
+        for r in runs
+    ]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for key in METRIC_KEYS:
         cells = []

@@ -11,6 +11,7 @@ from gymnasium import spaces
 from baselines.extractor import FusedExtractor
 from baselines.precision import native_bf16, resolve_precision, set_precision
 from baselines.registry import METHODS
+from lkbench.compare import metrics_table
 from lkbench.plan import plan_run
 from lkbench.protocol import evaluate_run, load_policy
 from lkbench.run_folder import RunInputError
@@ -110,6 +111,7 @@ def test_a_bf16_model_evaluates_in_fp32_and_back(tmp_path):
     assert as_fp32["precision"] == "fp32" and as_fp32["episodes"] == 2
     as_trained = evaluate_run(tmp_path / "run", trials=plan.eval_trials)
     assert as_trained["precision"] == "bf16" and as_trained["rmse_m"] == trained["rmse_m"]
+    assert "ppo (seed 0, smoke, 64 steps, bf16) |" in metrics_table([tmp_path / "run"])
     model = load_policy(METHODS["ppo"], tmp_path / "run" / "model.zip")
     set_precision(model.policy, "fp32")
     assert model.policy.features_extractor.precision == "fp32"
