@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, get_args
 
 if TYPE_CHECKING:
     from torch import nn
@@ -24,7 +24,8 @@ __all__ = ["PRECISIONS", "Precision", "native_bf16", "resolve_precision", "set_p
 log = logging.getLogger(__name__)
 
 Precision = Literal["auto", "fp32", "bf16"]
-PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16")
+"""What a learner's ``precision`` setting accepts."""
+PRECISIONS: tuple[str, ...] = get_args(Precision)
 _CPU_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 
 

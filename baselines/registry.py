@@ -8,9 +8,11 @@ from __future__ import annotations
 import difflib
 import importlib
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from baselines.precision import Precision
 
 __all__ = [
     "Method",
@@ -32,7 +34,7 @@ class _Settings(BaseModel):
 class LearnerSettings(_Settings):
     """What every learner's settings hold."""
 
-    precision: Literal["auto", "fp32", "bf16"] = "auto"
+    precision: Precision = "auto"
     """Numeric path of the networks (``baselines/precision.py``): ``auto`` is bf16 mixed precision where
     the device has native bf16, else fp32; a run records the resolved value in ``config.yaml``."""
 
