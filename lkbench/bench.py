@@ -26,7 +26,7 @@ from baselines.precision import resolve_precision
 from lkbench.env import LaneKeepingEnv
 from lkbench.evaluation import run_episodes, run_trials_batched
 from lkbench.plan import BUDGETS, plan_run
-from lkbench.protocol import EVAL_BATCH, EVAL_SEED_BASE, TORCH_THREADS, load_policy, method_env
+from lkbench.protocol import EVAL_BATCH, EVAL_SEED_BASE, TORCH_THREADS, evaluation_scenario, load_policy, method_env
 from lkbench.scenario import Scenario, load_scenario
 from lkbench.semantic.captioners import BlipCaptioner, build_captioner, with_captioner
 from lkbench.semantic.channel import TokenEncoding, semantic_sensors
@@ -306,7 +306,7 @@ def bench_eval(
         chosen, run_scenario = plan.method, plan.scenario
         vec_env = make_vec_env(lambda: method_env(chosen, run_scenario), n_envs=1, seed=0)
         model = chosen.build_model(vec_env, plan.settings, 0, "cpu", None, 1)
-    eval_scenario = run_scenario.model_copy(update={"ego": run_scenario.ego.model_copy(update={"start": "random"})})
+    eval_scenario = evaluation_scenario(run_scenario)
     make_env = partial(method_env, chosen, eval_scenario)
     seconds, episodes = {}, {}
     for side in sides:

@@ -234,14 +234,20 @@ def _resume_run(args) -> int:
     return 0
 
 
+def _check_cores(flag: str, count: int) -> None:
+    """Refuse a process or thread count outside 1..this machine's cores."""
+    cores = os.cpu_count() or 1
+    if not 1 <= count <= cores:
+        raise UsageError(f"{flag}: {count} (allowed: 1..{cores}, this machine's cores)")
+
+
 def _cmd_eval(args) -> int:
     from lkbench.protocol import evaluate_run
     from lkbench.run_folder import RunInputError
 
     if args.precision not in (None, "fp32", "bf16"):
         raise UsageError(f"--precision: {args.precision!r} (allowed: fp32, bf16)")
-    if not 1 <= args.workers <= (os.cpu_count() or 1):
-        raise UsageError(f"--workers: {args.workers} (allowed: 1..{os.cpu_count() or 1}, this machine's cores)")
+    _check_cores("--workers", args.workers)
     other = load_scenario(args.scenario) if args.scenario else None
     try:
         result = evaluate_run(
@@ -377,9 +383,7 @@ def _cmd_bench(args) -> int:
         method = get_method(args.method)
     except UnknownMethod as exc:
         raise UsageError(str(exc)) from None
-    cores = os.cpu_count() or 1
-    if not 1 <= args.threads <= cores:
-        raise UsageError(f"--threads: {args.threads} (allowed: 1..{cores}, this machine's cores)")
+    _check_cores("--threads", args.threads)
     if args.device not in ("cpu", "cuda"):
         raise UsageError(f"--device: {args.device!r} (allowed: cpu, cuda)")
     if args.what in ("train", "eval", "sweep") and not method.trains:

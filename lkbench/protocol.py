@@ -30,6 +30,7 @@ __all__ = [
     "EVAL_BATCH",
     "SENSING_SECTIONS",
     "method_env",
+    "evaluation_scenario",
     "load_policy",
     "evaluate",
     "evaluate_run",
@@ -83,6 +84,11 @@ def load_policy(method: Method, model_path: Path, device: str = "cpu", **kwargs)
         ) from None
 
 
+def evaluation_scenario(scenario: Scenario) -> Scenario:
+    """``scenario`` as every evaluation drives it: from ``random`` start poses, drawn by each trial's seed."""
+    return scenario.model_copy(update={"ego": scenario.ego.model_copy(update={"start": "random"})})
+
+
 def evaluate(
     method: Method,
     scenario: Scenario,
@@ -106,7 +112,7 @@ def evaluate(
     from baselines.classical import LaneKeepingAssistant
     from lkbench.evaluation import run_episodes, run_trials_batched
 
-    eval_scenario = scenario.model_copy(update={"ego": scenario.ego.model_copy(update={"start": "random"})})
+    eval_scenario = evaluation_scenario(scenario)
     started = time.perf_counter()
     if model is None:
         rollout = run_episodes(method_env(method, eval_scenario), LaneKeepingAssistant(), trials, EVAL_SEED_BASE)
