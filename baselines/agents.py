@@ -6,21 +6,24 @@ Kept apart from :mod:`baselines.registry` so that listing methods imports no tor
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from stable_baselines3.common.utils import LinearSchedule
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from baselines.ddpg import build_ddpg as build
 from baselines.fuse_ppo import MirrorPPO, policy_kwargs
 from baselines.precision import resolve_precision
-from baselines.registry import PPOSettings
+from baselines.registry import NOT_PPO_ARGUMENTS, LearnerSettings, PPOSettings
 from baselines.vl_safe import CostCriticPolicy, VLSafePPO
 from lkbench.scenario import Scenario
 from lkbench.semantic import semantic_sensors
 from lkbench.sensors.suite import ImageSensor, LidarSensor, PidSensor, Sensor
 
-__all__ = ["build_mirror_ppo", "build_vl_safe", "build_ddpg", "BatchedPolicy", "sensors_for"]
+__all__ = ["training_env", "build_mirror_ppo", "build_vl_safe", "build_ddpg", "BatchedPolicy", "sensors_for"]
 
 
 def sensors_for(scenario: Scenario, keys: Sequence[str]) -> list[Sensor]:
@@ -37,15 +40,32 @@ def sensors_for(scenario: Scenario, keys: Sequence[str]) -> list[Sensor]:
     return [sensor for key in keys for sensor in makers[key]()]
 
 
+def training_env(vec_env: VecEnv, settings: LearnerSettings, normalizer: Path | None = None) -> VecEnv:
+    """The vectorised environment a learner trains on: ``vec_env`` itself, or with ``normalize_reward``
+    stable-baselines3's ``VecNormalize`` over its rewards only (observations untouched), its running
+    statistics read from ``normalizer`` when resuming."""
+    if not settings.normalize_reward:
+        return vec_env
+    if normalizer is not None and normalizer.is_file():
+        return VecNormalize.load(str(normalizer), vec_env)
+    return VecNormalize(vec_env, norm_obs=False, norm_reward=True, gamma=settings.gamma)
+
+
 def _ppo_kwargs(settings: PPOSettings) -> dict[str, Any]:
     """SB3 PPO keyword arguments: the PPO table's fields only (VL-SAFE's own go to its constructor)."""
-    return settings.model_dump(include=set(PPOSettings.model_fields) - {"mirror", "precision"})
+    kwargs = settings.model_dump(include=set(PPOSettings.model_fields) - NOT_PPO_ARGUMENTS)
+    if settings.learning_rate_schedule == "linear":
+        kwargs["learning_rate"] = LinearSchedule(settings.learning_rate, 0.0, 1.0)
+    return kwargs
 
 
 def _ppo_family_kwargs(settings: PPOSettings, seed: int, device: str, tensorboard_log: str | None) -> dict[str, Any]:
     """What every PPO-family model is built with: the fused extractor, the PPO table, seed and device."""
     return {
-        "policy_kwargs": policy_kwargs(precision=resolve_precision(settings.precision, device)),
+        "policy_kwargs": {
+            **policy_kwargs(precision=resolve_precision(settings.precision, device)),
+            "log_std_init": settings.log_std_init,
+        },
         "tensorboard_log": tensorboard_log,
         "seed": seed,
         "device": device,

@@ -8,7 +8,7 @@ from __future__ import annotations
 import difflib
 import importlib
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -20,6 +20,7 @@ __all__ = [
     "METHODS",
     "LearnerSettings",
     "PPOSettings",
+    "NOT_PPO_ARGUMENTS",
     "DDPGSettings",
     "VLSafeSettings",
     "get_method",
@@ -37,6 +38,12 @@ class LearnerSettings(_Settings):
     precision: Precision = "auto"
     """Numeric path of the networks (``baselines/precision.py``): ``auto`` is bf16 mixed precision where
     the device has native bf16, else fp32; a run records the resolved value in ``config.yaml``."""
+    gamma: float = Field(default=0.99, gt=0, le=1)
+    """Discount of the returns (and of ``normalize_reward``'s running return)."""
+    normalize_reward: bool = False
+    """Divide training rewards by a running standard deviation of the discounted return (stable-baselines3's
+    ``VecNormalize(norm_obs=False)``): keeps value targets near unit scale whatever the scenario's reward
+    weights. Training only: the policy never sees rewards, so evaluation is unaffected."""
 
 
 class PPOSettings(LearnerSettings):
@@ -46,14 +53,25 @@ class PPOSettings(LearnerSettings):
     n_steps: int = Field(default=2048, ge=8)
     batch_size: int = Field(default=64, ge=2)
     n_epochs: int = Field(default=10, ge=1)
-    gamma: float = Field(default=0.99, gt=0, le=1)
     gae_lambda: float = Field(default=0.95, ge=0, le=1)
     clip_range: float = Field(default=0.2, gt=0)
     ent_coef: float = Field(default=0.0, ge=0)
     vf_coef: float = Field(default=0.5, ge=0)
     max_grad_norm: float = Field(default=0.5, gt=0)
+    target_kl: float | None = Field(default=None, gt=0)
+    """Stop an update's epochs once the approximate KL divergence from the rollout's policy passes
+    1.5 x this (stable-baselines3's rule); None: no limit (the paper's)."""
+    learning_rate_schedule: Literal["constant", "linear"] = "constant"
+    """``linear``: the learning rate falls linearly from ``learning_rate`` to 0 over the run."""
+    log_std_init: float = Field(default=0.0, ge=-5, le=1)
+    """Initial log standard deviation of the Gaussian policy (0: std 1 in the normalised action, i.e.
+    0.8 rad of steering with the default ``ego.max_steering_rad``)."""
     mirror: bool = True
     """Mirror augmentation (the ``blip-fuseppo`` family; off for plain ``ppo``-style ablations only if set)."""
+
+
+NOT_PPO_ARGUMENTS = frozenset({"mirror", "precision", "normalize_reward", "learning_rate_schedule", "log_std_init"})
+"""Fields of :class:`PPOSettings` that are not stable-baselines3 ``PPO`` arguments of the same name."""
 
 
 class DDPGSettings(LearnerSettings):
@@ -66,11 +84,16 @@ class DDPGSettings(LearnerSettings):
     learning_starts: int = Field(default=500, ge=0)
     batch_size: int = Field(default=64, ge=2)
     tau: float = Field(default=0.005, gt=0, le=1)
-    gamma: float = Field(default=0.99, gt=0, le=1)
     train_freq: int = Field(default=4, ge=1)
     """Environment steps per gradient step: 4 keeps DDPG's CNN updates inside the CPU budgets."""
     gradient_steps: int = Field(default=1, ge=1)
     action_noise_std: float = Field(default=0.1, ge=0)
+    """Standard deviation of the Gaussian exploration noise (normalised action) at the start of the run."""
+    action_noise_final_std: float | None = Field(default=None, ge=0)
+    """Standard deviation at the end of the run, reached linearly; None: ``action_noise_std`` throughout."""
+    encoder: Literal["separate", "critic"] = "separate"
+    """``separate``: actor and critic train their own image encoder; ``critic``: one encoder, trained by the
+    critic's loss only (DrQ-v2's choice; see ``baselines/ddpg.py``)."""
 
 
 class VLSafeSettings(PPOSettings):

@@ -245,12 +245,21 @@ class VLSafePPO(PPO):
         self._update_learning_rate(self.policy.optimizer)
         clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]  # a schedule by now
         losses: dict[str, list[float]] = {"policy": [], "value": [], "cost_value": [], "entropy": []}
+        kl_divergences: list[float] = []
         for _ in range(self.n_epochs):
+            stop = False
             for batch in self._buffer.get(self.batch_size):
                 values, cost_values, log_prob, entropy = self._cost_policy.evaluate_with_cost(
                     batch.observations, batch.actions
                 )
-                ratio = th.exp(log_prob - batch.old_log_prob)
+                log_ratio = log_prob - batch.old_log_prob
+                with th.no_grad():
+                    # Schulman's estimator, as SB3's PPO computes it; the same early stop with target_kl.
+                    kl_divergences.append(th.mean((th.exp(log_ratio) - 1) - log_ratio).item())
+                if self.target_kl is not None and kl_divergences[-1] > 1.5 * self.target_kl:
+                    stop = True
+                    break
+                ratio = th.exp(log_ratio)
                 surrogate = th.min(
                     batch.advantages * ratio, batch.advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
                 )
@@ -266,8 +275,11 @@ class VLSafePPO(PPO):
                 for key, value in zip(losses, (policy_loss, value_loss, cost_value_loss, entropy_loss)):
                     losses[key].append(value.item())
             self._n_updates += 1
+            if stop:
+                break
         for key, values in losses.items():
             self.logger.record(f"train/{key}_loss", float(np.mean(values)))
+        self.logger.record("train/approx_kl", float(np.mean(kl_divergences)))
         self.logger.record(
             "train/explained_variance",
             explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten()),

@@ -242,16 +242,34 @@ def _check_cores(flag: str, count: int) -> None:
 
 
 def _cmd_eval(args) -> int:
-    from lkbench.protocol import evaluate_run
+    from lkbench.protocol import CHECKPOINT_TRIALS, evaluate_checkpoints, evaluate_run
     from lkbench.run_folder import RunInputError
 
     if args.precision not in (None, "fp32", "bf16"):
         raise UsageError(f"--precision: {args.precision!r} (allowed: fp32, bf16)")
     _check_cores("--workers", args.workers)
+    if args.checkpoints:
+        refused = [flag for flag, given in (("--scenario", args.scenario), ("--precision", args.precision)) if given]
+        if refused:
+            raise UsageError(
+                f"--checkpoints: not with {', '.join(refused)} (checkpoints are driven on the run's scenario)"
+            )
+        try:
+            results = evaluate_checkpoints(
+                Path(args.run), CHECKPOINT_TRIALS if args.trials is None else args.trials, args.workers
+            )
+        except RunInputError as exc:
+            raise UsageError(str(exc)) from None
+        _print_checkpoints(results, args.json)
+        return 0
     other = load_scenario(args.scenario) if args.scenario else None
     try:
         result = evaluate_run(
-            Path(args.run), trials=args.trials, other=other, precision=args.precision, workers=args.workers
+            Path(args.run),
+            trials=100 if args.trials is None else args.trials,
+            other=other,
+            precision=args.precision,
+            workers=args.workers,
         )
     except RunInputError as exc:
         raise UsageError(str(exc)) from None
@@ -265,6 +283,20 @@ def _cmd_eval(args) -> int:
             metrics,
         )
     return 0
+
+
+CHECKPOINT_COLUMNS = ("steps_trained", "rmse_m", "departure_rate", "collision_rate", "completion", "steering_std")
+
+
+def _print_checkpoints(results: list[dict], as_json: bool) -> None:
+    """One row per evaluated stage of training (or one JSON object ``{"checkpoints": [...]}``)."""
+    if as_json:
+        print(json.dumps({"checkpoints": results}))
+        return
+    print(f"{results[0]['method']} seed {results[0]['seed']}: {results[0]['trials']} trials per stage of training")
+    print("  ".join(f"{name:>14}" for name in CHECKPOINT_COLUMNS))
+    for result in results:
+        print("  ".join(f"{result[name]:>14.4g}" for name in CHECKPOINT_COLUMNS))
 
 
 def _cmd_show(args) -> int:
@@ -499,7 +531,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     evaluate = commands.add_parser("eval", help="re-evaluate a finished run (on its scenario or another)")
     evaluate.add_argument("run", metavar="DIR")
-    evaluate.add_argument("--trials", type=int, default=100)
+    evaluate.add_argument("--trials", type=int, help="trials (default 100; 20 with --checkpoints)")
+    evaluate.add_argument(
+        "--checkpoints",
+        action="store_true",
+        help="evaluate every checkpoint and the final model (results in DIR/checkpoints/eval-N.json)",
+    )
     evaluate.add_argument(
         "--scenario",
         metavar="OTHER",

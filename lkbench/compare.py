@@ -46,6 +46,8 @@ FIGURES = {
     ),
 }
 """Training-curve figures: name -> (methods, what it shows); drawn where two of its methods are present."""
+SAMPLE_EFFICIENCY_KEYS = ("steps_trained", "trials", "rmse_m", "departure_rate")
+"""What the sample-efficiency figure reads from each checkpoint evaluation."""
 
 
 @dataclass
@@ -126,6 +128,7 @@ def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list
         plots.training_curves(_train_logs(chosen), chosen[0].first.steps_trained, path, f"{trained_on}: {what}")
         written.append(path)
         lines.append(f"![{name}]({path.name})")
+    lines += _write_sample_efficiency(trained_on, learned, out, written)
     path = out / f"steering_{trained_on}.png"
     plots.steering_boxes(
         {m: _steering_deg(a.group) for m, a in by_method.items()},
@@ -138,6 +141,38 @@ def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list
     written.append(path_safety)
     lines += ["", f"![steering]({path.name})", "", f"![safety]({path_safety.name})", ""]
     return lines
+
+
+def _write_sample_efficiency(trained_on: str, learned: list[Group], out: Path, written: list[Path]) -> list[str]:
+    """The sample-efficiency table and figure from the runs' checkpoint evaluations; summary lines."""
+    records = [
+        {"method": g.method, "seed": e.seed, **{k: result[k] for k in SAMPLE_EFFICIENCY_KEYS}}
+        for g in learned
+        for e in g.evaluations
+        for result in e.run.checkpoint_evaluations()
+    ]
+    if not records:
+        return [
+            "- `sample_efficiency` not drawn: no checkpoint evaluations "
+            "(`lkbench eval DIR --checkpoints`; the `standard` budget makes them).",
+            "",
+        ]
+    frame = tables.sample_efficiency_frame(pd.DataFrame(records))
+    stem = f"sample_efficiency_{trained_on}"
+    write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
+    written.append(out / f"{stem}.csv")
+    plots.sample_efficiency(
+        frame, out / f"{stem}.png", f"{trained_on}: the deterministic policy at each stage of training"
+    )
+    written.append(out / f"{stem}.png")
+    return [
+        "",
+        f"Sample efficiency: each checkpoint's deterministic policy on the first {int(frame.trials.min())} trials, "
+        f"mean over seeds [95 % bootstrap interval over seeds] ([{stem}.csv]({stem}.csv)).",
+        "",
+        f"![sample efficiency]({stem}.png)",
+        "",
+    ]
 
 
 def _write_generalisation(trained_on: str, aggs: list[Aggregate], out: Path, written: list[Path]) -> list[str]:

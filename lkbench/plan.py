@@ -19,7 +19,7 @@ from pydantic import BaseModel, ValidationError
 from baselines.precision import resolve_precision
 from baselines.registry import LearnerSettings, Method, PPOSettings, get_method
 from lkbench.device import resolve_device
-from lkbench.protocol import EVAL_SEED_BASE, TORCH_THREADS, checked_trials
+from lkbench.protocol import CHECKPOINT_TRIALS, EVAL_SEED_BASE, TORCH_THREADS, checked_trials
 from lkbench.run_folder import RunFolder, RunInputError
 from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
 
@@ -39,6 +39,9 @@ class Budget:
     ppo_n_steps: int | None = None
     """Rollout length forced on PPO-family methods (None: the method's own, the paper's 2048)."""
     checkpoints: int = 5
+    checkpoint_trials: int = 0
+    """Trials on which every checkpoint and the final model are evaluated after training (0: none);
+    the sample-efficiency figure of ``lkbench compare`` is drawn from them."""
 
 
 BUDGETS = {
@@ -47,9 +50,9 @@ BUDGETS = {
         Budget("smoke", steps=256, camera_px=32, eval_trials=2, ppo_n_steps=128),
         Budget("quick", steps=8_192, camera_px=64, eval_trials=20, ppo_n_steps=1024),
         # The paper's length and trials with the camera CPUs can afford: the budget of reference results.
-        Budget("standard", steps=100_000, camera_px=64, eval_trials=100),
+        Budget("standard", steps=100_000, camera_px=64, eval_trials=100, checkpoint_trials=CHECKPOINT_TRIALS),
         # The paper's own camera size too (224 px): for GPUs.
-        Budget("paper", steps=100_000, camera_px=224, eval_trials=100),
+        Budget("paper", steps=100_000, camera_px=224, eval_trials=100, checkpoint_trials=CHECKPOINT_TRIALS),
     ]
 }
 CAMERA_VIEW_M = 96 * 0.3
@@ -251,6 +254,7 @@ def run_config(plan: RunPlan) -> dict[str, Any]:
         "device": plan.device,
         "evaluation": {
             "trials": plan.eval_trials,
+            "checkpoint_trials": plan.budget.checkpoint_trials if plan.method.trains else 0,
             "seed_base": EVAL_SEED_BASE,
             "start": "random",
             "deterministic": True,

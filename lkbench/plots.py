@@ -27,6 +27,7 @@ __all__ = [
     "steering_boxes",
     "safety_bars",
     "generalisation_heatmap",
+    "sample_efficiency",
 ]
 
 CURVE_PANELS = {
@@ -161,5 +162,29 @@ def generalisation_heatmap(
         ax.set_xlabel("evaluated on")
         ax.set_title(label)
         fig.colorbar(image, ax=ax, shrink=0.8)
+    fig.suptitle(title)
+    _save(fig, path)
+
+
+def sample_efficiency(frame: pd.DataFrame, path: Path, title: str) -> None:
+    """RMSE and departure rate against training steps: a line per method (mean over seeds), a band for its
+    95 % interval over seeds; ``frame`` as :func:`lkbench.tables.sample_efficiency_frame` makes it."""
+    panels = {"rmse_m": "lateral RMSE (m)", "departure_rate": "departure rate"}
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.6 * len(panels), 4.2))
+    for method, rows in frame.groupby("method", sort=False):
+        for ax, key in zip(axes, panels):
+            (line,) = ax.plot(
+                rows.steps_trained, rows[key], marker="o", markersize=3, label=f"{method} ({rows.seeds.max()} seeds)"
+            )
+            ax.fill_between(
+                rows.steps_trained, rows[f"{key}_low"], rows[f"{key}_high"], color=line.get_color(), alpha=0.2, lw=0
+            )
+    for ax, label in zip(axes, panels.values()):
+        ax.set_xlabel("training steps")
+        ax.set_ylabel(label)
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+    trials = int(frame.trials.max())
+    axes[0].legend(fontsize=8, title=f"deterministic policy, {trials} trials; band: 95 % over seeds", title_fontsize=8)
     fig.suptitle(title)
     _save(fig, path)

@@ -20,7 +20,7 @@ from typing import Any
 from baselines.registry import Method
 from lkbench.atomic import write_json, write_with
 from lkbench.metrics import bootstrap_ci
-from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError
+from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError, read_json_file
 from lkbench.scenario import Scenario, scenario_from_dict
 
 __all__ = [
@@ -34,6 +34,8 @@ __all__ = [
     "load_policy",
     "evaluate",
     "evaluate_run",
+    "evaluate_checkpoints",
+    "CHECKPOINT_TRIALS",
 ]
 
 EVAL_SEED_BASE = 1_000_000
@@ -42,6 +44,8 @@ TORCH_THREADS = 1
 """Torch threads of a run (unless ``--threads``) and of every evaluation's policy forward: on 2 shared
 cores a second thread slows small networks and BLIP down, and results depend on the thread count, so
 every evaluation uses the same."""
+CHECKPOINT_TRIALS = 20
+"""Trials of each checkpoint's evaluation (``lkbench eval DIR --checkpoints``): the first of the protocol's trials."""
 EVAL_BATCH = 20
 """Trials an evaluation steps in lockstep, and the rows of every policy forward (:class:`BatchedPolicy`):
 a divisor of the 100 trials of the ``standard`` and ``paper`` budgets, so that no slot drives more."""
@@ -156,6 +160,61 @@ SENSING_SECTIONS = ("camera", "lidar", "lane_detector", "pid", "semantic", "rewa
 """Scenario sections a trained model depends on: kept from the run when it is driven on another scenario."""
 
 
+def _identity(config: dict[str, Any], method: Method, steps_trained: int) -> dict[str, Any]:
+    """What an evaluation of a run's model records about the run."""
+    return {
+        "method": method.name,
+        "seed": config["seed"],
+        "budget": config["budget"],
+        "steps_trained": steps_trained,
+        "trained_on": config["scenario"]["name"],
+    }
+
+
+def _load_for_evaluation(method: Method, path: Path, config: dict[str, Any], identity: dict[str, Any], precision):
+    """A run's saved model set to the precision it was trained in, or to ``precision``; recorded in ``identity``."""
+    from baselines.precision import resolve_precision, set_precision
+
+    model = load_policy(method, path)
+    trained_in = (config["method_settings"] or {}).get("precision", "fp32")
+    identity["precision"] = trained_in if precision is None else resolve_precision(precision, "cpu")
+    set_precision(model.policy, identity["precision"])
+    return model
+
+
+def evaluate_checkpoints(folder: Path, trials: int = CHECKPOINT_TRIALS, workers: int = 1) -> list[dict[str, Any]]:
+    """The model after each stage of training, driven by the protocol on the first ``trials`` trials.
+
+    Every checkpoint of the run in ``folder`` and, once training has ended, its final model are
+    evaluated on the run's scenario; the results go to ``checkpoints/eval-N.json`` (+ logs) for N
+    training steps. Results already there with the same number of trials are kept, so an
+    interrupted call goes on where it stopped. Returns the results by training steps.
+    """
+    run = RunFolder(folder)
+    checked_trials(trials)
+    config, method = run.read_config()
+    if not method.trains:
+        raise RunInputError(f"{folder}: method {method.name} does not train, so it has no checkpoints")
+    models = run.checkpoints()
+    if run.model_path.is_file():
+        models.append((int(config["steps"]), run.model_path))
+    if not models:
+        raise RunInputError(f"{folder}: no checkpoints yet (allowed: a run that has trained past its first checkpoint)")
+    scenario = scenario_from_dict(config["scenario"], source=str(run.config_path))
+    results = []
+    for steps, path in models:
+        files = run.checkpoint_evaluation(steps)
+        if files.json_path.is_file():
+            done = read_json_file(files.json_path)
+            if done.get("trials") == trials:
+                results.append(done)
+                continue
+        identity = {**_identity(config, method, steps), "checkpoint": path.name}
+        model = _load_for_evaluation(method, path, config, identity, None)
+        results.append(evaluate(method, scenario, model, trials, files, identity, workers))
+    return results
+
+
 def evaluate_run(
     folder: Path, trials: int = 100, other: Scenario | None = None, precision: str | None = None, workers: int = 1
 ) -> dict[str, Any]:
@@ -171,8 +230,6 @@ def evaluate_run(
     """
     import torch
 
-    from baselines.precision import resolve_precision, set_precision
-
     run = RunFolder(folder)
     checked_trials(trials)
     run.require_complete()
@@ -183,18 +240,8 @@ def evaluate_run(
         data = other.to_dict()
         data.update({key: config["scenario"][key] for key in SENSING_SECTIONS})
         scenario = scenario_from_dict(data, source=other.source)
-    model = load_policy(method, run.model_path) if method.trains else None
-    identity = {
-        "method": method.name,
-        "seed": config["seed"],
-        "budget": config["budget"],
-        "steps_trained": config["steps"] if method.trains else 0,
-        "trained_on": config["scenario"]["name"],
-    }
-    if model is not None:
-        trained_in = (config["method_settings"] or {}).get("precision", "fp32")
-        identity["precision"] = trained_in if precision is None else resolve_precision(precision, "cpu")
-        set_precision(model.policy, identity["precision"])
+    identity = _identity(config, method, config["steps"] if method.trains else 0)
+    model = _load_for_evaluation(method, run.model_path, config, identity, precision) if method.trains else None
     return evaluate(
         method,
         scenario,

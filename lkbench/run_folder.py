@@ -6,8 +6,11 @@ Layout::
     status.json           {"state": running | complete | failed | interrupted, ...}
     model.zip             the trained model (written once training has ended)
     train.csv             one row per training episode (TRAIN_LOG_COLUMNS)
+    diagnostics.csv       the learner's losses, KL, entropy per update; steering statistics (DIAGNOSTICS_COLUMNS)
     tb/                   TensorBoard
-    checkpoints/          model_N_steps.zip
+    checkpoints/          model_N_steps.zip (+ model_N_steps_vecnormalize.pkl with normalize_reward),
+                          eval-N.json, eval_steps-N.parquet, eval_episodes-N.parquet: the model after N steps
+                          (a checkpoint or, N = the run's steps, the final model) on the run's scenario
     eval.json, eval_steps.parquet, eval_episodes.parquet          on the scenario it was trained on
     eval-NAME.json, eval_steps-NAME.parquet, eval_episodes-NAME.parquet   driven on scenario NAME
 
@@ -37,6 +40,7 @@ __all__ = [
     "RunInputError",
     "EvaluationFiles",
     "TRAIN_LOG_COLUMNS",
+    "DIAGNOSTICS_COLUMNS",
     "CONFIG_KEYS",
     "read_json_file",
     "read_yaml_file",
@@ -45,6 +49,8 @@ __all__ = [
 
 TRAIN_LOG_COLUMNS = ("timestep", "return", "length", "mean_abs_offset_m", "mean_speed_kmh")
 """Columns of ``train.csv``: one row per finished training episode."""
+DIAGNOSTICS_COLUMNS = ("timestep", "name", "value")
+"""Columns of ``diagnostics.csv``: one row per quantity the learner logged (``train/approx_kl``, ...)."""
 CONFIG_KEYS = ("method", "method_settings", "seed", "steps", "budget", "evaluation", "scenario", "device", "n_envs")
 """Keys of ``config.yaml`` that resuming and re-evaluating a run read."""
 
@@ -133,6 +139,7 @@ class RunFolder:
         self.status_path = self.path / "status.json"
         self.model_path = self.path / "model.zip"
         self.train_log_path = self.path / "train.csv"
+        self.diagnostics_path = self.path / "diagnostics.csv"
         self.tensorboard_dir = self.path / "tb"
         self.checkpoints_dir = self.path / "checkpoints"
 
@@ -204,16 +211,34 @@ class RunFolder:
     def checkpoint_path(self, steps: int) -> Path:
         return self.checkpoints_dir / f"model_{steps}_steps.zip"
 
-    def last_checkpoint(self) -> tuple[Path | None, int]:
-        """The newest checkpoint and its step count N (None, 0 if none)."""
+    def checkpoints(self) -> list[tuple[int, Path]]:
+        """``(N, model_N_steps.zip)`` of every checkpoint, oldest first."""
         found = []
         for path in self.checkpoints_dir.glob("model_*_steps.zip"):
             middle = path.stem[len("model_") : -len("_steps")]
             if middle.isdigit():
                 found.append((int(middle), path))
+        return sorted(found)
+
+    def checkpoint_evaluation(self, steps: int) -> EvaluationFiles:
+        """The files of the evaluation of the model after ``steps`` training steps (a checkpoint or the final model)."""
+        return EvaluationFiles(self.checkpoints_dir, f"-{steps}")
+
+    def checkpoint_evaluations(self) -> list[dict[str, Any]]:
+        """The ``eval-N.json`` results of the checkpoint evaluations, by training steps."""
+        results = [read_json_file(path) for path in self.checkpoints_dir.glob("eval-*.json")]
+        return sorted(results, key=lambda result: result["steps_trained"])
+
+    def normalizer_path(self, steps: int) -> Path:
+        """The reward normaliser's running statistics saved with the checkpoint of ``steps`` (``normalize_reward``)."""
+        return self.checkpoints_dir / f"model_{steps}_steps_vecnormalize.pkl"
+
+    def last_checkpoint(self) -> tuple[Path | None, int]:
+        """The newest checkpoint and its step count N (None, 0 if none)."""
+        found = self.checkpoints()
         if not found:
             return None, 0
-        steps, path = max(found)
+        steps, path = found[-1]
         return path, steps
 
     def last_logged_step(self) -> int:

@@ -20,14 +20,19 @@ import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import KVWriter
 from tqdm import tqdm
 
+from baselines.agents import training_env
 from lkbench.atomic import write_with, write_yaml
 from lkbench.plan import RunPlan, run_config
-from lkbench.protocol import evaluate, load_policy, method_env
-from lkbench.run_folder import TRAIN_LOG_COLUMNS, RunFolder, RunInputError
+from lkbench.protocol import evaluate, evaluate_checkpoints, load_policy, method_env
+from lkbench.run_folder import DIAGNOSTICS_COLUMNS, TRAIN_LOG_COLUMNS, RunFolder, RunInputError
 
 __all__ = ["execute_run", "resume_point"]
+
+DIAGNOSTICS_WINDOW_STEPS = 2048
+"""Steps per row of steering statistics for learners that do not learn in rollouts (DDPG)."""
 
 
 def _check_out_dir(out: Path) -> None:
@@ -55,11 +60,7 @@ class _TrainLog:
 
     def __init__(self, path: Path, total_steps: int, n_envs: int, show_progress: bool, resume_from: int = 0):
         self.path = path
-        kept = []
-        if resume_from and path.is_file():
-            # Episodes logged after the checkpoint are trained again, so they are dropped.
-            with path.open(newline="", encoding="utf-8") as old:
-                kept = [row for row in list(csv.reader(old))[1:] if row and int(row[0]) <= resume_from]
+        kept = _kept_rows(path, resume_from)
         self.file = path.open("w", newline="", encoding="utf-8")
         self.writer = csv.writer(self.file)
         self.writer.writerow(TRAIN_LOG_COLUMNS)
@@ -76,11 +77,12 @@ class _TrainLog:
             self.bar = tqdm(total=total_steps, initial=resume_from, unit="step", dynamic_ncols=True, file=sys.stderr)
         self.resume_from = resume_from
 
-    def step(self, timestep: int, rewards, dones, infos, logger) -> None:
+    def step(self, timestep: int, dones, infos, logger) -> None:
         for i, info in enumerate(infos):
             self.offsets[i].append(abs(info["offset_m"]))
             self.speeds[i].append(info["speed_kmh"])
-            self.returns[i] += float(rewards[i])
+            # The environment's reward, also when the learner trains on normalised ones.
+            self.returns[i] += float(info["rewards"]["total"])
             if dones[i]:
                 row = (
                     timestep,
@@ -111,7 +113,64 @@ class _TrainLog:
         self.file.close()
 
 
-def _callback(train_log: _TrainLog, folder: RunFolder, every_steps: int, rollout_steps: int | None):
+def _kept_rows(path: Path, resume_from: int) -> list[list[str]]:
+    """Rows of a training CSV logged up to the checkpoint a run resumes from (later ones are trained again)."""
+    if not resume_from or not path.is_file():
+        return []
+    with path.open(newline="", encoding="utf-8") as old:
+        return [row for row in list(csv.reader(old))[1:] if row and int(row[0]) <= resume_from]
+
+
+class _Diagnostics(KVWriter):
+    """``diagnostics.csv``: what the learner logs at each update (losses, entropy, KL, explained variance,
+    ...) and, every ``window_steps``, statistics of the steering it applied, one (timestep, name, value) row each.
+
+    Plugged into stable-baselines3's logger as one more output format; ``time/`` entries are left out.
+    """
+
+    def __init__(self, path: Path, max_steering_rad: float, window_steps: int, resume_from: int = 0):
+        kept = _kept_rows(path, resume_from)
+        self.file = path.open("w", newline="", encoding="utf-8")
+        self.writer = csv.writer(self.file)
+        self.writer.writerow(DIAGNOSTICS_COLUMNS)
+        self.writer.writerows(kept)
+        self.max_steering_rad = max_steering_rad
+        self.window_steps = window_steps
+        self.steering_rad: list[float] = []
+        self.timestep = resume_from
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
+        rows = [
+            (step, key, float(value))
+            for key, value in sorted(key_values.items())
+            if not key.startswith("time/") and isinstance(value, (int, float, np.floating, np.integer))
+        ]
+        self.writer.writerows(rows)
+        self.file.flush()
+
+    def step(self, timestep: int, infos) -> None:
+        self.steering_rad.extend(info["steering_rad"] for info in infos)
+        if len(self.steering_rad) >= self.window_steps:
+            steering = np.asarray(self.steering_rad)
+            at_bound = np.abs(steering) >= 0.999 * self.max_steering_rad
+            self.writer.writerows(
+                [
+                    (timestep, "actions/steering_mean_rad", float(steering.mean())),
+                    (timestep, "actions/steering_std_rad", float(steering.std())),
+                    (timestep, "actions/steering_at_bound_fraction", float(at_bound.mean())),
+                ]
+            )
+            self.file.flush()
+            self.steering_rad = []
+
+    def close(self) -> None:
+        if not self.file.closed:
+            self.file.close()
+
+
+def _callback(
+    train_log: _TrainLog, diagnostics: _Diagnostics, folder: RunFolder, every_steps: int, rollout_steps: int | None
+):
     """Feeds the train log and saves a checkpoint each time training passes a multiple of ``every_steps``.
 
     With ``rollout_steps`` (on-policy methods, which learn in whole rollouts) ``every_steps`` is a
@@ -123,9 +182,13 @@ def _callback(train_log: _TrainLog, folder: RunFolder, every_steps: int, rollout
     class RunCallback(BaseCallback):
         def _on_training_start(self) -> None:
             self.saved_at = self.num_timesteps
+            self.logger.output_formats.append(diagnostics)
 
         def _checkpoint(self) -> None:
             if self.num_timesteps // every_steps > self.saved_at // every_steps:
+                normalizer = self.model.get_vec_normalize_env()
+                if normalizer is not None:
+                    write_with(folder.normalizer_path(self.num_timesteps), lambda tmp: normalizer.save(str(tmp)))
                 write_with(folder.checkpoint_path(self.num_timesteps), lambda tmp: self.model.save(tmp))
                 self.saved_at = self.num_timesteps
 
@@ -134,9 +197,8 @@ def _callback(train_log: _TrainLog, folder: RunFolder, every_steps: int, rollout
                 self._checkpoint()
 
         def _on_step(self) -> bool:
-            train_log.step(
-                self.num_timesteps, self.locals["rewards"], self.locals["dones"], self.locals["infos"], self.logger
-            )
+            train_log.step(self.num_timesteps, self.locals["dones"], self.locals["infos"], self.logger)
+            diagnostics.step(self.num_timesteps, self.locals["infos"])
             if not rollout_steps:
                 self._checkpoint()
             return True
@@ -187,14 +249,19 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     torch.set_num_threads(plan.threads)
     torch.manual_seed(plan.seed)
     np.random.seed(plan.seed % 2**32)
-    train_log = None
+    train_log: _TrainLog | None = None
+    diagnostics: _Diagnostics | None = None
     try:
         if trained:
             model = load_policy(plan.method, run.model_path, plan.device)
         elif plan.method.trains:
             # A resumed run seeds its environments by the checkpoint's step, not to replay the first episodes.
-            vec_env = make_vec_env(
-                lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs, seed=plan.seed + done_steps
+            vec_env = training_env(
+                make_vec_env(
+                    lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs, seed=plan.seed + done_steps
+                ),
+                plan.settings,
+                run.normalizer_path(done_steps) if checkpoint is not None else None,
             )
             if checkpoint is None:
                 model = plan.method.build_model(
@@ -206,9 +273,15 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                 )
             train_log = _TrainLog(run.train_log_path, plan.steps, plan.n_envs, show_progress, resume_from=done_steps)
             every, rollout = _checkpoint_every(plan)
+            diagnostics = _Diagnostics(
+                run.diagnostics_path,
+                plan.scenario.ego.max_steering_rad,
+                rollout or DIAGNOSTICS_WINDOW_STEPS,
+                done_steps,
+            )
             model.learn(
                 plan.steps - done_steps,
-                callback=_callback(train_log, run, every, rollout),
+                callback=_callback(train_log, diagnostics, run, every, rollout),
                 tb_log_name="run",
                 reset_num_timesteps=checkpoint is None,
             )
@@ -218,6 +291,8 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
         else:
             write_with(run.train_log_path, lambda tmp: tmp.write_text(",".join(TRAIN_LOG_COLUMNS) + "\n"))
             model = None
+        if plan.method.trains and plan.budget.checkpoint_trials:
+            evaluate_checkpoints(out, plan.budget.checkpoint_trials, workers=plan.threads)
         result = evaluate(
             plan.method,
             plan.scenario,
@@ -251,5 +326,6 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
         )
         raise
     finally:
-        if train_log is not None:
-            train_log.close()
+        for log in (train_log, diagnostics):
+            if log is not None:
+                log.close()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import math
 
+import numpy as np
 import pandas as pd
 
 from lkbench.aggregate import Aggregate
@@ -23,6 +24,7 @@ __all__ = [
     "generalisation_frame",
     "generalisation_markdown",
     "MATRIX_METRICS",
+    "sample_efficiency_frame",
 ]
 
 TABLE_METRICS = {
@@ -166,3 +168,23 @@ def generalisation_markdown(
                 cells.append(f"{r['rmse_m']:.3f} m / {r['departure_rate']:.2f}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def sample_efficiency_frame(records: pd.DataFrame, n_boot: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """Per method and training stage: the mean over seeds of ``rmse_m`` and ``departure_rate`` and a 95 %
+    percentile-bootstrap interval of that mean over seeds (a single seed's interval is its value).
+
+    :param records: one row per evaluated checkpoint: method, seed, steps_trained, trials, rmse_m, departure_rate.
+    :return: columns method, steps_trained, seeds, trials, and per metric ``KEY``, ``KEY_low``, ``KEY_high``.
+    """
+    rng = np.random.default_rng(seed)
+    rows = []
+    for (method, steps), stage in records.groupby(["method", "steps_trained"], sort=False):
+        row = {"method": method, "steps_trained": int(steps), "seeds": len(stage), "trials": int(stage.trials.min())}
+        for key in ("rmse_m", "departure_rate"):
+            values = stage[key].to_numpy(dtype=float)
+            means = rng.choice(values, size=(n_boot, len(values))).mean(axis=1)
+            row[key] = float(values.mean())
+            row[f"{key}_low"], row[f"{key}_high"] = (float(q) for q in np.percentile(means, [2.5, 97.5]))
+        rows.append(row)
+    return pd.DataFrame(rows).sort_values(["method", "steps_trained"], kind="stable").reset_index(drop=True)

@@ -1,0 +1,83 @@
+"""The DDPG baseline's DrQ-v2 pieces: an encoder only the critic trains, exploration noise that decays."""
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import DDPG
+from stable_baselines3.common.env_util import make_vec_env
+
+from baselines.ddpg import CriticEncoderPolicy, DecayingNormalNoise, build_ddpg
+from baselines.registry import METHODS, DDPGSettings
+from lkbench.protocol import method_env
+from tests.test_runner import TINY
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    torch.set_num_threads(1)
+
+
+def _model(**settings) -> DDPG:
+    env = make_vec_env(lambda: method_env(METHODS["ddpg"], TINY), n_envs=1, seed=0)
+    defaults = {"learning_starts": 20, "batch_size": 16, "precision": "fp32"}
+    return build_ddpg(env, DDPGSettings(**{**defaults, **settings}), seed=0, device="cpu", tensorboard_log=None, steps=200)
+
+
+def _parameter_ids(optimizer) -> set[int]:
+    return {id(p) for group in optimizer.param_groups for p in group["params"]}
+
+
+def test_noise_falls_linearly_then_stays():
+    noise = DecayingNormalNoise(2, start_std=1.0, end_std=0.2, steps=4)
+    stds = []
+    for _ in range(6):
+        stds.append(noise.std)
+        assert noise().shape == (2,)
+    assert stds == pytest.approx([1.0, 0.8, 0.6, 0.4, 0.2, 0.2])
+    np.random.seed(0)
+    draws = np.stack([DecayingNormalNoise(2, 0.3, 0.3, 1)() for _ in range(4000)])
+    assert draws.std() == pytest.approx(0.3, rel=0.05)
+
+
+def test_the_critic_alone_trains_the_shared_encoder():
+    model = _model(encoder="critic")
+    policy = model.policy
+    assert isinstance(policy, CriticEncoderPolicy)
+    encoder = policy.critic.features_extractor
+    assert policy.actor.features_extractor is encoder
+    assert policy.actor_target.features_extractor is policy.critic_target.features_extractor is not encoder
+    encoder_ids = {id(p) for p in encoder.parameters()}
+    assert encoder_ids <= _parameter_ids(policy.critic.optimizer)
+    assert not encoder_ids & _parameter_ids(policy.actor.optimizer)
+    assert {id(p) for p in policy.actor.mu.parameters()} <= _parameter_ids(policy.actor.optimizer)
+
+    # The actor's loss leaves no gradient on the encoder; the critic's does.
+    obs = {key: torch.as_tensor(np.repeat(value, 4, axis=0)) for key, value in model.env.reset().items()}
+    policy.actor.optimizer.zero_grad()
+    policy.critic.optimizer.zero_grad()
+    (-policy.critic.q1_forward(obs, policy.actor(obs)).mean()).backward()
+    assert all(p.grad is None for p in encoder.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.actor.mu.parameters())
+    policy.critic(obs, torch.zeros(4, 2))[0].mean().backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in encoder.parameters())
+
+
+def test_a_critic_encoder_model_trains_saves_and_loads(tmp_path):
+    model = _model(encoder="critic", action_noise_final_std=0.05)
+    encoder = model.policy.critic.features_extractor
+    before = [p.detach().clone() for p in encoder.parameters()]
+    model.learn(60)
+    assert any(not torch.equal(a, b) for a, b in zip(encoder.parameters(), before))
+    assert model.action_noise.calls == 60 and model.action_noise.std == pytest.approx(0.1 - 0.05 * 60 / 200)
+    model.save(tmp_path / "model.zip")
+    loaded = DDPG.load(tmp_path / "model.zip")
+    assert isinstance(loaded.policy, CriticEncoderPolicy)
+    assert loaded.policy.actor.features_extractor is loaded.policy.critic.features_extractor
+    obs = model.env.reset()
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+
+
+def test_separate_encoders_are_stable_baselines3s_default():
+    policy = _model(encoder="separate").policy
+    assert type(policy).__name__ == "MultiInputPolicy"
+    assert policy.actor.features_extractor is not policy.critic.features_extractor
