@@ -7,6 +7,7 @@ Two pieces of DrQ-v2 (Yarats et al. 2021), DDPG from pixels that trains, are set
   stable-baselines3's default: actor and critic each train their own encoder with their own loss.
 - ``action_noise_final_std``: the exploration noise's standard deviation falls linearly from
   ``action_noise_std`` to it over the run.
+- ``n_steps``: n-step returns in the critic's target (:class:`NStepDictReplayBuffer`).
 
 The replay buffer holds every observation twice (``obs`` and ``next_obs``); with camera images
 that is most of a run's memory, so its size is capped by ``buffer_memory_gb`` unless given.
@@ -14,19 +15,24 @@ that is most of a run's memory, so its size is capped by ``buffer_memory_gb`` un
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import DDPG
+from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import DictReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.td3.policies import Actor, MultiInputPolicy
 
 from baselines.extractor import FUSED_ADAM, FusedExtractor
 from baselines.precision import resolve_precision
 from baselines.registry import DDPGSettings
 
-__all__ = ["build_ddpg", "replay_capacity", "CriticEncoderPolicy", "DecayingNormalNoise"]
+__all__ = ["build_ddpg", "replay_capacity", "CriticEncoderPolicy", "DecayingNormalNoise", "NStepDictReplayBuffer"]
 
 
 def replay_capacity(observation_space: spaces.Dict, settings: DDPGSettings, steps: int) -> int:
@@ -38,6 +44,49 @@ def replay_capacity(observation_space: spaces.Dict, settings: DDPGSettings, step
     )
     fits = int(settings.buffer_memory_gb * 2**30 // (2 * bytes_per_obs))
     return max(min(steps, fits), settings.batch_size)
+
+
+class NStepDictReplayBuffer(DictReplayBuffer):
+    """A replay buffer of ``Dict`` observations whose samples carry n-step returns.
+
+    A sampled transition at step t keeps its observation and action; its reward becomes
+    ``sum_k gamma^k r_{t+k}`` over the steps k = 0..K-1 of the same episode (K <= ``n_steps``: fewer
+    when the episode ends, is truncated, or the buffer holds nothing newer), its next observation and
+    done flag are those of step t+K-1, and its ``discounts`` (the critic target's factor on the
+    bootstrapped value) is ``gamma^K``. stable-baselines3 has this for array observations only.
+
+    :param n_steps: the most rewards a return adds up.
+    :param gamma: their discount (the learner's).
+    """
+
+    def __init__(self, *args: Any, n_steps: int = 3, gamma: float = 0.99, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.n_steps, self.gamma = n_steps, gamma
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> DictReplayBufferSamples:
+        envs = np.random.randint(0, self.n_envs, size=len(batch_inds))
+        offsets = np.arange(self.n_steps)
+        rows = (batch_inds[:, None] + offsets) % self.buffer_size  # (batch, n_steps)
+        columns = envs[:, None]
+        ends = self.dones[rows, columns].astype(bool) | self.timeouts[rows, columns].astype(bool)
+        ends |= rows == (self.pos - 1) % self.buffer_size  # nothing after the newest step yet
+        used_last = np.where(ends.any(axis=1), ends.argmax(axis=1), self.n_steps - 1)
+        used = offsets[None, :] <= used_last[:, None]
+        rewards = self._normalize_reward(self.rewards[rows, columns], env)
+        returns = (rewards * self.gamma**offsets * used).sum(axis=1)
+        final = rows[np.arange(len(rows)), used_last]
+        # A truncated (timed-out) episode still bootstraps, as in stable-baselines3's own buffers.
+        dones = self.dones[final, envs] * (1 - self.timeouts[final, envs])
+        observations = self._normalize_obs({k: v[batch_inds, envs] for k, v in self.observations.items()}, env)
+        next_observations = self._normalize_obs({k: v[final, envs] for k, v in self.next_observations.items()}, env)
+        return DictReplayBufferSamples(
+            observations={k: self.to_torch(v) for k, v in observations.items()},
+            actions=self.to_torch(self.actions[batch_inds, envs]),
+            next_observations={k: self.to_torch(v) for k, v in next_observations.items()},
+            dones=self.to_torch(dones.reshape(-1, 1)),
+            rewards=self.to_torch(returns.reshape(-1, 1).astype(np.float32)),
+            discounts=self.to_torch((self.gamma ** (used_last + 1)).reshape(-1, 1).astype(np.float32)),
+        )
 
 
 class DecayingNormalNoise(ActionNoise):
@@ -110,7 +159,9 @@ class CriticEncoderPolicy(MultiInputPolicy):
 def build_ddpg(env, settings: DDPGSettings, seed: int, device: str, tensorboard_log: str | None, steps: int) -> DDPG:
     """A DDPG model with the fused extractor (image and LiDAR branches) and [64, 64] heads."""
     action_dim = env.action_space.shape[0]
-    final_std = settings.action_noise_std if settings.action_noise_final_std is None else settings.action_noise_final_std
+    final_std = (
+        settings.action_noise_std if settings.action_noise_final_std is None else settings.action_noise_final_std
+    )
     # One noise per environment (stable-baselines3 copies it for vectorised envs): each sees steps / n_envs calls.
     noise = DecayingNormalNoise(action_dim, settings.action_noise_std, final_std, steps // env.num_envs)
     return DDPG(
@@ -125,6 +176,8 @@ def build_ddpg(env, settings: DDPGSettings, seed: int, device: str, tensorboard_
         train_freq=settings.train_freq,
         gradient_steps=settings.gradient_steps,
         action_noise=noise,
+        replay_buffer_class=NStepDictReplayBuffer if settings.n_steps > 1 else None,
+        replay_buffer_kwargs={"n_steps": settings.n_steps, "gamma": settings.gamma} if settings.n_steps > 1 else None,
         policy_kwargs={
             "features_extractor_class": FusedExtractor,
             "features_extractor_kwargs": {"precision": resolve_precision(settings.precision, device)},

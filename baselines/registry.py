@@ -91,6 +91,8 @@ class DDPGSettings(LearnerSettings):
     """Standard deviation of the Gaussian exploration noise (normalised action) at the start of the run."""
     action_noise_final_std: float | None = Field(default=None, ge=0)
     """Standard deviation at the end of the run, reached linearly; None: ``action_noise_std`` throughout."""
+    n_steps: int = Field(default=1, ge=1, le=20)
+    """Rewards in the critic's n-step return target (1: one-step TD)."""
     encoder: Literal["separate", "critic"] = "separate"
     """``separate``: actor and critic train their own image encoder; ``critic``: one encoder, trained by the
     critic's loss only (DrQ-v2's choice; see ``baselines/ddpg.py``)."""

@@ -6,7 +6,7 @@ import torch
 from stable_baselines3 import DDPG
 from stable_baselines3.common.env_util import make_vec_env
 
-from baselines.ddpg import CriticEncoderPolicy, DecayingNormalNoise, build_ddpg
+from baselines.ddpg import CriticEncoderPolicy, DecayingNormalNoise, NStepDictReplayBuffer, build_ddpg
 from baselines.registry import METHODS, DDPGSettings
 from lkbench.protocol import method_env
 from tests.test_runner import TINY
@@ -63,7 +63,8 @@ def test_the_critic_alone_trains_the_shared_encoder():
 
 
 def test_a_critic_encoder_model_trains_saves_and_loads(tmp_path):
-    model = _model(encoder="critic", action_noise_final_std=0.05)
+    model = _model(encoder="critic", action_noise_final_std=0.05, n_steps=3)
+    assert isinstance(model.replay_buffer, NStepDictReplayBuffer) and model.replay_buffer.n_steps == 3
     encoder = model.policy.critic.features_extractor
     before = [p.detach().clone() for p in encoder.parameters()]
     model.learn(60)
@@ -81,3 +82,28 @@ def test_separate_encoders_are_stable_baselines3s_default():
     policy = _model(encoder="separate").policy
     assert type(policy).__name__ == "MultiInputPolicy"
     assert policy.actor.features_extractor is not policy.critic.features_extractor
+
+
+def test_n_step_returns_stop_at_the_episode_end_and_at_the_newest_step():
+    from gymnasium import spaces
+
+    space = spaces.Dict({"x": spaces.Box(-10, 10, (1,), np.float32)})
+    buffer = NStepDictReplayBuffer(10, space, spaces.Box(-1, 1, (1,), np.float32), n_steps=3, gamma=0.5)
+    # Steps 0-5: rewards 1..6; the episode ends at step 2 (terminal) and is truncated at step 4.
+    for t, (done, truncated) in enumerate([(0, 0), (0, 0), (1, 0), (0, 0), (1, 1), (0, 0)]):
+        buffer.add(
+            {"x": np.array([[t]], np.float32)},
+            {"x": np.array([[t + 0.5]], np.float32)},
+            np.array([[0.0]], np.float32),
+            np.array([t + 1.0], np.float32),
+            np.array([done], np.float32),
+            [{"TimeLimit.truncated": bool(truncated)}],
+        )
+    sample = buffer._get_samples(np.array([0, 1, 2, 3, 5]))
+    returns = sample.rewards.flatten().tolist()
+    assert returns == pytest.approx([1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3, 4 + 0.5 * 5, 6])
+    assert sample.discounts.flatten().tolist() == pytest.approx([0.125, 0.25, 0.5, 0.25, 0.5])
+    assert sample.next_observations["x"].flatten().tolist() == [2.5, 2.5, 2.5, 4.5, 5.5]
+    # Terminal at step 2: no bootstrap; step 4 was a truncation: bootstrap (done 0).
+    assert sample.dones.flatten().tolist() == [1, 1, 1, 0, 0]
+    assert sample.observations["x"].flatten().tolist() == [0, 1, 2, 3, 5]
