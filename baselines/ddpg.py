@@ -25,14 +25,23 @@ from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import DictReplayBufferSamples
+from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.td3.policies import Actor, MultiInputPolicy
+from torch.nn import functional as F
 
 from baselines.extractor import FUSED_ADAM, FusedExtractor
 from baselines.precision import resolve_precision
 from baselines.registry import DDPGSettings
 
-__all__ = ["build_ddpg", "replay_capacity", "CriticEncoderPolicy", "DecayingNormalNoise", "NStepDictReplayBuffer"]
+__all__ = [
+    "PixelDDPG",
+    "build_ddpg",
+    "replay_capacity",
+    "CriticEncoderPolicy",
+    "DecayingNormalNoise",
+    "NStepDictReplayBuffer",
+]
 
 
 def replay_capacity(observation_space: spaces.Dict, settings: DDPGSettings, steps: int) -> int:
@@ -53,7 +62,8 @@ class NStepDictReplayBuffer(DictReplayBuffer):
     ``sum_k gamma^k r_{t+k}`` over the steps k = 0..K-1 of the same episode (K <= ``n_steps``: fewer
     when the episode ends, is truncated, or the buffer holds nothing newer), its next observation and
     done flag are those of step t+K-1, and its ``discounts`` (the critic target's factor on the
-    bootstrapped value) is ``gamma^K``. stable-baselines3 has this for array observations only.
+    bootstrapped value) is ``gamma^K``; ``n_steps=1`` is the one-step replay of stable-baselines3's
+    ``DictReplayBuffer``, which has n-step returns for array observations only.
 
     :param n_steps: the most rewards a return adds up.
     :param gamma: their discount (the learner's).
@@ -62,6 +72,13 @@ class NStepDictReplayBuffer(DictReplayBuffer):
     def __init__(self, *args: Any, n_steps: int = 3, gamma: float = 0.99, **kwargs: Any):
         super().__init__(*args, **kwargs)
         self.n_steps, self.gamma = n_steps, gamma
+
+    def _observations(
+        self, stored: dict[str, np.ndarray], rows: np.ndarray, envs: np.ndarray, env: VecNormalize | None
+    ) -> dict[str, np.ndarray]:
+        picked = {key: value[rows, envs] for key, value in stored.items()}
+        # VecNormalize copies every observation even when it normalises only rewards: 12 % of an update.
+        return self._normalize_obs(picked, env) if env is not None and env.norm_obs else picked
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> DictReplayBufferSamples:
         envs = np.random.randint(0, self.n_envs, size=len(batch_inds))
@@ -77,8 +94,8 @@ class NStepDictReplayBuffer(DictReplayBuffer):
         final = rows[np.arange(len(rows)), used_last]
         # A truncated (timed-out) episode still bootstraps, as in stable-baselines3's own buffers.
         dones = self.dones[final, envs] * (1 - self.timeouts[final, envs])
-        observations = self._normalize_obs({k: v[batch_inds, envs] for k, v in self.observations.items()}, env)
-        next_observations = self._normalize_obs({k: v[final, envs] for k, v in self.next_observations.items()}, env)
+        observations = self._observations(self.observations, batch_inds, envs, env)
+        next_observations = self._observations(self.next_observations, final, envs, env)
         return DictReplayBufferSamples(
             observations={k: self.to_torch(v) for k, v in observations.items()},
             actions=self.to_torch(self.actions[batch_inds, envs]),
@@ -156,7 +173,64 @@ class CriticEncoderPolicy(MultiInputPolicy):
         self.critic_target.set_training_mode(False)
 
 
-def build_ddpg(env, settings: DDPGSettings, seed: int, device: str, tensorboard_log: str | None, steps: int) -> DDPG:
+class PixelDDPG(DDPG):
+    """stable-baselines3 DDPG; with :class:`CriticEncoderPolicy`, DrQ-v2's update, which runs the shared
+    encoder once on the observations and once (the target encoder) on the next observations per batch.
+
+    stable-baselines3's TD3/DDPG update runs the encoder five times per batch (critic, target actor,
+    target critic, actor, actor's critic) because its networks may each own one; with one shared
+    encoder the critic's features serve the actor's loss too (detached), as in DrQ-v2. The actor's
+    loss is measured on the features from before the critic's step, and soft updates move every target
+    parameter once (the encoder with the critic's). Other policies train as stable-baselines3 does.
+    """
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        if not isinstance(self.policy, CriticEncoderPolicy):
+            super().train(gradient_steps, batch_size)
+            return
+        policy = self.policy
+        actor, critic, critic_target = policy.actor, policy.critic, policy.critic_target
+        actor_own = [p for name, p in actor.named_parameters() if not name.startswith("features_extractor.")]
+        target_own = [
+            p for name, p in policy.actor_target.named_parameters() if not name.startswith("features_extractor.")
+        ]
+        policy.set_training_mode(True)
+        self._update_learning_rate([actor.optimizer, critic.optimizer])
+        actor_losses, critic_losses = [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            discounts = batch.discounts if batch.discounts is not None else self.gamma
+            features = critic.extract_features(batch.observations, critic.features_extractor)
+            with th.no_grad():
+                next_features = critic_target.extract_features(
+                    batch.next_observations, critic_target.features_extractor
+                )
+                next_actions = policy.actor_target.mu(next_features)
+                next_q = critic_target.q_networks[0](th.cat([next_features, next_actions], dim=1))
+                target_q = batch.rewards + (1 - batch.dones) * discounts * next_q
+            q = critic.q_networks[0](th.cat([features, batch.actions], dim=1))
+            critic_loss = F.mse_loss(q, target_q)
+            critic.optimizer.zero_grad()
+            critic_loss.backward()
+            critic.optimizer.step()
+            detached = features.detach()
+            actor_loss = -critic.q_networks[0](th.cat([detached, actor.mu(detached)], dim=1)).mean()
+            actor.optimizer.zero_grad()
+            actor_loss.backward()  # also leaves gradients on the critic's head: cleared by its next zero_grad
+            actor.optimizer.step()
+            polyak_update(critic.parameters(), critic_target.parameters(), self.tau)
+            polyak_update(actor_own, target_own, self.tau)
+            critic_losses.append(critic_loss.item())
+            actor_losses.append(actor_loss.item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/actor_loss", float(np.mean(actor_losses)))
+        self.logger.record("train/critic_loss", float(np.mean(critic_losses)))
+
+
+def build_ddpg(
+    env, settings: DDPGSettings, seed: int, device: str, tensorboard_log: str | None, steps: int
+) -> PixelDDPG:
     """A DDPG model with the fused extractor (image and LiDAR branches) and [64, 64] heads."""
     action_dim = env.action_space.shape[0]
     final_std = (
@@ -164,7 +238,7 @@ def build_ddpg(env, settings: DDPGSettings, seed: int, device: str, tensorboard_
     )
     # One noise per environment (stable-baselines3 copies it for vectorised envs): each sees steps / n_envs calls.
     noise = DecayingNormalNoise(action_dim, settings.action_noise_std, final_std, steps // env.num_envs)
-    return DDPG(
+    return PixelDDPG(
         CriticEncoderPolicy if settings.encoder == "critic" else "MultiInputPolicy",
         env,
         learning_rate=settings.learning_rate,
@@ -176,8 +250,8 @@ def build_ddpg(env, settings: DDPGSettings, seed: int, device: str, tensorboard_
         train_freq=settings.train_freq,
         gradient_steps=settings.gradient_steps,
         action_noise=noise,
-        replay_buffer_class=NStepDictReplayBuffer if settings.n_steps > 1 else None,
-        replay_buffer_kwargs={"n_steps": settings.n_steps, "gamma": settings.gamma} if settings.n_steps > 1 else None,
+        replay_buffer_class=NStepDictReplayBuffer,
+        replay_buffer_kwargs={"n_steps": settings.n_steps, "gamma": settings.gamma},
         policy_kwargs={
             "features_extractor_class": FusedExtractor,
             "features_extractor_kwargs": {"precision": resolve_precision(settings.precision, device)},

@@ -17,6 +17,7 @@ from baselines.precision import Precision
 __all__ = [
     "Method",
     "Learner",
+    "Departure",
     "METHODS",
     "LearnerSettings",
     "PPOSettings",
@@ -109,6 +110,21 @@ class VLSafeSettings(PPOSettings):
     lagrange_lr: float = Field(default=0.05, gt=0)
 
 
+@dataclass(frozen=True)
+class Departure:
+    """A default of lkbench's that is not the paper's (where the paper is silent: not the default of the
+    stable-baselines3 release its authors trained with), and why it was changed.
+
+    :param setting: the settings field.
+    :param paper: the paper's value (``--set setting=paper`` gives it back).
+    :param reason: what was measured that made lkbench depart from it (``docs/learning.md`` has the figures).
+    """
+
+    setting: str
+    paper: Any
+    reason: str
+
+
 def _resolve(path: str) -> Any:
     """``module:attribute`` imported now (the learners' torch code loads on first use, not on import)."""
     module, _, attribute = path.partition(":")
@@ -132,6 +148,12 @@ class Learner:
     model_class: str
     learns_in_rollouts: bool
     scores_safety: bool = False
+    departures: tuple[Departure, ...] = ()
+    """Its settings' defaults that depart from the paper, with the reason."""
+
+    def paper_settings(self) -> dict[str, Any]:
+        """``--set`` values that give the paper's settings back."""
+        return {d.setting: d.paper for d in self.departures}
 
     def build(self, env, settings: BaseModel, seed: int, device: str, tensorboard_log: str | None, steps: int):
         return _resolve(self.builder)(env, settings, seed, device, tensorboard_log, steps)
@@ -144,7 +166,7 @@ MIRROR_PPO = Learner("ppo", PPOSettings, "baselines.agents:build_mirror_ppo", "b
 VL_SAFE = Learner(
     "vl-safe", VLSafeSettings, "baselines.agents:build_vl_safe", "baselines.vl_safe:VLSafePPO", True, scores_safety=True
 )
-DDPG = Learner("ddpg", DDPGSettings, "baselines.agents:build_ddpg", "stable_baselines3:DDPG", False)
+DDPG = Learner("ddpg", DDPGSettings, "baselines.agents:build_ddpg", "baselines.ddpg:PixelDDPG", False)
 
 
 @dataclass(frozen=True)

@@ -3,10 +3,9 @@
 import numpy as np
 import pytest
 import torch
-from stable_baselines3 import DDPG
 from stable_baselines3.common.env_util import make_vec_env
 
-from baselines.ddpg import CriticEncoderPolicy, DecayingNormalNoise, NStepDictReplayBuffer, build_ddpg
+from baselines.ddpg import CriticEncoderPolicy, DecayingNormalNoise, NStepDictReplayBuffer, PixelDDPG, build_ddpg
 from baselines.registry import METHODS, DDPGSettings
 from lkbench.protocol import method_env
 from tests.test_runner import TINY
@@ -17,10 +16,12 @@ def one_thread():
     torch.set_num_threads(1)
 
 
-def _model(**settings) -> DDPG:
+def _model(**settings) -> PixelDDPG:
     env = make_vec_env(lambda: method_env(METHODS["ddpg"], TINY), n_envs=1, seed=0)
     defaults = {"learning_starts": 20, "batch_size": 16, "precision": "fp32"}
-    return build_ddpg(env, DDPGSettings(**{**defaults, **settings}), seed=0, device="cpu", tensorboard_log=None, steps=200)
+    return build_ddpg(
+        env, DDPGSettings(**{**defaults, **settings}), seed=0, device="cpu", tensorboard_log=None, steps=200
+    )
 
 
 def _parameter_ids(optimizer) -> set[int]:
@@ -71,7 +72,7 @@ def test_a_critic_encoder_model_trains_saves_and_loads(tmp_path):
     assert any(not torch.equal(a, b) for a, b in zip(encoder.parameters(), before))
     assert model.action_noise.calls == 60 and model.action_noise.std == pytest.approx(0.1 - 0.05 * 60 / 200)
     model.save(tmp_path / "model.zip")
-    loaded = DDPG.load(tmp_path / "model.zip")
+    loaded = PixelDDPG.load(tmp_path / "model.zip")
     assert isinstance(loaded.policy, CriticEncoderPolicy)
     assert loaded.policy.actor.features_extractor is loaded.policy.critic.features_extractor
     obs = model.env.reset()
@@ -87,19 +88,31 @@ def test_separate_encoders_are_stable_baselines3s_default():
 def test_n_step_returns_stop_at_the_episode_end_and_at_the_newest_step():
     from gymnasium import spaces
 
-    space = spaces.Dict({"x": spaces.Box(-10, 10, (1,), np.float32)})
-    buffer = NStepDictReplayBuffer(10, space, spaces.Box(-1, 1, (1,), np.float32), n_steps=3, gamma=0.5)
+    from stable_baselines3.common.buffers import DictReplayBuffer
+
+    space, action_space = spaces.Dict({"x": spaces.Box(-10, 10, (1,), np.float32)}), spaces.Box(-1, 1, (1,))
+    buffer = NStepDictReplayBuffer(10, space, action_space, n_steps=3, gamma=0.5)
+    one_step = NStepDictReplayBuffer(10, space, action_space, n_steps=1, gamma=0.5)
+    library = DictReplayBuffer(10, space, action_space)
     # Steps 0-5: rewards 1..6; the episode ends at step 2 (terminal) and is truncated at step 4.
     for t, (done, truncated) in enumerate([(0, 0), (0, 0), (1, 0), (0, 0), (1, 1), (0, 0)]):
-        buffer.add(
-            {"x": np.array([[t]], np.float32)},
-            {"x": np.array([[t + 0.5]], np.float32)},
-            np.array([[0.0]], np.float32),
-            np.array([t + 1.0], np.float32),
-            np.array([done], np.float32),
-            [{"TimeLimit.truncated": bool(truncated)}],
-        )
-    sample = buffer._get_samples(np.array([0, 1, 2, 3, 5]))
+        for replay in (buffer, one_step, library):
+            replay.add(
+                {"x": np.array([[t]], np.float32)},
+                {"x": np.array([[t + 0.5]], np.float32)},
+                np.array([[0.0]], np.float32),
+                np.array([t + 1.0], np.float32),
+                np.array([done], np.float32),
+                [{"TimeLimit.truncated": bool(truncated)}],
+            )
+    rows = np.array([0, 1, 2, 3, 5])
+    ours, theirs = one_step._get_samples(rows), library._get_samples(rows)
+    for field in ("rewards", "dones", "actions"):
+        assert torch.equal(getattr(ours, field), getattr(theirs, field))
+    assert torch.equal(ours.next_observations["x"], theirs.next_observations["x"])
+    assert ours.discounts.flatten().tolist() == [0.5] * 5
+
+    sample = buffer._get_samples(rows)
     returns = sample.rewards.flatten().tolist()
     assert returns == pytest.approx([1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3, 4 + 0.5 * 5, 6])
     assert sample.discounts.flatten().tolist() == pytest.approx([0.125, 0.25, 0.5, 0.25, 0.5])
@@ -107,3 +120,19 @@ def test_n_step_returns_stop_at_the_episode_end_and_at_the_newest_step():
     # Terminal at step 2: no bootstrap; step 4 was a truncation: bootstrap (done 0).
     assert sample.dones.flatten().tolist() == [1, 1, 1, 0, 0]
     assert sample.observations["x"].flatten().tolist() == [0, 1, 2, 3, 5]
+
+
+def test_the_shared_encoder_update_runs_the_encoder_twice_per_batch_and_learns(monkeypatch):
+    model = _model(encoder="critic")
+    model.learn(40)  # fills the buffer past learning_starts
+    encoder, target_encoder = model.policy.critic.features_extractor, model.policy.critic_target.features_extractor
+    calls = {"online": 0, "target": 0}
+    for name, module in (("online", encoder), ("target", target_encoder)):
+        module.register_forward_hook(lambda *_, name=name: calls.__setitem__(name, calls[name] + 1))
+    mu_before = [p.detach().clone() for p in model.policy.actor.mu.parameters()]
+    target_before = [p.detach().clone() for p in target_encoder.parameters()]
+    model.train(gradient_steps=3, batch_size=8)
+    assert calls == {"online": 3, "target": 3}
+    assert any(not torch.equal(a, b) for a, b in zip(model.policy.actor.mu.parameters(), mu_before))
+    # Soft updates move the target encoder by tau of the way, once per step.
+    assert any(not torch.equal(a, b) for a, b in zip(target_encoder.parameters(), target_before))

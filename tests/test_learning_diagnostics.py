@@ -55,7 +55,9 @@ def test_checkpoints_are_evaluated_once_each_and_listed(tmp_path, monkeypatch):
     assert [r["steps_trained"] for r in results] == [32, 64, 96]
     assert [r["checkpoint"] for r in results] == ["model_32_steps.zip", "model_64_steps.zip", "model.zip"]
     assert all(r["trials"] == 2 and r["episodes"] == 2 for r in results)
-    assert (out / "checkpoints" / "eval-64.json").is_file() and (out / "checkpoints" / "eval_steps-96.parquet").is_file()
+    assert (out / "checkpoints" / "eval-64.json").is_file() and (
+        out / "checkpoints" / "eval_steps-96.parquet"
+    ).is_file()
     assert RunFolder(out).checkpoint_evaluations() == results
 
     def no_second_evaluation(*args, **kwargs):
