@@ -112,14 +112,14 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
     boxes = env.traffic_boxes()
     rng = np.random.default_rng(0)
     size = (ego.LENGTH, ego.WIDTH)
-    image = env.camera.render(ego.position, ego.heading, size, boxes, rng)
+    image = env.rig.camera.render(ego.position, ego.heading, size, boxes, rng)
     sensor_s = _timed_blocks(
         {
-            "camera": _timed(lambda: env.camera.render(ego.position, ego.heading, size, boxes, rng)),
+            "camera": _timed(lambda: env.rig.camera.render(ego.position, ego.heading, size, boxes, rng)),
             "lidar": _timed(
-                lambda: env.lidar.scan(env.lidar_origin(), ego.heading, env.geometry.boundary_segments, boxes)
+                lambda: env.rig.lidar.scan(env.lidar_origin(), ego.heading, env.geometry.boundary_segments, boxes)
             ),
-            "lane_detector": _timed(lambda: env.lane_detector.detect(image)),
+            "lane_detector": _timed(lambda: env.rig.lane_detector.detect(image)),
         },
         seconds / 5,
     )

@@ -8,36 +8,31 @@ ground-truth lateral offset; the Hough estimate feeds the PID feature and ``info
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import cv2
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from highway_env import utils
 from highway_env.envs.common.abstract import AbstractEnv
 from highway_env.envs.common.action import ActionType
 from highway_env.envs.common.observation import ObservationType
-from highway_env.road.lane import CircularLane
 from highway_env.road.road import Road
 from highway_env.vehicle.kinematics import Vehicle
 
+from lkbench import ENV_ID
 from lkbench import road as roads
 from lkbench.reward import compute_reward
 from lkbench.scenario import Scenario, load_scenario
 from lkbench.sensors.camera import CameraRenderer
-from lkbench.sensors.lane_detector import LaneDetector
-from lkbench.sensors.lidar import LidarScanner
-from lkbench.sensors.pid import PIDFeature
+from lkbench.sensors.rig import Frame, Measurements, SensorRig, front_bumper_xy, traffic_boxes
 from lkbench.sensors.scene import SceneFacts, SceneObserver
 from lkbench.sensors.suite import (
     EgoState,
-    Measurements,
     Sensor,
     default_sensors,
+    ego_state,
     observation_space,
     observe,
     reads_scene,
@@ -46,9 +41,8 @@ from lkbench.sensors.suite import (
 )
 from lkbench.termination import FAILURES, TRUNCATIONS, Counters, EndReason, StepFacts, end_reason
 
-__all__ = ["LaneKeepingEnv", "LaneKeepingVehicle", "END_REASONS", "make_env"]
+__all__ = ["LaneKeepingEnv", "LaneKeepingVehicle", "END_REASONS", "ENV_ID", "make_env"]
 
-ENV_ID = "lkbench/LaneKeeping-v0"
 SPEED_GAIN_PER_S = 1 / 0.6
 """Proportional gain of the speed controller (highway-env's ControlledVehicle uses the same)."""
 MAX_ACCELERATION_MPS2 = 5.0
@@ -142,10 +136,16 @@ class LaneKeepingEnv(AbstractEnv):
         self.geometry = roads.build_geometry(sc)
         self.pieces = len(self.network.graph)
         self.lane_starts_m = roads.cumulative_lengths_m(self.network, sc.road.lanes)
-        self.camera = CameraRenderer(self.geometry, sc.camera, sc.conditions)
-        self.lidar = LidarScanner(sc.lidar)
-        self.lane_detector = LaneDetector(sc.camera, sc.road.lane_width_m, sc.lane_detector.ema_alpha)
-        self.pid = PIDFeature(sc.pid, 1.0 / sc.episode.policy_hz)
+        self.rig = SensorRig(
+            self.geometry,
+            sc.camera,
+            sc.conditions,
+            sc.lidar,
+            sc.lane_detector,
+            sc.pid,
+            1.0 / sc.episode.policy_hz,
+            sc.road.lane_width_m,
+        )
         self.scene_observer = SceneObserver(sc, self.lane_starts_m, self.geometry)
         self._episode = -1
         self._start_seed: int | None = None
@@ -215,8 +215,7 @@ class LaneKeepingEnv(AbstractEnv):
         self._end_counters = Counters()
         self._end_judged_at_s: float | None = None
         self.end_reason: str | None = None
-        self.lane_detector.reset()
-        self.pid.reset()
+        self.rig.reset()
         reset_sensors(self.sensors)
 
     def route_position_m(self, position: np.ndarray, heading: float) -> float:
@@ -233,68 +232,46 @@ class LaneKeepingEnv(AbstractEnv):
     def _ego_state(self) -> EgoState:
         ego = self.vehicle
         lane, self._ego_lane_index = roads.lane_of(self.network, ego.position, ego.heading, self.ego_lane)
-        s, offset = lane.local_coordinates(ego.position)
-        self._ego_lane_s = s
-        curvature = lane.direction / lane.radius if isinstance(lane, CircularLane) else 0.0
-        return EgoState(
-            xy=ego.position.copy(),
-            heading_rad=float(ego.heading),
-            speed_kmh=float(ego.speed * 3.6),
-            offset_m=float(offset),
-            heading_error_rad=float(utils.wrap_to_pi(ego.heading - lane.heading_at(s))),
-            lane_width_m=self.scenario.road.lane_width_m,
-            curvature_1pm=float(curvature),
-        )
+        state = ego_state(ego, lane)
+        self._ego_lane_s = state.lane_s_m
+        return state
 
     def traffic_boxes(self) -> np.ndarray:
         """(K, 5) rows [x, y, heading, length_m, width_m] of every vehicle but the ego."""
-        others = [v for v in self.road.vehicles if v is not self.vehicle]
-        if not others:
-            return np.zeros((0, 5))
-        return np.array([[v.position[0], v.position[1], v.heading, v.LENGTH, v.WIDTH] for v in others])
+        return traffic_boxes([v for v in self.road.vehicles if v is not self.vehicle])
+
+    def _frame(self, state: EgoState) -> Frame:
+        ego = self.vehicle
+        return Frame(ego.position, ego.heading, (ego.LENGTH, ego.WIDTH), self.traffic_boxes(), state.offset_m)
 
     def lidar_origin(self) -> np.ndarray:
         """The LiDAR sits at the centre of the front bumper."""
-        ego = self.vehicle
-        return ego.position + ego.LENGTH / 2 * np.array([math.cos(ego.heading), math.sin(ego.heading)])
+        return front_bumper_xy(self.vehicle.position, self.vehicle.heading, self.vehicle.LENGTH)
 
     def _measure_and_observe(self) -> dict[str, np.ndarray]:
-        sc = self.scenario
         self._drop_finished_traffic()
-        ego = self.vehicle
         state = self._ego_state()
-        boxes = self.traffic_boxes()
-        image = self.camera.render(ego.position, ego.heading, (ego.LENGTH, ego.WIDTH), boxes, self.np_random)
-        lidar_m = self.lidar.scan(self.lidar_origin(), ego.heading, self.geometry.boundary_segments, boxes)
-        estimate = self.lane_detector.detect(image)
-        if sc.pid.source == "ground_truth" or not math.isfinite(estimate.offset_m):
-            pid_error = -state.offset_m
-        else:
-            pid_error = -estimate.offset_m
+        frame = self._frame(state)
         self.ego_state = state
-        self.measurements = Measurements(
-            image=image,
-            lidar_m=lidar_m,
-            lidar_range_m=sc.lidar.range_m,
-            lane=estimate,
-            pid_u=self.pid.step(pid_error),
-            pid_u_max=sc.pid.u_max,
-            scene=self._scene_facts(state, boxes, float(lidar_m.min())) if self._reads_scene else None,
-        )
+        step = int(round(self.time * self.scenario.episode.policy_hz))
+        scene = (lambda measured: self._scene_facts(state, frame, measured)) if self._reads_scene else None
+        self.measurements = self.rig.measure(frame, step, self.np_random, scene)
+        # The reward, the termination rules and info read every reading, whatever the policy observes.
+        self.measurements.take_all()
         return observe(self.sensors, state, self.measurements)
 
-    def _scene_facts(self, state: EgoState, boxes: np.ndarray, lidar_min_m: float) -> SceneFacts:
+    def _scene_facts(self, state: EgoState, frame: Frame, measured: Measurements) -> SceneFacts:
         ego = self.vehicle
         return self.scene_observer.facts(
-            step=int(round(self.time * self.scenario.episode.policy_hz)),
+            step=measured.step,
             ego=ego,
             others=[v for v in self.road.vehicles if v is not ego],  # the rows of ``boxes``
-            boxes=boxes,
+            boxes=frame.traffic,
             ego_lane=self.ego_lane,
             piece=int(self._ego_lane_index[0]),
             lane_s_m=self._ego_lane_s,
             offset_m=state.offset_m,
-            lidar_min_m=lidar_min_m,
+            lidar_min_m=float(measured.lidar_m.min()),
         )
 
     def _drop_finished_traffic(self) -> None:
@@ -403,7 +380,3 @@ class LaneKeepingEnv(AbstractEnv):
 def make_env(scenario: Scenario | str | Path = "curved-traffic", **kwargs) -> LaneKeepingEnv:
     """Build the environment (same as ``gym.make(ENV_ID, scenario=...)`` without the wrappers)."""
     return LaneKeepingEnv(scenario, **kwargs)
-
-
-if ENV_ID not in gym.registry:
-    gym.register(id=ENV_ID, entry_point="lkbench.env:LaneKeepingEnv")

@@ -114,7 +114,7 @@ def reward_profile(scenario: Scenario, step_m: float = 0.01) -> list[LaneProfile
         lidar_min = np.empty(len(offsets))
         for i, offset in enumerate(offsets):
             env.vehicle.position = lane_piece.position(local_s, float(offset))
-            scan = env.lidar.scan(env.lidar_origin(), heading, env.geometry.boundary_segments, env.traffic_boxes())
+            scan = env.rig.lidar.scan(env.lidar_origin(), heading, env.geometry.boundary_segments, env.traffic_boxes())
             lidar_min[i] = scan.min()
         total, terms = compute_rewards(offsets, cfg.v_target_kmh, lidar_min, False, cfg)
         weights = {

@@ -21,6 +21,9 @@ from lkbench.scenario import Scenario, ScenarioError
 __all__ = [
     "RoadGeometry",
     "StartPose",
+    "polyline_segments",
+    "marking_pieces",
+    "worn",
     "build_network",
     "build_geometry",
     "start_poses",
@@ -150,9 +153,14 @@ def build_network(scenario: Scenario) -> RoadNetwork:
 class RoadGeometry:
     """What the camera draws and the LiDAR senses, as flat float64 arrays in world metres.
 
-    Segments are rows ``(x1, y1, x2, y2)``. ``centerline_*`` sample the road's centre line every
-    :data:`SAMPLE_STEP_M`; the paved surface is ``road_half_width_m`` either side of it (lanes plus
-    shoulders), bounded by a kerb or, with ``guardrails``, a barrier at that edge.
+    Segments are rows ``(x1, y1, x2, y2)``. The paved surface is a set of strips, each sampled
+    along its centre line every :data:`SAMPLE_STEP_M` with its left and right edge beside every
+    sample; the samples of all strips follow each other in ``centerline_*`` and ``strip`` says
+    which strip each belongs to. A scenario's road is one strip, ``road_half_width_m`` either side
+    of the road's centre line (lanes plus shoulders), bounded by a kerb or, with ``guardrails``, a
+    barrier at that edge. A road derived from a highway-env network
+    (:func:`lkbench.network_road.derive_road`) has one strip per lane, kerbs where no lane lies
+    beyond a lane's edge and ``road_half_width_m`` the widest lane's half width.
     """
 
     lanes: int
@@ -163,6 +171,9 @@ class RoadGeometry:
     centerline_xy: np.ndarray  # (N, 2)
     centerline_heading: np.ndarray  # (N,)
     centerline_s: np.ndarray  # (N,)
+    paved_left_xy: np.ndarray  # (N, 2) left edge of the paved strip beside each centre-line sample
+    paved_right_xy: np.ndarray  # (N, 2)
+    strip: np.ndarray  # (N,) int: the paved strip of each sample (0 for a scenario's road)
     marking_segments: np.ndarray  # (M, 4) painted pieces still visible after wear
     marking_continuous: np.ndarray  # (M,) bool: outer continuous line (True) or striped (False)
     boundary_segments: np.ndarray  # (B, 4) kerb / guardrail lines on both sides
@@ -174,8 +185,35 @@ class RoadGeometry:
         return xy[:, 0].min() - pad, xy[:, 1].min() - pad, xy[:, 0].max() + pad, xy[:, 1].max() + pad
 
 
-def _polyline_segments(points: np.ndarray) -> np.ndarray:
+def polyline_segments(points: np.ndarray) -> np.ndarray:
+    """(n - 1, 4) segments joining consecutive rows of (n, 2) points."""
     return np.concatenate([points[:-1], points[1:]], axis=1)
+
+
+def marking_pieces(length_m: float, continuous: bool, phase_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Arc lengths ``(starts, ends)`` of the painted pieces of one line along ``length_m`` of lane.
+
+    A continuous line comes in :data:`CONTINUOUS_PIECE_M` pieces (so that wear can remove some);
+    a striped one in :data:`DASH_ON_M` dashes every ``DASH_ON_M + DASH_OFF_M``, its pattern
+    ``phase_m`` along (the arc length before this piece, so dashes do not restart at joints).
+    """
+    if continuous:
+        starts = np.arange(0.0, length_m, CONTINUOUS_PIECE_M)
+        ends = np.minimum(starts + CONTINUOUS_PIECE_M, length_m)
+    else:
+        starts = np.arange(-(phase_m % (DASH_ON_M + DASH_OFF_M)), length_m, DASH_ON_M + DASH_OFF_M)
+        ends = np.minimum(starts + DASH_ON_M, length_m)
+    starts = np.maximum(starts, 0.0)
+    keep = ends > starts + 1e-6
+    return starts[keep], ends[keep]
+
+
+def worn(segments: np.ndarray, continuous: np.ndarray, wear: float, wear_seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The marking pieces left after removing the fraction ``wear`` of them at random (fixed by ``wear_seed``)."""
+    if wear <= 0:
+        return segments, continuous
+    visible = np.random.default_rng(wear_seed).random(len(segments)) >= wear
+    return segments[visible], continuous[visible]
 
 
 def build_geometry(scenario: Scenario, wear_seed: int = 0) -> RoadGeometry:
@@ -199,38 +237,33 @@ def build_geometry(scenario: Scenario, wear_seed: int = 0) -> RoadGeometry:
         s_values.append(s_local + offset_s)
         for side in (-1.0, 1.0):
             edge_pts, _ = piece.pose_at(np.linspace(0.0, piece.length_m, count), side * road.half_width_m)
-            boundary.append(_polyline_segments(edge_pts))
+            boundary.append(polyline_segments(edge_pts))
         for lateral, is_edge in marking_laterals:
-            starts = np.arange(0.0, piece.length_m, CONTINUOUS_PIECE_M if is_edge else DASH_ON_M + DASH_OFF_M)
-            # Stripe phase follows the whole road's arc length so dashes do not restart at joints.
-            if not is_edge:
-                phase = offset_s % (DASH_ON_M + DASH_OFF_M)
-                starts = np.arange(-phase, piece.length_m, DASH_ON_M + DASH_OFF_M)
-            ends = np.minimum(starts + (CONTINUOUS_PIECE_M if is_edge else DASH_ON_M), piece.length_m)
-            starts = np.maximum(starts, 0.0)
-            keep = ends > starts + 1e-6
-            if not keep.any():
+            starts, ends = marking_pieces(piece.length_m, is_edge, offset_s)
+            if not len(starts):
                 continue
-            a, _ = piece.pose_at(starts[keep], lateral)
-            b, _ = piece.pose_at(ends[keep], lateral)
+            a, _ = piece.pose_at(starts, lateral)
+            b, _ = piece.pose_at(ends, lateral)
             markings.append(np.concatenate([a, b], axis=1))
-            continuous.append(np.full(int(keep.sum()), is_edge))
+            continuous.append(np.full(len(starts), is_edge))
         offset_s += piece.length_m
-    marking_segments = np.concatenate(markings)
-    marking_continuous = np.concatenate(continuous)
-    if road.segments and scenario.conditions.marking_wear > 0:
-        rng = np.random.default_rng(wear_seed)
-        visible = rng.random(len(marking_segments)) >= scenario.conditions.marking_wear
-        marking_segments, marking_continuous = marking_segments[visible], marking_continuous[visible]
+    marking_segments, marking_continuous = worn(
+        np.concatenate(markings), np.concatenate(continuous), scenario.conditions.marking_wear, wear_seed
+    )
+    centre, heading = np.concatenate(centre_pts), np.concatenate(headings)
+    right = np.stack([-np.sin(heading), np.cos(heading)], axis=1)
     return RoadGeometry(
         lanes=road.lanes,
         lane_width_m=road.lane_width_m,
         road_half_width_m=road.half_width_m,
         guardrails=road.guardrails,
         length_m=total_length,
-        centerline_xy=np.concatenate(centre_pts),
-        centerline_heading=np.concatenate(headings),
+        centerline_xy=centre,
+        centerline_heading=heading,
         centerline_s=np.concatenate(s_values),
+        paved_left_xy=centre - road.half_width_m * right,
+        paved_right_xy=centre + road.half_width_m * right,
+        strip=np.zeros(len(centre), dtype=np.int64),
         marking_segments=marking_segments.reshape(-1, 4),
         marking_continuous=marking_continuous.astype(bool),
         boundary_segments=np.concatenate(boundary),

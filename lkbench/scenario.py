@@ -20,6 +20,7 @@ __all__ = [
     "InputProblems",
     "Scenario",
     "ScenarioError",
+    "SensorSettings",
     "load_scenario",
     "scenario_from_dict",
     "shipped_scenarios",
@@ -306,6 +307,28 @@ class Semantic(_Strict):
     """BLIP image-text matching checkpoint for ``blip-itm`` (a local folder or a cached model id)."""
     mirror: bool = True
     """Also observe ``semantic_mirror``: the same channel on the left-right mirrored frame."""
+
+
+class SensorSettings(_Strict):
+    """The sensors' sections of a scenario, without a road: what lkbench's sensors are on any road.
+
+    :class:`lkbench.wrappers.SensorObservation` measures with these on a highway-env environment's
+    own road; :meth:`from_scenario` takes a scenario's.
+    """
+
+    conditions: Conditions = Conditions()
+    camera: Camera = Camera()
+    lidar: Lidar = Lidar()
+    lane_detector: LaneDetector = LaneDetector()
+    pid: Pid = Pid()
+    semantic: Semantic = Semantic()
+    source: str = Field(default="<sensors>", exclude=True)
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> SensorSettings:
+        """A scenario's conditions, camera, LiDAR, lane detector, PID and semantic channel."""
+        fields = {name: getattr(scenario, name) for name in cls.model_fields if name != "source"}
+        return cls(**fields, source=scenario.source)
 
 
 class Scenario(_Strict):

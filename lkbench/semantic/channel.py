@@ -23,7 +23,7 @@ from typing import Any, Generic, Protocol, TypeVar
 import numpy as np
 from gymnasium import spaces
 
-from lkbench.scenario import Scenario
+from lkbench.scenario import Scenario, SensorSettings
 from lkbench.semantic.captioners import Captioner, build_captioner
 from lkbench.semantic.frames import mirror_image
 from lkbench.semantic.models import ModelUnavailableError, embedding_missing, resolve_device
@@ -124,11 +124,15 @@ class CadencedStream(Generic[T]):
         """Forget the value: the next update (the episode's first observation) refreshes."""
         self.value = None
 
-    def update(self, image: np.ndarray, scene: SceneFacts) -> T:
-        """The value for this step: refreshed at step 0 of an episode and every K-th step."""
-        self.refreshed = self.value is None or scene.step % self.every_k_steps == 0
+    def update(self, measured: Measurements) -> T:
+        """The value for this step: refreshed at step 0 of an episode and every K-th step.
+
+        Only a refresh reads the frame and the scene's facts (``measured`` takes them then).
+        """
+        self.refreshed = self.value is None or measured.step % self.every_k_steps == 0
         if self.value is not None and not self.refreshed:
             return self.value
+        image, scene = measured.image, measured.facts()
         if self.mirrored:
             image, scene = mirror_image(image), scene.mirrored()
         key = self._key(image, scene)
@@ -202,7 +206,7 @@ class EmbeddingEncoding:
         return np.clip(vector, -1.0, 1.0).astype(np.float32)  # rounding can leave a unit vector's entry at 1 + 1e-7
 
 
-def build_encoding(scenario: Scenario, captioner: Captioner) -> Encoding:
+def build_encoding(scenario: Scenario | SensorSettings, captioner: Captioner) -> Encoding:
     """The encoding the scenario's ``semantic.encoding`` asks for, for ``captioner``'s captions."""
     settings = scenario.semantic
     if settings.encoding == "tokens":
@@ -251,11 +255,10 @@ class SemanticSensor:
         return self._space
 
     def observe(self, ego: EgoState, measured: Measurements) -> np.ndarray:
-        scene = measured.facts()
-        caption, vector = self._stream.update(measured.image, scene)
+        caption, vector = self._stream.update(measured)
         if self._stream.refreshed:
-            self.captions.append((scene.step, caption))
-            log.debug("%s step %d: %s", self.key, scene.step, caption)
+            self.captions.append((measured.step, caption))
+            log.debug("%s step %d: %s", self.key, measured.step, caption)
         self.caption = caption
         return vector.copy()  # the cached array must not be changed by whoever holds the observation
 
@@ -268,7 +271,7 @@ class SemanticSensor:
         return {"caption_mirror" if self._stream.mirrored else "caption": self.caption}
 
 
-def semantic_sensors(scenario: Scenario) -> list[Sensor]:
+def semantic_sensors(scenario: Scenario | SensorSettings) -> list[Sensor]:
     """The scenario's semantic sensors: ``semantic`` and, with ``semantic.mirror``, ``semantic_mirror``.
 
     They share one captioner (BLIP weights are loaded here, once, before any training starts), one

@@ -18,7 +18,7 @@ from typing import Protocol
 
 import numpy as np
 
-from lkbench.scenario import Scenario, Semantic
+from lkbench.scenario import Scenario, Semantic, SensorSettings
 from lkbench.semantic.channel import CadencedStream, LruCache, RefreshCounts
 from lkbench.semantic.frames import image_key
 from lkbench.semantic.models import load_blip, resolve_device
@@ -186,7 +186,7 @@ class SafetySensor:
         return None
 
     def observe(self, ego: EgoState, measured: Measurements) -> None:
-        self.safety_p = float(self._stream.update(measured.image, measured.facts()))
+        self.safety_p = float(self._stream.update(measured))
 
     def reset(self) -> None:
         self._stream.reset()
@@ -195,7 +195,7 @@ class SafetySensor:
         return {"safety_p": self.safety_p}
 
 
-def safety_sensor(scenario: Scenario) -> SafetySensor:
+def safety_sensor(scenario: Scenario | SensorSettings) -> SafetySensor:
     """The scenario's safety scorer as a sensor: add it to any sensor list to get ``info['safety_p']``.
 
     :raises ModelUnavailableError: when ``blip-itm`` weights are not available offline.

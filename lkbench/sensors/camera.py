@@ -138,7 +138,8 @@ def _box_corners(xy: np.ndarray, heading: np.ndarray, length_m: np.ndarray, widt
 class CameraRenderer:
     """Draws the bird's-eye camera image of one road under fixed conditions.
 
-    :param geometry: the road to draw (from :func:`lkbench.road.build_geometry`; wear already applied).
+    :param geometry: the road to draw (from :func:`lkbench.road.build_geometry` or
+        :func:`lkbench.network_road.derive_road`; wear already applied).
     :param camera: image size, metres per pixel and the ego's row.
     :param conditions: lighting and weather (precomputed here into per-pixel gain and bias layers).
     """
@@ -155,13 +156,10 @@ class CameraRenderer:
         self._reach_m = reach_m
 
         centre = geometry.centerline_xy
-        heading = geometry.centerline_heading
-        right = np.stack([-np.sin(heading), np.cos(heading)], axis=1)
-        half = geometry.road_half_width_m
-        self._left_edge = centre - half * right
-        self._right_edge = centre + half * right
+        self._left_edge, self._right_edge = geometry.paved_left_xy, geometry.paved_right_xy
+        self._strip = geometry.strip
         self._centre_x, self._centre_y = centre[:, 0].copy(), centre[:, 1].copy()
-        self._centre_r2 = (reach_m + half + 2.0) ** 2
+        self._centre_r2 = (reach_m + geometry.road_half_width_m + 2.0) ** 2
 
         marks = geometry.marking_segments
         self._mark_ends = marks.reshape(-1, 2, 2)
@@ -278,16 +276,21 @@ class CameraRenderer:
         image = self._background.copy()
         ex, ey = ego_xy
 
-        # Paved surface: one polygon (left edge, then right edge backwards) per visible run.
+        # Paved surface: one polygon (left edge, then right edge backwards) per visible run of a strip.
         near = np.flatnonzero((self._centre_x - ex) ** 2 + (self._centre_y - ey) ** 2 < self._centre_r2)
         if near.size > 1:
-            runs = np.split(near, np.flatnonzero(np.diff(near) != 1) + 1)
-            polygons = [
-                _fixed(np.concatenate([self._left_edge[run], self._right_edge[run[::-1]]]) @ matrix.T + offset)
-                for run in runs
-                if run.size > 1
-            ]
-            cv2.fillPoly(image, polygons, ASPHALT_RGB, cv2.LINE_AA, SHIFT_BITS)
+            strip = self._strip[near]
+            runs = np.split(near, np.flatnonzero((np.diff(near) != 1) | (np.diff(strip) != 0)) + 1)
+            # One fillPoly call per strip: one call fills where its polygons overlap even-odd (a hole),
+            # and strips do overlap (side-by-side lanes of a highway-env road, pieces that meet).
+            for visible in np.unique(strip):
+                polygons = [
+                    _fixed(np.concatenate([self._left_edge[run], self._right_edge[run[::-1]]]) @ matrix.T + offset)
+                    for run in runs
+                    if run.size > 1 and self._strip[run[0]] == visible
+                ]
+                if polygons:
+                    cv2.fillPoly(image, polygons, ASPHALT_RGB, cv2.LINE_AA, SHIFT_BITS)
 
         if len(self._rail_mid):
             self._draw_guardrails(image, ego_xy, matrix, offset)

@@ -16,7 +16,15 @@ import numpy as np
 from lkbench.road import RoadGeometry
 from lkbench.scenario import Scenario
 
-__all__ = ["SceneFacts", "SceneObserver", "LOOKAHEAD_M", "LEADER_RANGE_M", "NEARBY_AHEAD_M", "NEARBY_BEHIND_M"]
+__all__ = [
+    "SceneFacts",
+    "SceneObserver",
+    "traffic_facts",
+    "LOOKAHEAD_M",
+    "LEADER_RANGE_M",
+    "NEARBY_AHEAD_M",
+    "NEARBY_BEHIND_M",
+]
 
 LOOKAHEAD_M = 30.0
 """Stretch of road ahead of the ego over which ``SceneFacts.curvature_ahead_1pm`` is averaged."""
@@ -70,6 +78,31 @@ class SceneFacts:
         )
 
 
+def traffic_facts(
+    ego, others: list, boxes: np.ndarray, lanes: np.ndarray, ego_lane: int
+) -> tuple[float, float, int, int]:
+    """``(leader_gap_m, leader_closing_mps, cars_left, cars_right)`` of :class:`SceneFacts`.
+
+    :param ego: the ego vehicle; ``others`` every other vehicle, whose rows ``boxes`` holds
+        (``[x, y, heading, length_m, width_m]``) and whose lanes, numbered from the left like
+        ``ego_lane``, ``lanes`` holds. Distances are straight lines from the ego's centre.
+    """
+    gap_m, closing_mps, left, right = math.inf, 0.0, 0, 0
+    if others:
+        delta = boxes[:, :2] - ego.position
+        along = delta @ np.array([math.cos(ego.heading), math.sin(ego.heading)])
+        distance = np.hypot(delta[:, 0], delta[:, 1])
+        ahead = (lanes == ego_lane) & (along > 0) & (distance < LEADER_RANGE_M)
+        if ahead.any():
+            nearest = int(np.flatnonzero(ahead)[np.argmin(distance[ahead])])
+            gap_m = float(distance[nearest] - (ego.LENGTH + boxes[nearest, 3]) / 2)
+            closing_mps = float(ego.speed - others[nearest].speed)
+        nearby = (along < NEARBY_AHEAD_M) & (along > -NEARBY_BEHIND_M)
+        left = int(np.count_nonzero(nearby & (lanes < ego_lane)))
+        right = int(np.count_nonzero(nearby & (lanes > ego_lane)))
+    return gap_m, closing_mps, left, right
+
+
 class SceneObserver:
     """Builds a step's :class:`SceneFacts` for one scenario's road.
 
@@ -119,20 +152,8 @@ class SceneObserver:
         :param piece: the ego's lane piece and ``lane_s_m`` its arc length on it.
         """
         sc = self.scenario
-        gap_m, closing_mps, left, right = math.inf, 0.0, 0, 0
-        if others:
-            lanes = np.array([v.lane_index[2] for v in others])
-            delta = boxes[:, :2] - ego.position
-            along = delta @ np.array([math.cos(ego.heading), math.sin(ego.heading)])
-            distance = np.hypot(delta[:, 0], delta[:, 1])
-            ahead = (lanes == ego_lane) & (along > 0) & (distance < LEADER_RANGE_M)
-            if ahead.any():
-                nearest = int(np.flatnonzero(ahead)[np.argmin(distance[ahead])])
-                gap_m = float(distance[nearest] - (ego.LENGTH + boxes[nearest, 3]) / 2)
-                closing_mps = float(ego.speed - others[nearest].speed)
-            nearby = (along < NEARBY_AHEAD_M) & (along > -NEARBY_BEHIND_M)
-            left = int(np.count_nonzero(nearby & (lanes < ego_lane)))
-            right = int(np.count_nonzero(nearby & (lanes > ego_lane)))
+        lanes = np.array([v.lane_index[2] for v in others], dtype=int)
+        gap_m, closing_mps, left, right = traffic_facts(ego, others, boxes, lanes, ego_lane)
         return SceneFacts(
             step=step,
             lanes=sc.road.lanes,

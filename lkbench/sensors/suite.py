@@ -1,14 +1,14 @@
 """Compose the sensors into the environment's observation.
 
-Every step the environment measures once (:class:`Measurements`: camera image, LiDAR ranges, lane
-estimate, PID correction), because the reward, the termination rules and ``info`` need those
-readings whatever the policy observes. A :class:`Sensor` then turns the ego state and the
-measurements into one entry of the observation ``Dict``. The built-in sensors are ``image``,
-``lidar`` and ``pid``; to add one of your own, pass any object with the :class:`Sensor` methods in
-``LaneKeepingEnv(..., sensors=[...])``; to drop one, leave it out of that list. The semantic
-channel's sensors (:mod:`lkbench.semantic`) also read the scene's ground truth
-(:class:`~lkbench.sensors.scene.SceneFacts`): a sensor that does says so with
-``reads_scene = True``, and without one the facts are not built.
+Every step the sensors' readings are taken once (:class:`~lkbench.sensors.rig.Measurements`:
+camera image, LiDAR ranges, lane estimate, PID correction, each on first use). A :class:`Sensor`
+then turns the ego state and the measurements into one entry of the observation ``Dict``. The
+built-in sensors are ``image``, ``lidar`` and ``pid``; to add one of your own, pass any object
+with the :class:`Sensor` methods in ``LaneKeepingEnv(..., sensors=[...])`` (or
+``lkbench.wrappers.SensorObservation(env, sensors=[...])`` on a highway-env environment); to drop
+one, leave it out of that list. The semantic channel's sensors (:mod:`lkbench.semantic`) also read
+the scene's ground truth (:class:`~lkbench.sensors.scene.SceneFacts`): a sensor that does says so
+with ``reads_scene = True``, and without one the facts are not built.
 """
 
 from __future__ import annotations
@@ -19,15 +19,18 @@ from typing import Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 from gymnasium import spaces
+from highway_env import utils
+from highway_env.road.lane import AbstractLane
 
-from lkbench.scenario import Scenario
-from lkbench.sensors.lane_detector import LaneEstimate
+from lkbench.network_road import lane_curvature_1pm
+from lkbench.scenario import Scenario, SensorSettings
 from lkbench.sensors.lidar import normalise
-from lkbench.sensors.scene import SceneFacts
+from lkbench.sensors.rig import Measurements
 
 __all__ = [
     "EgoState",
     "Measurements",
+    "ego_state",
     "Sensor",
     "ImageSensor",
     "LidarSensor",
@@ -52,25 +55,22 @@ class EgoState:
     heading_error_rad: float  # heading minus the lane's heading, right +
     lane_width_m: float
     curvature_1pm: float  # of the assigned lane at the ego, right turns +
+    lane_s_m: float  # arc length of the ego along that lane
 
 
-@dataclass(frozen=True)
-class Measurements:
-    """What the ego car's sensors read this step, and the scene's ground truth beside it."""
-
-    image: np.ndarray  # (H, W, 3) uint8 RGB, heading-up bird's-eye view
-    lidar_m: np.ndarray  # (beams,) float32 ranges in metres, beam 0 on the car's left
-    lidar_range_m: float
-    lane: LaneEstimate  # Hough estimate of the offset from the camera image
-    pid_u: float  # PID lateral correction (an observation feature, never applied)
-    pid_u_max: float
-    scene: SceneFacts | None  # None unless a sensor has ``reads_scene = True``
-
-    def facts(self) -> SceneFacts:
-        """The scene facts, for a sensor that declared ``reads_scene = True`` (else they were not built)."""
-        if self.scene is None:
-            raise RuntimeError("measured.scene is None: a sensor that reads it must set reads_scene = True")
-        return self.scene
+def ego_state(vehicle, lane: AbstractLane) -> EgoState:
+    """The ground truth of a highway-env ``vehicle`` relative to ``lane`` (its assigned or its closest lane)."""
+    s, offset = lane.local_coordinates(vehicle.position)
+    return EgoState(
+        xy=vehicle.position.copy(),
+        heading_rad=float(vehicle.heading),
+        speed_kmh=float(vehicle.speed * 3.6),
+        offset_m=float(offset),
+        heading_error_rad=float(utils.wrap_to_pi(vehicle.heading - lane.heading_at(s))),
+        lane_width_m=float(lane.width_at(s)),
+        curvature_1pm=lane_curvature_1pm(lane, s),
+        lane_s_m=float(s),
+    )
 
 
 @runtime_checkable
@@ -138,7 +138,7 @@ class PidSensor:
         return np.array([value], dtype=np.float32)
 
 
-def default_sensors(scenario: Scenario) -> list[Sensor]:
+def default_sensors(scenario: Scenario | SensorSettings) -> list[Sensor]:
     """The paper's observation without the semantic channel: image, LiDAR and PID."""
     return [
         ImageSensor(scenario.camera.height_px, scenario.camera.width_px),
