@@ -9,14 +9,18 @@ from __future__ import annotations
 import json
 import tempfile
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
+from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.envs.common.action import ContinuousAction, DiscreteMetaAction
 from highway_env.road.road import RoadNetwork
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -27,15 +31,25 @@ from lkbench.env import LaneKeepingEnv
 from lkbench.evaluation import run_episodes, run_trials_batched
 from lkbench.plan import BUDGETS, plan_run
 from lkbench.protocol import EVAL_BATCH, EVAL_SEED_BASE, TORCH_THREADS, evaluation_scenario, load_policy, method_env
-from lkbench.scenario import Scenario, load_scenario
+from lkbench.scenario import Scenario, SensorSettings, load_scenario
 from lkbench.semantic.captioners import BlipCaptioner, build_captioner, with_captioner
 from lkbench.semantic.channel import TokenEncoding, semantic_sensors
 from lkbench.semantic.tiny import write_tiny_blip
 from lkbench.sensors.lane_detector import measure_accuracy
 from lkbench.sensors.suite import default_sensors
 from lkbench.sweep import SweepError, open_backend, run_sweep, sweep_from_dict
+from lkbench.wrappers import SensorObservation
 
-__all__ = ["run", "bench_env", "bench_lane_detector", "bench_semantic", "bench_train", "bench_eval", "bench_sweep"]
+__all__ = [
+    "run",
+    "bench_env",
+    "bench_highway_env",
+    "bench_lane_detector",
+    "bench_semantic",
+    "bench_train",
+    "bench_eval",
+    "bench_sweep",
+]
 
 BLOCK_STEPS = 50
 """Calls per block before switching side."""
@@ -147,6 +161,88 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
         "lane_lookup_us": 1e6 * lookup_s["vectorised"] / len(poses),
         "highway_env_lane_lookup_us": 1e6 * lookup_s["highway_env"] / len(poses),
         "lane_lookup_speedup": lookup_s["highway_env"] / lookup_s["vectorised"],
+    }
+
+
+def _lane_follower(env: gym.Env) -> Callable[[], Any]:
+    """A driver of a highway-env environment that keeps its lane: pure pursuit of the lane centre 1 s ahead
+    (continuous steering), IDLE (discrete meta-actions), else seeded random actions."""
+    base, space = env.unwrapped, env.action_space
+    assert isinstance(base, AbstractEnv)
+    action_type = base.action_type
+    if isinstance(action_type, DiscreteMetaAction):
+        return lambda: action_type.actions_indexes["IDLE"]
+    if not (isinstance(action_type, ContinuousAction) and action_type.lateral):
+        space.seed(0)
+        return space.sample
+
+    def steer() -> np.ndarray:
+        ego = base.vehicle
+        s, _ = ego.lane.local_coordinates(ego.position)
+        ahead_m = max(4.0, ego.speed)
+        dx, dy = ego.lane.position(s + ahead_m, 0.0) - ego.position
+        bearing = float(np.arctan2(dy, dx)) - ego.heading
+        steering = np.arctan(ego.LENGTH * np.sin(bearing) / ahead_m)
+        low, high = action_type.steering_range
+        lateral = np.clip(2 * (steering - low) / (high - low) - 1, -1.0, 1.0)
+        return np.array([0.0, lateral] if action_type.longitudinal else [lateral], dtype=np.float32)
+
+    return steer
+
+
+def bench_highway_env(env_id: str, settings: SensorSettings, seconds: float = 5.0) -> dict:
+    """Steps/s of a highway-env environment bare and under lkbench's sensor wrappers, and their ratios.
+
+    Three copies of ``env_id`` (``gym.make``) drive side by side, in alternating blocks, each with
+    the same lane-following driver, whose own time is outside the timers: ``bare`` as highway-env
+    makes it; ``wrapped`` under :class:`~lkbench.wrappers.SensorObservation` with image, LiDAR and
+    PID, the sensors of lkbench's own goal (at most half a bare step added); ``captioned`` with
+    the semantic channel as well (``semantic`` and ``semantic_mirror``, the settings' captioner).
+    A step is ``env.step``: the environment's own observation and reward included on every side.
+    Resets are outside the timers.
+    """
+    sensors = default_sensors(settings)
+    bare = gym.make(env_id)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gymnasium's notes on the id (e.g. a newer version): shown once, above
+        wrapped = SensorObservation(gym.make(env_id), sensors, settings)
+        captioned = SensorObservation(gym.make(env_id), [*sensors, *semantic_sensors(settings)], settings)
+    sides: dict[str, gym.Env] = {"bare": bare, "wrapped": wrapped, "captioned": captioned}
+
+    def timed_step(env: gym.Env) -> Callable[[], float]:
+        env.reset(seed=0)
+        driver = _lane_follower(env)
+
+        def call() -> float:
+            action = driver()
+            start = time.perf_counter()
+            _, _, terminated, truncated, _ = env.step(action)
+            elapsed = time.perf_counter() - start
+            if terminated or truncated:
+                env.reset()
+            return elapsed
+
+        return call
+
+    calls = {name: timed_step(env) for name, env in sides.items()}
+    _timed_blocks(calls, min(seconds, 1.0))  # warm-up
+    per_step = _timed_blocks(calls, seconds)
+    bare_s = per_step["bare"]
+    road = wrapped.road
+    assert road is not None  # derived at the first reset
+    return {
+        "highway_env": env_id,
+        "sensors": ", ".join(str(sensor.key) for sensor in sensors),
+        "lane_pieces": len(road.lane_order),
+        "kerb_segments": len(road.geometry.boundary_segments),
+        "bare_step_ms": 1e3 * bare_s,
+        "wrapped_step_ms": 1e3 * per_step["wrapped"],
+        "captioned_step_ms": 1e3 * per_step["captioned"],
+        "bare_steps_per_s": 1.0 / bare_s,
+        "wrapped_steps_per_s": 1.0 / per_step["wrapped"],
+        "wrapped_over_bare_time": per_step["wrapped"] / bare_s,
+        "extra_over_bare_time": (per_step["wrapped"] - bare_s) / bare_s,
+        "captioned_over_bare_time": per_step["captioned"] / bare_s,
     }
 
 
@@ -538,8 +634,11 @@ def run(
     threads: int = TORCH_THREADS,
     device: str = "cpu",
     run_folder: Path | None = None,
+    highway_env: str | None = None,
 ) -> dict:
-    """Dispatch ``lkbench bench WHAT``."""
+    """Dispatch ``lkbench bench WHAT``; ``env`` with ``highway_env`` times that highway-env id under the wrappers."""
+    if what == "env" and highway_env is not None:
+        return bench_highway_env(highway_env, SensorSettings.from_scenario(scenario), seconds)
     if what == "env":
         return bench_env(scenario, seconds)
     if what == "train":

@@ -14,6 +14,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -371,6 +372,25 @@ def _cmd_sweep(args) -> int:
     return 1 if by_state["failed"] else 0
 
 
+def _check_highway_env(env_id: str) -> None:
+    """Refuse an id that gymnasium cannot make, or whose environment is not highway-env's."""
+    import gymnasium as gym
+    import highway_env  # noqa: F401  (registers highway-env's ids)
+    from highway_env.envs.common.abstract import AbstractEnv
+
+    allowed = "allowed: a highway-env id, e.g. racetrack-v0 or highway-fast-v0, or module:id of your own"
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # gymnasium's notes on the id: the measurement shows them
+            env = gym.make(env_id)
+    except (gym.error.Error, ImportError) as exc:
+        raise UsageError(f"--highway-env: {env_id!r} cannot be made: {exc} ({allowed})") from None
+    kind = type(env.unwrapped).__name__
+    env.close()
+    if not isinstance(env.unwrapped, AbstractEnv):
+        raise UsageError(f"--highway-env: {env_id} is {kind}, not a highway-env environment ({allowed})")
+
+
 def _cmd_bench(args) -> int:
     from baselines.registry import UnknownMethod, get_method
     from lkbench import bench
@@ -397,6 +417,12 @@ def _cmd_bench(args) -> int:
         raise UsageError(f"--device: {exc}") from None
     if args.run and args.what != "eval":
         raise UsageError(f"--run: only `bench eval` times a run's model (got `bench {args.what}`)")
+    if args.highway_env is not None:
+        if args.what != "env":
+            raise UsageError(
+                f"--highway-env: only `bench env` times a highway-env environment (got `bench {args.what}`)"
+            )
+        _check_highway_env(args.highway_env)
     try:
         result = bench.run(
             args.what,
@@ -407,6 +433,7 @@ def _cmd_bench(args) -> int:
             threads=args.threads,
             device=args.device,
             run_folder=Path(args.run) if args.run else None,
+            highway_env=args.highway_env,
         )
     except RunInputError as exc:
         raise UsageError(str(exc)) from None
@@ -560,6 +587,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--device", default="cpu", metavar="cpu|cuda", help="`bench train`: where the networks run")
     bench.add_argument("--run", metavar="DIR", help="`bench eval`: time this finished run's model (default: untrained)")
+    bench.add_argument(
+        "--highway-env",
+        dest="highway_env",
+        metavar="ID",
+        help="`bench env`: time this highway-env environment bare and under lkbench's sensor wrappers "
+        "(e.g. racetrack-v0; the sensors' settings from --scenario)",
+    )
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(func=_cmd_bench)
     return parser

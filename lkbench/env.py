@@ -242,7 +242,7 @@ class LaneKeepingEnv(AbstractEnv):
 
     def _frame(self, state: EgoState) -> Frame:
         ego = self.vehicle
-        return Frame(ego.position, ego.heading, (ego.LENGTH, ego.WIDTH), self.traffic_boxes(), state.offset_m)
+        return Frame(state.xy, state.heading_rad, (ego.LENGTH, ego.WIDTH), self.traffic_boxes(), state.offset_m)
 
     def lidar_origin(self) -> np.ndarray:
         """The LiDAR sits at the centre of the front bumper."""

@@ -107,7 +107,7 @@ def lane_coordinates(lane: AbstractLane, points: np.ndarray) -> tuple[np.ndarray
 def _turn_rad(lane: AbstractLane, start_m: float, end_m: float) -> float:
     """Heading change along ``lane`` from arc length ``start_m`` to ``end_m``, right turns +."""
     if type(lane) is CircularLane:
-        return lane.direction * (end_m - start_m) / lane.radius
+        return float(lane.direction * (end_m - start_m) / lane.radius)
     if type(lane) is StraightLane:
         return 0.0
     s = np.linspace(start_m, end_m, max(2, math.ceil((end_m - start_m) / SAMPLE_STEP_M) + 1))
@@ -159,7 +159,7 @@ class NetworkRoad:
             if following == index:  # a dead end
                 break
             index, lane, s = following, network.get_lane(following), 0.0
-        return turn_rad / covered_m if covered_m >= 1.0 else 0.0
+        return float(turn_rad / covered_m) if covered_m >= 1.0 else 0.0
 
 
 @dataclass(frozen=True)
