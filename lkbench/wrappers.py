@@ -81,7 +81,7 @@ def _network_signature(network) -> str | None:
         return None
 
 
-class SensorObservation(gym.ObservationWrapper):
+class SensorObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """lkbench's sensors over a highway-env environment: its observation becomes a ``Dict`` of their entries.
 
     :param env: a highway-env environment (``env.unwrapped`` an ``AbstractEnv``: ``highway-v0``,
@@ -97,7 +97,9 @@ class SensorObservation(gym.ObservationWrapper):
 
     Every step adds the sensors' ``info()`` entries (e.g. ``caption``) to ``info``; ``measurements``,
     ``ego_state`` and ``road`` (a :class:`~lkbench.network_road.NetworkRoad`) hold the last step's.
-    The camera's rain noise is drawn from a generator seeded by ``reset(seed=...)``.
+    The camera's rain noise is drawn from a generator seeded by ``reset(seed=...)``. A copy made
+    from ``env.spec`` builds its own default sensors but shares the sensor objects passed in
+    ``sensors`` (they hold an episode's state): give each environment its own.
     """
 
     def __init__(
@@ -108,7 +110,15 @@ class SensorObservation(gym.ObservationWrapper):
         keep_original: bool = False,
         original_key: str = ORIGINAL_KEY,
     ):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            sensors=sensors,
+            settings=settings,
+            keep_original=keep_original,
+            original_key=original_key,
+            _disable_deepcopy=True,  # sensors may hold models; the settings are frozen
+        )
+        gym.ObservationWrapper.__init__(self, env)
         base = env.unwrapped
         name = type(self).__name__
         if not isinstance(base, AbstractEnv):
@@ -151,6 +161,8 @@ class SensorObservation(gym.ObservationWrapper):
         self._rig: SensorRig | None = None
         self.measurements: Measurements | None = None
         self.ego_state: EgoState | None = None
+        if self._base.road is not None:  # highway-env resets on construction: a road that lacks a piece fails here
+            self._current_rig()
 
     # --- the road and the rig ---------------------------------------------------------------
     def _current_rig(self) -> tuple[SensorRig, NetworkRoad]:
@@ -257,6 +269,9 @@ class CameraObservation(SensorObservation):
         keep_original: bool = False,
         original_key: str = ORIGINAL_KEY,
     ):
+        gym.utils.RecordConstructorArgs.__init__(
+            self, settings=settings, keep_original=keep_original, original_key=original_key, _disable_deepcopy=True
+        )
         camera = _settings(settings).camera
         super().__init__(env, [ImageSensor(camera.height_px, camera.width_px)], settings, keep_original, original_key)
 
@@ -271,6 +286,9 @@ class LidarObservation(SensorObservation):
         keep_original: bool = False,
         original_key: str = ORIGINAL_KEY,
     ):
+        gym.utils.RecordConstructorArgs.__init__(
+            self, settings=settings, keep_original=keep_original, original_key=original_key, _disable_deepcopy=True
+        )
         beams = _settings(settings).lidar.beams
         super().__init__(env, [LidarSensor(beams)], settings, keep_original, original_key)
 
@@ -290,6 +308,9 @@ class PidObservation(SensorObservation):
         keep_original: bool = False,
         original_key: str = ORIGINAL_KEY,
     ):
+        gym.utils.RecordConstructorArgs.__init__(
+            self, settings=settings, keep_original=keep_original, original_key=original_key, _disable_deepcopy=True
+        )
         super().__init__(env, [PidSensor()], settings, keep_original, original_key)
 
 
@@ -310,4 +331,7 @@ class CaptionObservation(SensorObservation):
         keep_original: bool = False,
         original_key: str = ORIGINAL_KEY,
     ):
+        gym.utils.RecordConstructorArgs.__init__(
+            self, settings=settings, keep_original=keep_original, original_key=original_key, _disable_deepcopy=True
+        )
         super().__init__(env, semantic_sensors(_settings(settings)), settings, keep_original, original_key)

@@ -257,6 +257,15 @@ def test_atomic_writes_follow_the_umask(tmp_path, umask, mode):
         (["bench", "train", "--run", "x"], "lkbench bench: --run: only `bench eval` times a run's model"),
         (["bench", "eval", "--run", "nowhere"], "lkbench bench: nowhere"),
         (["bench", "train", "--device", "tpu"], "lkbench bench: --device: 'tpu' (allowed: cpu, cuda)"),
+        (
+            ["bench", "train", "--highway-env", "racetrack-v0"],
+            "lkbench bench: --highway-env: only `bench env` times a highway-env environment (got `bench train`)",
+        ),
+        (["bench", "env", "--highway-env", "nope-v0"], "lkbench bench: --highway-env: 'nope-v0' cannot be made: "),
+        (
+            ["bench", "env", "--highway-env", "CartPole-v1"],
+            "lkbench bench: --highway-env: CartPole-v1 is CartPoleEnv, not a highway-env environment (allowed: ",
+        ),
     ],
 )
 def test_other_commands_refuse_bad_input_in_one_line(argv, needle, capsys):
