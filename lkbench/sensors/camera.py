@@ -158,6 +158,7 @@ class CameraRenderer:
         centre = geometry.centerline_xy
         self._left_edge, self._right_edge = geometry.paved_left_xy, geometry.paved_right_xy
         self._strip = geometry.strip
+        self._strips = int(geometry.strip.max()) + 1 if len(geometry.strip) else 0
         self._centre_x, self._centre_y = centre[:, 0].copy(), centre[:, 1].copy()
         self._centre_r2 = (reach_m + geometry.road_half_width_m + 2.0) ** 2
 
@@ -279,18 +280,19 @@ class CameraRenderer:
         # Paved surface: one polygon (left edge, then right edge backwards) per visible run of a strip.
         near = np.flatnonzero((self._centre_x - ex) ** 2 + (self._centre_y - ey) ** 2 < self._centre_r2)
         if near.size > 1:
-            strip = self._strip[near]
-            runs = np.split(near, np.flatnonzero((np.diff(near) != 1) | (np.diff(strip) != 0)) + 1)
+            cuts = np.diff(near) != 1
+            if self._strips > 1:
+                cuts |= np.diff(self._strip[near]) != 0
+            runs = [run for run in np.split(near, np.flatnonzero(cuts) + 1) if run.size > 1]
             # One fillPoly call per strip: one call fills where its polygons overlap even-odd (a hole),
             # and strips do overlap (side-by-side lanes of a highway-env road, pieces that meet).
-            for visible in np.unique(strip):
+            for strip in sorted({int(self._strip[run[0]]) for run in runs}):
                 polygons = [
                     _fixed(np.concatenate([self._left_edge[run], self._right_edge[run[::-1]]]) @ matrix.T + offset)
                     for run in runs
-                    if run.size > 1 and self._strip[run[0]] == visible
+                    if self._strip[run[0]] == strip
                 ]
-                if polygons:
-                    cv2.fillPoly(image, polygons, ASPHALT_RGB, cv2.LINE_AA, SHIFT_BITS)
+                cv2.fillPoly(image, polygons, ASPHALT_RGB, cv2.LINE_AA, SHIFT_BITS)
 
         if len(self._rail_mid):
             self._draw_guardrails(image, ego_xy, matrix, offset)
