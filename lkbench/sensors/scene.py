@@ -3,7 +3,9 @@ channel's template captioner and the template safety scorer.
 
 :class:`SceneObserver` states, from the simulator's truth, what an ideal observer of the camera
 would say: the road ahead, the car ahead in the ego's lane, the cars beside. The environment asks
-it only when one of its sensors reads the scene.
+it only when one of its sensors reads the scene. On a highway-env environment's own road,
+:mod:`lkbench.wrappers` states the same facts from the road derived from its network, with the
+same :func:`traffic_facts`.
 """
 
 from __future__ import annotations
