@@ -15,7 +15,7 @@ that is most of a run's memory, so its size is capped by ``buffer_memory_gb`` un
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -78,9 +78,13 @@ class NStepDictReplayBuffer(DictReplayBuffer):
     ) -> dict[str, np.ndarray]:
         picked = {key: value[rows, envs] for key, value in stored.items()}
         # VecNormalize copies every observation even when it normalises only rewards: 12 % of an update.
-        return self._normalize_obs(picked, env) if env is not None and env.norm_obs else picked
+        if env is None or not env.norm_obs:
+            return picked
+        return cast(dict[str, np.ndarray], self._normalize_obs(picked, env))
 
-    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> DictReplayBufferSamples:
+    def _get_samples(  # type: ignore[override]  # as stable-baselines3's own DictReplayBuffer
+        self, batch_inds: np.ndarray, env: VecNormalize | None = None
+    ) -> DictReplayBufferSamples:
         envs = np.random.randint(0, self.n_envs, size=len(batch_inds))
         offsets = np.arange(self.n_steps)
         rows = (batch_inds[:, None] + offsets) % self.buffer_size  # (batch, n_steps)
@@ -162,13 +166,15 @@ class CriticEncoderPolicy(MultiInputPolicy):
         self.critic_target = self.make_critic(features_extractor=None)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic.optimizer = self.optimizer_class(
-            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            self.critic.parameters(),
+            lr=lr_schedule(1),  # type: ignore[call-arg]  # an Adam, as stable-baselines3 builds it
+            **self.optimizer_kwargs,
         )
         self.actor = self.make_actor(features_extractor=self.critic.features_extractor)
         self.actor_target = self.make_actor(features_extractor=self.critic_target.features_extractor)
         self.actor_target.load_state_dict(self.actor.state_dict())
         own = [p for name, p in self.actor.named_parameters() if not name.startswith("features_extractor.")]
-        self.actor.optimizer = self.optimizer_class(own, lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.actor.optimizer = self.optimizer_class(own, lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.actor_target.set_training_mode(False)
         self.critic_target.set_training_mode(False)
 

@@ -31,11 +31,13 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from baselines.augmentation import mirror_action, mirror_observation
 from baselines.extractor import FUSED_ADAM, FusedExtractor
-from baselines.registry import NOT_PPO_ARGUMENTS, PPOSettings
+from baselines.registry import MIRROR_PPO, NOT_PPO_ARGUMENTS, PPOSettings
 
 __all__ = ["MirrorPPO", "MirroredDictRolloutBuffer", "PAPER_PPO_SETTINGS", "policy_kwargs"]
 
-PAPER_PPO_SETTINGS: dict[str, Any] = PPOSettings().model_dump(exclude=NOT_PPO_ARGUMENTS)
+PAPER_PPO_SETTINGS: dict[str, Any] = PPOSettings(**MIRROR_PPO.paper_settings()).model_dump(
+    exclude=set(NOT_PPO_ARGUMENTS)
+)
 """The paper's PPO table, as keyword arguments of :class:`MirrorPPO` / SB3's ``PPO``."""
 
 

@@ -22,11 +22,27 @@ __all__ = [
     "LearnerSettings",
     "PPOSettings",
     "NOT_PPO_ARGUMENTS",
+    "PPO_DEPARTURES",
     "DDPGSettings",
     "VLSafeSettings",
     "get_method",
     "UnknownMethod",
 ]
+
+
+@dataclass(frozen=True)
+class Departure:
+    """A default of lkbench's that is not the paper's (where the paper is silent: not the default of the
+    stable-baselines3 release its authors trained with), and why it was changed.
+
+    :param setting: the settings field.
+    :param paper: the paper's value (``--set setting=paper`` gives it back).
+    :param reason: what was measured that made lkbench depart from it (``docs/learning.md`` has the figures).
+    """
+
+    setting: str
+    paper: Any
+    reason: str
 
 
 class _Settings(BaseModel):
@@ -48,11 +64,13 @@ class LearnerSettings(_Settings):
 
 
 class PPOSettings(LearnerSettings):
-    """The paper's PPO table (overridable with ``--set name=value``)."""
+    """The PPO family's settings (overridable with ``--set name=value``): the paper's table except the
+    departures listed in :data:`PPO_DEPARTURES`."""
 
-    learning_rate: float = Field(default=3e-4, gt=0)
+    normalize_reward: bool = True
+    learning_rate: float = Field(default=1e-4, gt=0)
     n_steps: int = Field(default=2048, ge=8)
-    batch_size: int = Field(default=64, ge=2)
+    batch_size: int = Field(default=128, ge=2)
     n_epochs: int = Field(default=10, ge=1)
     gae_lambda: float = Field(default=0.95, ge=0, le=1)
     clip_range: float = Field(default=0.2, gt=0)
@@ -62,14 +80,48 @@ class PPOSettings(LearnerSettings):
     target_kl: float | None = Field(default=None, gt=0)
     """Stop an update's epochs once the approximate KL divergence from the rollout's policy passes
     1.5 x this (stable-baselines3's rule); None: no limit (the paper's)."""
-    learning_rate_schedule: Literal["constant", "linear"] = "constant"
+    learning_rate_schedule: Literal["constant", "linear"] = "linear"
     """``linear``: the learning rate falls linearly from ``learning_rate`` to 0 over the run."""
-    log_std_init: float = Field(default=0.0, ge=-5, le=1)
+    log_std_init: float = Field(default=-1.0, ge=-5, le=1)
     """Initial log standard deviation of the Gaussian policy (0: std 1 in the normalised action, i.e.
     0.8 rad of steering with the default ``ego.max_steering_rad``)."""
     mirror: bool = True
     """Mirror augmentation (the ``blip-fuseppo`` family; off for plain ``ppo``-style ablations only if set)."""
 
+
+PPO_DEPARTURES = (
+    Departure(
+        "learning_rate",
+        3e-4,
+        "at 3e-4 (with 640 gradient steps per rollout, mirror twins included) the updates' approximate KL "
+        "reached 0.1-0.2 by 30k steps and diverged after 60k; the policy peaked at 37k steps and collapsed to "
+        "full lock (docs/learning.md)",
+    ),
+    Departure(
+        "batch_size",
+        64,
+        "128 rows = 64 transitions and their 64 mirror twins: plain PPO's number of gradient steps per "
+        "rollout (320), instead of twice as many",
+    ),
+    Departure(
+        "learning_rate_schedule",
+        "constant",
+        "a rate falling to 0 lets the last updates settle instead of moving a nearly deterministic policy",
+    ),
+    Departure(
+        "log_std_init",
+        0.0,
+        "std 1 in the normalised action is +-0.8 rad of steering noise: a third of the first rollouts' "
+        "steps sat at full lock (clipped); std 0.37 keeps that under 2 % (a 40 m curve needs ~0.12 rad)",
+    ),
+    Departure(
+        "normalize_reward",
+        False,
+        "returns of up to ~45 made the value loss (2-10) dominate the shared encoder's clipped gradient; "
+        "scaled returns keep it near 0.1",
+    ),
+)
+"""Defaults of :class:`PPOSettings` that depart from the paper's table, measured in ``docs/learning.md``."""
 
 NOT_PPO_ARGUMENTS = frozenset({"mirror", "precision", "normalize_reward", "learning_rate_schedule", "log_std_init"})
 """Fields of :class:`PPOSettings` that are not stable-baselines3 ``PPO`` arguments of the same name."""
@@ -103,26 +155,13 @@ class VLSafeSettings(PPOSettings):
     """PPO with reward and cost critics gated by the VLM safety score (see ``baselines/vl_safe.py``)."""
 
     mirror: bool = False
+    batch_size: int = Field(default=64, ge=2)
+    """The paper's 64: without mirror twins that makes the PPO family's 320 gradient steps per rollout."""
     cost_gamma: float = Field(default=0.99, gt=0, le=1)
     lagrangian: bool = False
     """Adapt a multiplier that keeps the mean episode cost under ``cost_limit``."""
     cost_limit: float = Field(default=1.0, ge=0)
     lagrange_lr: float = Field(default=0.05, gt=0)
-
-
-@dataclass(frozen=True)
-class Departure:
-    """A default of lkbench's that is not the paper's (where the paper is silent: not the default of the
-    stable-baselines3 release its authors trained with), and why it was changed.
-
-    :param setting: the settings field.
-    :param paper: the paper's value (``--set setting=paper`` gives it back).
-    :param reason: what was measured that made lkbench depart from it (``docs/learning.md`` has the figures).
-    """
-
-    setting: str
-    paper: Any
-    reason: str
 
 
 def _resolve(path: str) -> Any:
@@ -140,6 +179,7 @@ class Learner:
     :param model_class: ``module:Class`` whose ``load`` reads the saved model.
     :param learns_in_rollouts: on-policy: trains in whole rollouts of ``settings.n_steps`` per env.
     :param scores_safety: the environment adds the VLM safety scorer (``info['safety_p']``).
+    :param departures: defaults of its settings that depart from the paper, with the reason.
     """
 
     name: str
@@ -149,7 +189,6 @@ class Learner:
     learns_in_rollouts: bool
     scores_safety: bool = False
     departures: tuple[Departure, ...] = ()
-    """Its settings' defaults that depart from the paper, with the reason."""
 
     def paper_settings(self) -> dict[str, Any]:
         """``--set`` values that give the paper's settings back."""
@@ -162,9 +201,22 @@ class Learner:
         return _resolve(self.model_class).load(path, device=device, **kwargs)
 
 
-MIRROR_PPO = Learner("ppo", PPOSettings, "baselines.agents:build_mirror_ppo", "baselines.fuse_ppo:MirrorPPO", True)
+MIRROR_PPO = Learner(
+    "ppo",
+    PPOSettings,
+    "baselines.agents:build_mirror_ppo",
+    "baselines.fuse_ppo:MirrorPPO",
+    True,
+    departures=PPO_DEPARTURES,
+)
 VL_SAFE = Learner(
-    "vl-safe", VLSafeSettings, "baselines.agents:build_vl_safe", "baselines.vl_safe:VLSafePPO", True, scores_safety=True
+    "vl-safe",
+    VLSafeSettings,
+    "baselines.agents:build_vl_safe",
+    "baselines.vl_safe:VLSafePPO",
+    True,
+    scores_safety=True,
+    departures=tuple(d for d in PPO_DEPARTURES if d.setting != "batch_size"),
 )
 DDPG = Learner("ddpg", DDPGSettings, "baselines.agents:build_ddpg", "baselines.ddpg:PixelDDPG", False)
 

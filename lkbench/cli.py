@@ -151,6 +151,21 @@ def _cmd_methods(args) -> int:
 
     for name, method in METHODS.items():
         print(f"{name:<22} {method.summary}")
+        if not args.verbose:
+            continue
+        print(f"{'':<22} observes {', '.join(method.observation) or 'ground truth'}; reward {method.reward_variant}")
+        if method.learner is None:
+            continue
+        defaults = method.resolve_settings({}).model_dump(mode="json")
+        print(f"{'':<22} settings: {' '.join(f'{key}={value}' for key, value in defaults.items())}")
+        for departure in method.learner.departures:
+            print(
+                f"{'':<22} departs from the paper: {departure.setting}={defaults[departure.setting]} "
+                f"(paper {departure.paper}): {departure.reason}"
+            )
+        paper = " ".join(f"--set {key}={value}" for key, value in method.learner.paper_settings().items())
+        if paper:
+            print(f"{'':<22} the paper's settings: {paper}")
     return 0
 
 
@@ -520,6 +535,9 @@ def build_parser() -> argparse.ArgumentParser:
     drive.set_defaults(func=_cmd_drive)
 
     methods = commands.add_parser("methods", help="list the methods `run` accepts")
+    methods.add_argument(
+        "--verbose", action="store_true", help="their observations, default settings and departures from the paper"
+    )
     methods.set_defaults(func=_cmd_methods)
 
     run = commands.add_parser("run", help="train a method, save it, evaluate it: writes a run folder")

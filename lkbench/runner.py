@@ -14,7 +14,7 @@ import sys
 import time
 import traceback
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -24,6 +24,7 @@ from stable_baselines3.common.logger import KVWriter
 from tqdm import tqdm
 
 from baselines.agents import training_env
+from baselines.registry import LearnerSettings
 from lkbench.atomic import write_with, write_yaml
 from lkbench.plan import RunPlan, run_config
 from lkbench.protocol import evaluate, evaluate_checkpoints, load_policy, method_env
@@ -260,7 +261,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                 make_vec_env(
                     lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs, seed=plan.seed + done_steps
                 ),
-                plan.settings,
+                cast(LearnerSettings, plan.settings),  # a method that trains has a learner's settings
                 run.normalizer_path(done_steps) if checkpoint is not None else None,
             )
             if checkpoint is None:

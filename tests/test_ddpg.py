@@ -87,7 +87,6 @@ def test_separate_encoders_are_stable_baselines3s_default():
 
 def test_n_step_returns_stop_at_the_episode_end_and_at_the_newest_step():
     from gymnasium import spaces
-
     from stable_baselines3.common.buffers import DictReplayBuffer
 
     space, action_space = spaces.Dict({"x": spaces.Box(-10, 10, (1,), np.float32)}), spaces.Box(-1, 1, (1,))

@@ -48,6 +48,7 @@ def test_paper_settings_and_network():
         "ent_coef": 0.0,
         "vf_coef": 0.5,
         "max_grad_norm": 0.5,
+        "target_kl": None,
     }
     kwargs = policy_kwargs(ignored_keys=("semantic_mirror", "speed"))
     assert kwargs["features_extractor_class"] is FusedExtractor

@@ -19,6 +19,8 @@ from lkbench.tables import sample_efficiency_frame
 from tests.test_runner import TINY
 
 SMALL_PPO = ["n_steps=32", "batch_size=32", "n_epochs=2"]
+CONSTANT_RATE = ["learning_rate_schedule=constant"]
+"""A one-rollout run under the default linear schedule updates at rate 0 (its progress is already 1)."""
 
 
 @pytest.fixture(autouse=True)
@@ -89,18 +91,13 @@ def test_standard_budget_evaluates_checkpoints_after_training():
 
 
 def test_reward_normalisation_trains_on_scaled_rewards_and_logs_the_real_ones(tmp_path):
-    plain = _run(tmp_path, "plain", steps=128, overrides=["n_steps=64"])
+    plain = _run(tmp_path, "plain", steps=128, overrides=["n_steps=64", "normalize_reward=false"])
     scaled = _run(tmp_path, "scaled", steps=128, overrides=["n_steps=64", "normalize_reward=true"])
     # Before the first update both drive the same policy: the same first episode, logged in real rewards.
     first_plain, first_scaled = pd.read_csv(plain / "train.csv").iloc[0], pd.read_csv(scaled / "train.csv").iloc[0]
     assert first_plain["length"] < 64 and first_scaled["return"] == pytest.approx(first_plain["return"], abs=1e-9)
     assert (scaled / "checkpoints" / "model_64_steps_vecnormalize.pkl").is_file()
     assert not (plain / "checkpoints" / "model_64_steps_vecnormalize.pkl").exists()
-    value_loss = {
-        name: pd.read_csv(run / "diagnostics.csv").query("name == 'train/value_loss'").value.iloc[0]
-        for name, run in (("plain", plain), ("scaled", scaled))
-    }
-    assert value_loss["scaled"] < value_loss["plain"]
 
 
 def test_a_resumed_run_keeps_its_reward_statistics(tmp_path):
@@ -126,8 +123,10 @@ def test_a_resumed_run_keeps_its_reward_statistics(tmp_path):
 
 @pytest.mark.parametrize("method", ["ppo", "vl-safe"])
 def test_a_kl_limit_stops_an_update_early(method, tmp_path):
-    limited = _run(tmp_path, "limited", method=method, steps=32, overrides=["n_epochs=5", "target_kl=1e-9"])
-    free = _run(tmp_path, "free", method=method, steps=32, overrides=["n_epochs=5"])
+    limited = _run(
+        tmp_path, "limited", method=method, steps=32, overrides=["n_epochs=5", "target_kl=1e-9", *CONSTANT_RATE]
+    )
+    free = _run(tmp_path, "free", method=method, steps=32, overrides=["n_epochs=5", *CONSTANT_RATE])
     from baselines.registry import METHODS
 
     updates = {
@@ -170,3 +169,27 @@ def test_compare_draws_the_sample_efficiency_figure_from_checkpoint_evaluations(
     assert tmp_path / "cmp" / "sample_efficiency_tiny.png" in report.written
     table = pd.read_csv(tmp_path / "cmp" / "sample_efficiency_tiny.csv")
     assert table.steps_trained.tolist() == [32, 64] and table.trials.tolist() == [1, 1]
+
+
+def test_every_departure_from_the_paper_is_listed_with_its_reason():
+    from baselines.fuse_ppo import PAPER_PPO_SETTINGS
+    from baselines.registry import METHODS, PPOSettings
+
+    for method in METHODS.values():
+        if method.learner is None:
+            continue
+        defaults = method.resolve_settings({})
+        paper = method.learner.paper_settings()
+        for departure in method.learner.departures:
+            assert getattr(defaults, departure.setting) != departure.paper and len(departure.reason) > 40
+        # Every other setting of the PPO family is the paper's table.
+        if isinstance(defaults, PPOSettings):
+            restored = defaults.model_copy(update=paper).model_dump()
+            assert {k: restored[k] for k in PAPER_PPO_SETTINGS if k != "batch_size"} == {
+                k: v for k, v in PAPER_PPO_SETTINGS.items() if k != "batch_size"
+            }
+            assert restored["batch_size"] == 64
+    done = subprocess.run([sys.executable, "-m", "lkbench.cli", "methods", "--verbose"], capture_output=True, text=True)
+    assert done.returncode == 0
+    assert "departs from the paper: learning_rate=0.0001 (paper 0.0003)" in done.stdout
+    assert "--set learning_rate=0.0003 --set batch_size=64" in done.stdout

@@ -240,31 +240,31 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypat
     out = tmp_path / "run"
     real_step = runner._TrainLog.step
 
-    def interrupt_at_50(self, timestep, *args):
-        if timestep >= 50:
+    def interrupt_at_80(self, timestep, *args):
+        if timestep >= 80:
             raise KeyboardInterrupt
         real_step(self, timestep, *args)
 
-    monkeypatch.setattr(runner._TrainLog, "step", interrupt_at_50)
+    monkeypatch.setattr(runner._TrainLog, "step", interrupt_at_80)
     with pytest.raises(KeyboardInterrupt):
         execute_run(plan, out, show_progress=False)
     monkeypatch.setattr(runner._TrainLog, "step", real_step)
     assert RunFolder(out).state() == "interrupted" and not (out / "model.zip").exists()
     checkpoint, steps = RunFolder(out).last_checkpoint()
     # PPO learns in rollouts of 32: checkpoints every whole rollout, saved after its update.
-    assert steps == 32 and checkpoint.name == "model_32_steps.zip"
+    assert steps == 64 and checkpoint.name == "model_64_steps.zip"
     logged = pd.read_csv(out / "train.csv")
     with pytest.raises(RunInputError, match="already holds a run"):
         execute_run(plan, out, show_progress=False)
 
     result = execute_run(plan_from_folder(out), out, show_progress=False, resume=True)
     status = json.loads((out / "status.json").read_text())
-    assert status["state"] == "complete" and status["resumed_from_step"] == 32 and result["episodes"] == 1
+    assert status["state"] == "complete" and status["resumed_from_step"] == 64 and result["episodes"] == 1
     model = load_policy(METHODS["ppo"], out / "model.zip")
-    assert model.num_timesteps == 96  # exactly the budget: 32 + two rollouts of 32
+    assert model.num_timesteps == 96  # exactly the budget: 64 + one rollout of 32
     resumed = pd.read_csv(out / "train.csv")
-    kept = logged[logged.timestep <= 32]
-    assert resumed.iloc[: len(kept)].equals(kept) and resumed.timestep.is_monotonic_increasing
+    kept = logged[logged.timestep <= 64]  # TINY's episodes last at most 60 steps: at least one
+    assert len(kept) > 0 and resumed.iloc[: len(kept)].equals(kept) and resumed.timestep.is_monotonic_increasing
     assert resumed.timestep.max() <= 96
     with pytest.raises(RunInputError, match="already complete"):
         execute_run(plan_from_folder(out), out, show_progress=False, resume=True)
