@@ -35,7 +35,7 @@ from baselines.registry import MIRROR_PPO, NOT_PPO_ARGUMENTS, PPOSettings
 
 __all__ = ["MirrorPPO", "MirroredDictRolloutBuffer", "PAPER_PPO_SETTINGS", "policy_kwargs"]
 
-PAPER_PPO_SETTINGS: dict[str, Any] = PPOSettings(**MIRROR_PPO.paper_settings()).model_dump(
+PAPER_PPO_SETTINGS: dict[str, Any] = PPOSettings(**MIRROR_PPO.original_settings()).model_dump(
     exclude=set(NOT_PPO_ARGUMENTS)
 )
 """The paper's PPO table, as keyword arguments of :class:`MirrorPPO` / SB3's ``PPO``."""

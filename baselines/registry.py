@@ -23,6 +23,7 @@ __all__ = [
     "PPOSettings",
     "NOT_PPO_ARGUMENTS",
     "PPO_DEPARTURES",
+    "DDPG_DEPARTURES",
     "DDPGSettings",
     "VLSafeSettings",
     "get_method",
@@ -32,16 +33,17 @@ __all__ = [
 
 @dataclass(frozen=True)
 class Departure:
-    """A default of lkbench's that is not the paper's (where the paper is silent: not the default of the
-    stable-baselines3 release its authors trained with), and why it was changed.
+    """A default of lkbench's that is not the paper's (where the paper is silent: not the library default
+    its authors' code ran with, or for DDPG, of which the paper gives no settings, not lkbench's first
+    setting), and why it was changed.
 
     :param setting: the settings field.
-    :param paper: the paper's value (``--set setting=paper`` gives it back).
+    :param original: the value it departs from (``--set setting=original`` gives it back).
     :param reason: what was measured that made lkbench depart from it (``docs/learning.md`` has the figures).
     """
 
     setting: str
-    paper: Any
+    original: Any
     reason: str
 
 
@@ -128,27 +130,56 @@ NOT_PPO_ARGUMENTS = frozenset({"mirror", "precision", "normalize_reward", "learn
 
 
 class DDPGSettings(LearnerSettings):
-    """stable-baselines3 DDPG with Gaussian exploration noise."""
+    """stable-baselines3 DDPG with Gaussian exploration noise and DrQ-v2's recipe for pixels (the paper
+    gives no DDPG settings; :data:`DDPG_DEPARTURES` lists what changed from lkbench's first ones)."""
 
-    learning_rate: float = Field(default=1e-3, gt=0)
+    normalize_reward: bool = True
+    learning_rate: float = Field(default=1e-4, gt=0)
     buffer_size: int | None = Field(default=None, ge=100)
     """None: as many transitions as fit in ``buffer_memory_gb`` (observations are stored twice)."""
     buffer_memory_gb: float = Field(default=4.0, gt=0)
-    learning_starts: int = Field(default=500, ge=0)
-    batch_size: int = Field(default=64, ge=2)
-    tau: float = Field(default=0.005, gt=0, le=1)
+    learning_starts: int = Field(default=2000, ge=0)
+    """Steps of uniformly random actions before the first update."""
+    batch_size: int = Field(default=128, ge=2)
+    tau: float = Field(default=0.01, gt=0, le=1)
     train_freq: int = Field(default=4, ge=1)
     """Environment steps per gradient step: 4 keeps DDPG's CNN updates inside the CPU budgets."""
     gradient_steps: int = Field(default=1, ge=1)
-    action_noise_std: float = Field(default=0.1, ge=0)
+    action_noise_std: float = Field(default=0.5, ge=0)
     """Standard deviation of the Gaussian exploration noise (normalised action) at the start of the run."""
-    action_noise_final_std: float | None = Field(default=None, ge=0)
+    action_noise_final_std: float | None = Field(default=0.1, ge=0)
     """Standard deviation at the end of the run, reached linearly; None: ``action_noise_std`` throughout."""
-    n_steps: int = Field(default=1, ge=1, le=20)
+    n_steps: int = Field(default=3, ge=1, le=20)
     """Rewards in the critic's n-step return target (1: one-step TD)."""
-    encoder: Literal["separate", "critic"] = "separate"
+    encoder: Literal["separate", "critic"] = "critic"
     """``separate``: actor and critic train their own image encoder; ``critic``: one encoder, trained by the
     critic's loss only (DrQ-v2's choice; see ``baselines/ddpg.py``)."""
+
+
+_DDPG_RECIPE = (
+    "DrQ-v2's recipe for DDPG from pixels, taken together (one seed measured so far): with lkbench's first "
+    "settings the actor steered at a bound on every step and learned nothing (1.24 m, 67 % departures at 8k "
+    "steps); with these, 0.25 m and no departures at 100k (docs/learning.md)"
+)
+DDPG_DEPARTURES = (
+    Departure(
+        "learning_rate", 1e-3, "stable-baselines3's 1e-3 pushed the actor to the steering bound; " + _DDPG_RECIPE
+    ),
+    Departure("batch_size", 64, _DDPG_RECIPE),
+    Departure("tau", 0.005, _DDPG_RECIPE),
+    Departure("learning_starts", 500, _DDPG_RECIPE),
+    Departure("action_noise_std", 0.1, "wide early exploration, falling to 0.1; " + _DDPG_RECIPE),
+    Departure("action_noise_final_std", None, _DDPG_RECIPE),
+    Departure("n_steps", 1, _DDPG_RECIPE),
+    Departure(
+        "encoder",
+        "separate",
+        "one encoder trained by the critic's TD loss, the actor on its detached features; also 2 encoder "
+        "passes per update instead of 5; " + _DDPG_RECIPE,
+    ),
+    Departure("normalize_reward", False, "as for the PPO family; " + _DDPG_RECIPE),
+)
+"""Defaults of :class:`DDPGSettings` that depart from lkbench's first DDPG (the paper gives none)."""
 
 
 class VLSafeSettings(PPOSettings):
@@ -179,7 +210,8 @@ class Learner:
     :param model_class: ``module:Class`` whose ``load`` reads the saved model.
     :param learns_in_rollouts: on-policy: trains in whole rollouts of ``settings.n_steps`` per env.
     :param scores_safety: the environment adds the VLM safety scorer (``info['safety_p']``).
-    :param departures: defaults of its settings that depart from the paper, with the reason.
+    :param departures: defaults of its settings that depart from :attr:`departs_from`, with the reason.
+    :param departs_from: what those defaults depart from (the paper's table, where it has one).
     """
 
     name: str
@@ -189,10 +221,11 @@ class Learner:
     learns_in_rollouts: bool
     scores_safety: bool = False
     departures: tuple[Departure, ...] = ()
+    departs_from: str = "the paper's table"
 
-    def paper_settings(self) -> dict[str, Any]:
-        """``--set`` values that give the paper's settings back."""
-        return {d.setting: d.paper for d in self.departures}
+    def original_settings(self) -> dict[str, Any]:
+        """``--set`` values that give back the settings it departs from (:attr:`departs_from`)."""
+        return {d.setting: d.original for d in self.departures}
 
     def build(self, env, settings: BaseModel, seed: int, device: str, tensorboard_log: str | None, steps: int):
         return _resolve(self.builder)(env, settings, seed, device, tensorboard_log, steps)
@@ -218,7 +251,15 @@ VL_SAFE = Learner(
     scores_safety=True,
     departures=tuple(d for d in PPO_DEPARTURES if d.setting != "batch_size"),
 )
-DDPG = Learner("ddpg", DDPGSettings, "baselines.agents:build_ddpg", "baselines.ddpg:PixelDDPG", False)
+DDPG = Learner(
+    "ddpg",
+    DDPGSettings,
+    "baselines.agents:build_ddpg",
+    "baselines.ddpg:PixelDDPG",
+    False,
+    departures=DDPG_DEPARTURES,
+    departs_from="lkbench's first DDPG (the paper gives no DDPG settings)",
+)
 
 
 @dataclass(frozen=True)

@@ -158,14 +158,15 @@ def _cmd_methods(args) -> int:
             continue
         defaults = method.resolve_settings({}).model_dump(mode="json")
         print(f"{'':<22} settings: {' '.join(f'{key}={value}' for key, value in defaults.items())}")
-        for departure in method.learner.departures:
+        learner = method.learner
+        for departure in learner.departures:
             print(
-                f"{'':<22} departs from the paper: {departure.setting}={defaults[departure.setting]} "
-                f"(paper {departure.paper}): {departure.reason}"
+                f"{'':<22} departs from {learner.departs_from}: {departure.setting}={defaults[departure.setting]} "
+                f"(was {departure.original}): {departure.reason}"
             )
-        paper = " ".join(f"--set {key}={value}" for key, value in method.learner.paper_settings().items())
-        if paper:
-            print(f"{'':<22} the paper's settings: {paper}")
+        original = " ".join(f"--set {key}={value}" for key, value in learner.original_settings().items())
+        if original:
+            print(f"{'':<22} back to {learner.departs_from}: {original}")
     return 0
 
 

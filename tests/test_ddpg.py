@@ -64,7 +64,7 @@ def test_the_critic_alone_trains_the_shared_encoder():
 
 
 def test_a_critic_encoder_model_trains_saves_and_loads(tmp_path):
-    model = _model(encoder="critic", action_noise_final_std=0.05, n_steps=3)
+    model = _model(encoder="critic", action_noise_std=0.1, action_noise_final_std=0.05, n_steps=3)
     assert isinstance(model.replay_buffer, NStepDictReplayBuffer) and model.replay_buffer.n_steps == 3
     encoder = model.policy.critic.features_extractor
     before = [p.detach().clone() for p in encoder.parameters()]

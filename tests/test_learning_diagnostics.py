@@ -179,9 +179,9 @@ def test_every_departure_from_the_paper_is_listed_with_its_reason():
         if method.learner is None:
             continue
         defaults = method.resolve_settings({})
-        paper = method.learner.paper_settings()
+        paper = method.learner.original_settings()
         for departure in method.learner.departures:
-            assert getattr(defaults, departure.setting) != departure.paper and len(departure.reason) > 40
+            assert getattr(defaults, departure.setting) != departure.original and len(departure.reason) > 40
         # Every other setting of the PPO family is the paper's table.
         if isinstance(defaults, PPOSettings):
             restored = defaults.model_copy(update=paper).model_dump()
@@ -191,5 +191,6 @@ def test_every_departure_from_the_paper_is_listed_with_its_reason():
             assert restored["batch_size"] == 64
     done = subprocess.run([sys.executable, "-m", "lkbench.cli", "methods", "--verbose"], capture_output=True, text=True)
     assert done.returncode == 0
-    assert "departs from the paper: learning_rate=0.0001 (paper 0.0003)" in done.stdout
-    assert "--set learning_rate=0.0003 --set batch_size=64" in done.stdout
+    assert "departs from the paper's table: learning_rate=0.0001 (was 0.0003)" in done.stdout
+    assert "back to the paper's table: --set learning_rate=0.0003 --set batch_size=64" in done.stdout
+    assert "departs from lkbench's first DDPG (the paper gives no DDPG settings): encoder=critic" in done.stdout
