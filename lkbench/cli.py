@@ -313,7 +313,12 @@ def _print_checkpoints(results: list[dict], as_json: bool) -> None:
     print(f"{results[0]['method']} seed {results[0]['seed']}: {results[0]['trials']} trials per stage of training")
     print("  ".join(f"{name:>14}" for name in CHECKPOINT_COLUMNS))
     for result in results:
-        print("  ".join(f"{result[name]:>14.4g}" for name in CHECKPOINT_COLUMNS))
+        print(
+            "  ".join(
+                f"{result[name]:>14}" if name == "steps_trained" else f"{result[name]:>14.4g}"
+                for name in CHECKPOINT_COLUMNS
+            )
+        )
 
 
 def _cmd_show(args) -> int:
