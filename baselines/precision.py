@@ -65,11 +65,17 @@ def resolve_precision(precision: str, device: str) -> Literal["fp32", "bf16"]:
     raise ValueError(f"precision {precision!r} (allowed: {', '.join(PRECISIONS)})")
 
 
-def set_precision(module: nn.Module, precision: Literal["fp32", "bf16"]) -> None:
-    """Switch every fused extractor inside ``module`` (a policy, or a model's ``policy``) to ``precision``."""
+def set_precision(module: nn.Module, precision: Literal["fp32", "bf16"], missing_ok: bool = False) -> None:
+    """Switch every fused extractor inside ``module`` (a policy, or a model's ``policy``) to ``precision``.
+
+    :param missing_ok: leave a module without one as it is (a plugin's own network: its precision is the
+        plugin's); else that is a ValueError.
+    """
     from baselines.extractor import FusedExtractor
 
     found = [m for m in module.modules() if isinstance(m, FusedExtractor)]
+    if not found and missing_ok:
+        return
     if not found:
         raise ValueError(f"set_precision: {type(module).__name__} holds no FusedExtractor")
     for extractor in found:

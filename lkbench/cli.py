@@ -147,10 +147,11 @@ def _check_video_path(path: Path) -> None:
 
 
 def _cmd_methods(args) -> int:
-    from baselines.registry import METHODS
+    from baselines.registry import METHODS, all_methods, plugins
 
-    for name, method in METHODS.items():
-        print(f"{name:<22} {method.summary}")
+    origin = {p.name: f" (plugin: {p.distribution})" for p in plugins() if p.method is not None}
+    for name, method in all_methods().items():
+        print(f"{name:<22} {method.summary}{origin.get(name, '')}")
         if not args.verbose:
             continue
         print(f"{'':<22} observes {', '.join(method.observation) or 'ground truth'}; reward {method.reward_variant}")
@@ -166,6 +167,14 @@ def _cmd_methods(args) -> int:
         paper = " ".join(f"--set {key}={value}" for key, value in method.learner.paper_settings().items())
         if paper:
             print(f"{'':<22} the paper's settings: {paper}")
+    for plugin in plugins():
+        if plugin.method is None:
+            shadowed = " (the built-in one is listed)" if plugin.name in METHODS else ""
+            print(
+                f"lkbench methods: plugin {plugin.name} ({plugin.value} from {plugin.distribution}) not loaded: "
+                f"{plugin.error}{shadowed}",
+                file=sys.stderr,
+            )
     return 0
 
 
@@ -257,6 +266,10 @@ def _check_cores(flag: str, count: int) -> None:
         raise UsageError(f"{flag}: {count} (allowed: 1..{cores}, this machine's cores)")
 
 
+POLICY_ONLY = ("algo", "vecnormalize", "observation", "name", "seed", "budget", "out")
+"""Options of ``lkbench eval`` that only an outside policy (``--policy``) takes."""
+
+
 def _cmd_eval(args) -> int:
     from lkbench.protocol import CHECKPOINT_TRIALS, evaluate_checkpoints, evaluate_run
     from lkbench.run_folder import RunInputError
@@ -264,6 +277,13 @@ def _cmd_eval(args) -> int:
     if args.precision not in (None, "fp32", "bf16"):
         raise UsageError(f"--precision: {args.precision!r} (allowed: fp32, bf16)")
     _check_cores("--workers", args.workers)
+    if args.policy is not None:
+        return _eval_policy(args)
+    given = [f"--{name}" for name in POLICY_ONLY if getattr(args, name) is not None]
+    if given:
+        raise UsageError(f"{', '.join(given)}: only with --policy SPEC (a run folder records its own)")
+    if args.run is None:
+        raise UsageError("a run folder DIR, or --policy SPEC, is required")
     if args.checkpoints:
         refused = [flag for flag, given in (("--scenario", args.scenario), ("--precision", args.precision)) if given]
         if refused:
@@ -289,16 +309,56 @@ def _cmd_eval(args) -> int:
         )
     except RunInputError as exc:
         raise UsageError(str(exc)) from None
-    if args.json:
-        print(json.dumps(result))
-    else:
-        metrics = {k: v for k, v in result.items() if k != "ci95"}
-        _print_metrics(
-            f"{result['method']} (trained on {result['trained_on']}) on {result['scenario']}: "
-            f"{result['trials']} trials",
-            metrics,
-        )
+    _print_evaluation(result, args.json)
     return 0
+
+
+def _eval_policy(args) -> int:
+    """``lkbench eval --policy SPEC``: an outside policy under the protocol, into a new run folder."""
+    import time
+
+    from lkbench.outside import evaluate_policy
+    from lkbench.policies import load_outside_policy, parse_observation
+    from lkbench.run_folder import RunInputError
+
+    refused = [flag for flag, given in (("DIR", args.run), ("--checkpoints", args.checkpoints)) if given]
+    refused += ["--precision"] * (args.precision is not None)
+    if refused:
+        raise UsageError(f"--policy: not with {', '.join(refused)} (an outside policy is evaluated into --out)")
+    scenario = load_scenario(args.scenario or "curved-traffic")
+    try:
+        observation = None if args.observation is None else parse_observation(args.observation)
+        policy = load_outside_policy(args.policy, args.algo, args.vecnormalize, observation)
+        name, seed = args.name or policy.default_name, 0 if args.seed is None else args.seed
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        out = Path(args.out or f"runs/{scenario.name}__{name.replace(':', '-')}__seed{seed}__{stamp}")
+        result = evaluate_policy(
+            policy,
+            scenario,
+            out,
+            trials=args.trials,
+            name=name,
+            seed=seed,
+            budget=args.budget,
+            workers=args.workers,
+            command=("lkbench", *sys.argv[1:]),
+        )
+    except RunInputError as exc:
+        raise UsageError(str(exc)) from None
+    _print_evaluation(result, args.json)
+    if not args.json:
+        print(f"wrote {out}")
+    return 0
+
+
+def _print_evaluation(result: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(result))
+        return
+    _print_metrics(
+        f"{result['method']} (trained on {result['trained_on']}) on {result['scenario']}: {result['trials']} trials",
+        {k: v for k, v in result.items() if k != "ci95"},
+    )
 
 
 CHECKPOINT_COLUMNS = ("steps_trained", "rmse_m", "departure_rate", "collision_rate", "completion", "steering_std")
@@ -574,9 +634,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print one JSON object (eval.json) and no progress bar")
     run.set_defaults(func=_cmd_run)
 
-    evaluate = commands.add_parser("eval", help="re-evaluate a finished run (on its scenario or another)")
-    evaluate.add_argument("run", metavar="DIR")
-    evaluate.add_argument("--trials", type=int, help="trials (default 100; 20 with --checkpoints)")
+    evaluate = commands.add_parser(
+        "eval", help="re-evaluate a finished run (on its scenario or another), or evaluate an outside policy"
+    )
+    evaluate.add_argument("run", nargs="?", metavar="DIR", help="a run folder (or give --policy)")
+    evaluate.add_argument("--trials", type=int, help="trials (default 100, or --budget's; 20 with --checkpoints)")
     evaluate.add_argument(
         "--checkpoints",
         action="store_true",
@@ -585,13 +647,39 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--scenario",
         metavar="OTHER",
-        help="drive the trained model on another scenario; results go beside the run's own as eval-NAME.json",
+        help="drive the trained model on another scenario; results go beside the run's own as eval-NAME.json "
+        "(with --policy: the scenario it is evaluated on, default curved-traffic)",
     )
     evaluate.add_argument(
         "--precision", metavar="fp32|bf16", help="evaluate in another precision than the run trained in"
     )
     evaluate.add_argument("--workers", type=int, default=1, help="processes that step the trials' environments")
     evaluate.add_argument("--json", action="store_true")
+    outside = evaluate.add_argument_group("an outside policy (writes a run folder, as lkbench run does)")
+    outside.add_argument(
+        "--policy", metavar="SPEC", help="a stable-baselines3 model file (model.zip) or package.module:factory"
+    )
+    outside.add_argument(
+        "--algo",
+        metavar="NAME",
+        help="the model file's algorithm: ppo, a2c, sac, td3, ddpg, dqn or module:Class (default: what the file says)",
+    )
+    outside.add_argument("--vecnormalize", metavar="FILE", help="the model's saved VecNormalize statistics")
+    outside.add_argument(
+        "--observation",
+        metavar="KEYS",
+        help="a factory policy's observation: image,lidar,pid,semantic or none (default: its observation_space's, "
+        "else image,lidar,pid)",
+    )
+    outside.add_argument("--name", help="the method name it is compared under (default policy:FILE-STEM)")
+    outside.add_argument("--seed", type=int, help="the seed it was trained with, for grouping (default 0)")
+    outside.add_argument(
+        "--budget",
+        metavar="smoke|quick|standard|paper",
+        help="observe the camera of this budget's runs "
+        "and be compared with them (default: the scenario's own camera, budget none)",
+    )
+    outside.add_argument("--out", metavar="DIR", help="run folder (default runs/SCENARIO__NAME__seedS__TIME)")
     evaluate.set_defaults(func=_cmd_eval)
 
     show = commands.add_parser("show", help="the metrics of finished run folders side by side (95%% intervals)")

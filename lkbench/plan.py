@@ -10,20 +10,31 @@ import platform
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import yaml
 from pydantic import BaseModel, ValidationError
 
 from baselines.precision import resolve_precision
-from baselines.registry import LearnerSettings, Method, PPOSettings, get_method
+from baselines.registry import LearnerSettings, Method, get_method
 from lkbench.device import resolve_device
 from lkbench.protocol import CHECKPOINT_TRIALS, EVAL_SEED_BASE, TORCH_THREADS, checked_trials
 from lkbench.run_folder import RunFolder, RunInputError
 from lkbench.scenario import Scenario, ScenarioError, deep_merge, format_errors, scenario_from_dict
 
-__all__ = ["Budget", "BUDGETS", "RunPlan", "parse_overrides", "plan_run", "plan_from_folder", "run_config"]
+__all__ = [
+    "Budget",
+    "BUDGETS",
+    "RunPlan",
+    "parse_overrides",
+    "plan_run",
+    "plan_from_folder",
+    "run_config",
+    "budget_scenario",
+    "provenance",
+    "evaluation_record",
+]
 
 log = logging.getLogger(__name__)
 
@@ -84,12 +95,13 @@ class RunPlan:
     @property
     def rollout_steps(self) -> int | None:
         """Steps of one rollout for the methods that learn in rollouts, else None."""
-        return rollout_steps(self.settings, self.n_envs)
+        return rollout_steps(self.method, self.settings, self.n_envs)
 
 
-def rollout_steps(settings: BaseModel, n_envs: int) -> int | None:
-    """Steps of one rollout, ``n_steps x n_envs``, for the PPO family and VL-SAFE (PPO settings); else None."""
-    return settings.n_steps * n_envs if isinstance(settings, PPOSettings) else None
+def rollout_steps(method: Method, settings: BaseModel, n_envs: int) -> int | None:
+    """Steps of one rollout, ``n_steps x n_envs``, for the methods that learn in rollouts; else None."""
+    # A method that learns in rollouts has an n_steps setting (the registry checks plugins for it).
+    return cast(Any, settings).n_steps * n_envs if method.learns_in_rollouts else None
 
 
 def _parse_value(text: str) -> Any:
@@ -124,6 +136,26 @@ def parse_overrides(pairs: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
     return method, scenario
 
 
+def _budget(name: str) -> Budget:
+    if name not in BUDGETS:
+        raise RunInputError(f"--budget: {name!r} (allowed: {', '.join(BUDGETS)})")
+    return BUDGETS[name]
+
+
+def _budget_camera(camera: dict[str, Any], budget: Budget) -> dict[str, Any]:
+    """A scenario's camera section at ``budget``'s pixel count, seeing the same ground width."""
+    view_px = budget.camera_px
+    return {**camera, "width_px": view_px, "height_px": view_px, "m_per_px": CAMERA_VIEW_M / view_px}
+
+
+def budget_scenario(scenario: Scenario, budget: str) -> Scenario:
+    """``scenario`` with ``budget``'s camera, as ``lkbench run --budget`` trains and evaluates on it (to
+    train a policy elsewhere on the observation a built-in method of that budget sees)."""
+    data = scenario.to_dict()
+    data["camera"] = _budget_camera(data["camera"], _budget(budget))
+    return scenario_from_dict(data, source=scenario.source)
+
+
 def _resolve_device(device: str) -> str:
     try:
         return resolve_device(device)
@@ -154,9 +186,7 @@ def plan_run(
     from lkbench.semantic import check_semantic, with_captioner  # with the road and sensors: not for bad flags
 
     chosen = get_method(method)
-    if budget not in BUDGETS:
-        raise RunInputError(f"--budget: {budget!r} (allowed: {', '.join(BUDGETS)})")
-    preset = BUDGETS[budget]
+    preset = _budget(budget)
     steps = preset.steps if steps is None else steps
     if steps < 1:
         raise RunInputError(f"--steps: {steps} (allowed: >= 1)")
@@ -173,9 +203,8 @@ def plan_run(
         raise RunInputError(f"--seed: {seed} (allowed: 0..{EVAL_SEED_BASE - 1}; higher seeds are kept for evaluation)")
     method_overrides, scenario_overrides = parse_overrides(overrides or [])
 
-    view_px = preset.camera_px
     data = scenario.to_dict()
-    data["camera"] = {**data["camera"], "width_px": view_px, "height_px": view_px, "m_per_px": CAMERA_VIEW_M / view_px}
+    data["camera"] = _budget_camera(data["camera"], preset)
     data["reward"] = {**data["reward"], "variant": chosen.reward_variant}
     data = deep_merge(data, scenario_overrides)
     try:
@@ -200,17 +229,17 @@ def plan_run(
     resolved_device = _resolve_device(device)
     if isinstance(settings, LearnerSettings):
         settings = settings.model_copy(update={"precision": resolve_precision(settings.precision, resolved_device)})
-    rollout = rollout_steps(settings, n_envs)
-    if rollout is not None and isinstance(settings, PPOSettings):
+    rollout = rollout_steps(chosen, settings, n_envs)
+    if rollout is not None:
         if steps < rollout:
             raise RunInputError(
                 f"--steps: {steps} is less than one PPO rollout of n_steps x n_envs = {rollout} "
                 f"(allowed: --steps >= {rollout}, or --set n_steps=N with N <= {steps // n_envs})"
             )
-        if settings.batch_size > rollout:
+        batch_size = getattr(settings, "batch_size", None)
+        if batch_size is not None and batch_size > rollout:
             raise RunInputError(
-                f"--set batch_size: {settings.batch_size} exceeds the rollout of {rollout} steps "
-                f"(allowed: <= {rollout})"
+                f"--set batch_size: {batch_size} exceeds the rollout of {rollout} steps (allowed: <= {rollout})"
             )
     plan = RunPlan(
         chosen, resolved, settings, seed, steps, preset, eval_trials, resolved_device, n_envs, command, threads
@@ -240,6 +269,31 @@ def _versions() -> dict[str, str]:
     return found
 
 
+def evaluation_record(trials: int, checkpoint_trials: int = 0) -> dict[str, Any]:
+    """The ``evaluation`` section of ``config.yaml``: the protocol every evaluation of the run follows."""
+    return {
+        "trials": trials,
+        "checkpoint_trials": checkpoint_trials,
+        "seed_base": EVAL_SEED_BASE,
+        "start": "random",
+        "deterministic": True,
+    }
+
+
+def provenance(command: tuple[str, ...], threads: int) -> dict[str, Any]:
+    """What ``config.yaml`` records of how and where a run was made: the command, versions, machine."""
+    return {
+        "command": list(command),
+        "versions": _versions(),
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(),
+            "torch_threads": threads,
+        },
+    }
+
+
 def run_config(plan: RunPlan) -> dict[str, Any]:
     return {
         "method": plan.method.name,
@@ -252,23 +306,10 @@ def run_config(plan: RunPlan) -> dict[str, Any]:
         "captioner": plan.scenario.semantic.captioner if plan.method.uses_semantic else None,
         "n_envs": plan.n_envs,
         "device": plan.device,
-        "evaluation": {
-            "trials": plan.eval_trials,
-            "checkpoint_trials": plan.budget.checkpoint_trials if plan.method.trains else 0,
-            "seed_base": EVAL_SEED_BASE,
-            "start": "random",
-            "deterministic": True,
-        },
+        "evaluation": evaluation_record(plan.eval_trials, plan.budget.checkpoint_trials if plan.method.trains else 0),
         "scenario_source": plan.scenario.source,
         "scenario": plan.scenario.to_dict(),
-        "command": list(plan.command),
-        "versions": _versions(),
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(),
-            "cpus": os.cpu_count(),
-            "torch_threads": plan.threads,
-        },
+        **provenance(plan.command, plan.threads),
     }
 
 
@@ -277,6 +318,11 @@ def plan_from_folder(folder: Path) -> RunPlan:
     run = RunFolder(folder)
     config, method = run.read_config()
     config_path = run.config_path
+    if "policy" in config:
+        raise RunInputError(
+            f"--resume: {folder} holds an outside policy's evaluation, which has nothing to resume "
+            "(allowed: lkbench eval --policy again into a new folder)"
+        )
     try:
         settings = method.resolve_settings(config["method_settings"] or {})
         budget = BUDGETS[config["budget"]]

@@ -12,14 +12,14 @@ planning a run (which reads this module's constants) and a sweep's driver start 
 from __future__ import annotations
 
 import time
-import zipfile
 from functools import partial
 from pathlib import Path
 from typing import Any
 
-from baselines.registry import Method
+from baselines.registry import METHODS, Method
 from lkbench.atomic import write_json, write_with
 from lkbench.metrics import bootstrap_ci
+from lkbench.policies import OutsidePolicy, read_model, reload_policy
 from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError, read_json_file
 from lkbench.scenario import Scenario, scenario_from_dict
 
@@ -32,6 +32,8 @@ __all__ = [
     "method_env",
     "evaluation_scenario",
     "load_policy",
+    "outside_driver",
+    "evaluation_identity",
     "evaluate",
     "evaluate_run",
     "evaluate_checkpoints",
@@ -76,21 +78,28 @@ def load_policy(method: Method, model_path: Path, device: str = "cpu", **kwargs)
     """Load a saved model of ``method`` (the registry knows its class); ``kwargs`` go to SB3's ``load``
     (``env=`` and ``tensorboard_log=`` to train on). A missing, truncated or foreign file is a
     :class:`RunInputError` naming it."""
-    if not Path(model_path).is_file():
-        raise RunInputError(f"{model_path}: missing (allowed: the model file lkbench run saved)")
-    try:
-        return method.load_model(model_path, device=device, **kwargs)
-    except (zipfile.BadZipFile, EOFError, KeyError, ValueError, RuntimeError, OSError) as exc:
-        raise RunInputError(
-            f"{model_path}: not a readable {method.name} model ({type(exc).__name__}: "
-            f"{' '.join(str(exc).split())[:200]}) (allowed: the model file lkbench run saved; "
-            "train it again)"
-        ) from None
+    return read_model(
+        Path(model_path),
+        lambda path: method.load_model(path, device=device, **kwargs),
+        f"{method.name} model",
+        "the model file lkbench run saved; train it again",
+    )
 
 
 def evaluation_scenario(scenario: Scenario) -> Scenario:
     """``scenario`` as every evaluation drives it: from ``random`` start poses, drawn by each trial's seed."""
     return scenario.model_copy(update={"ego": scenario.ego.model_copy(update={"start": "random"})})
+
+
+def outside_driver(policy: OutsidePolicy, method: Method, scenario: Scenario):
+    """What :func:`evaluate` drives for an outside ``policy`` evaluated as ``method`` on ``scenario``; a
+    policy whose declared spaces are not the scenario's is refused here, before any trial."""
+    env = method_env(method, evaluation_scenario(scenario))
+    try:
+        policy.check_spaces(env.observation_space, env.action_space, scenario.name)
+        return policy.driver(env.action_space)
+    finally:
+        env.close()
 
 
 def evaluate(
@@ -106,9 +115,10 @@ def evaluate(
     seed EVAL_SEED_BASE + i (the same drives for every method); writes the evaluation's ``files``
     (metrics, per-step log, one row per trial: seed, steps, return, end flags, completion, end reason).
 
-    A learned ``model`` drives EVAL_BATCH trials at a time in lockstep, one batched forward per step
-    on one torch thread, their environments spread over ``workers`` processes (the results do not
-    depend on ``workers``); the classical controller (``model`` None) drives them one by one.
+    A ``model`` with stable-baselines3's ``predict`` (a learner's, an outside policy's) drives EVAL_BATCH
+    trials at a time in lockstep, one batched forward per step on one torch thread, their environments
+    spread over ``workers`` processes (the results do not depend on ``workers``); a controller
+    ``act(obs, env) -> action``, and the classical controller (``model`` None), drive them one by one.
     """
     import torch
 
@@ -118,8 +128,10 @@ def evaluate(
 
     eval_scenario = evaluation_scenario(scenario)
     started = time.perf_counter()
-    if model is None:
-        rollout = run_episodes(method_env(method, eval_scenario), LaneKeepingAssistant(), trials, EVAL_SEED_BASE)
+    batched = model is not None and hasattr(model, "predict")
+    if not batched:
+        controller = LaneKeepingAssistant() if model is None else model
+        rollout = run_episodes(method_env(method, eval_scenario), controller, trials, EVAL_SEED_BASE)
     else:
         threads = torch.get_num_threads()
         torch.set_num_threads(TORCH_THREADS)
@@ -147,7 +159,7 @@ def evaluate(
         "lane_width_m": rollout.lane_width_m,
         "target_speed_kmh": rollout.target_speed_kmh,
         "eval_batch": EVAL_BATCH,
-        "eval_workers": workers if model is not None else 1,
+        "eval_workers": workers if batched else 1,
         "wall_s": wall_s,
     }
     write_with(files.steps_path, lambda tmp: rollout.steps.to_parquet(tmp, index=False))
@@ -160,7 +172,7 @@ SENSING_SECTIONS = ("camera", "lidar", "lane_detector", "pid", "semantic", "rewa
 """Scenario sections a trained model depends on: kept from the run when it is driven on another scenario."""
 
 
-def _identity(config: dict[str, Any], method: Method, steps_trained: int) -> dict[str, Any]:
+def evaluation_identity(config: dict[str, Any], method: Method, steps_trained: int) -> dict[str, Any]:
     """What an evaluation of a run's model records about the run."""
     return {
         "method": method.name,
@@ -178,7 +190,7 @@ def _load_for_evaluation(method: Method, path: Path, config: dict[str, Any], ide
     model = load_policy(method, path)
     trained_in = (config["method_settings"] or {}).get("precision", "fp32")
     identity["precision"] = trained_in if precision is None else resolve_precision(precision, "cpu")
-    set_precision(model.policy, identity["precision"])
+    set_precision(model.policy, identity["precision"], missing_ok=method.name not in METHODS)
     return model
 
 
@@ -209,7 +221,7 @@ def evaluate_checkpoints(folder: Path, trials: int = CHECKPOINT_TRIALS, workers:
             if done.get("trials") == trials:
                 results.append(done)
                 continue
-        identity = {**_identity(config, method, steps), "checkpoint": path.name}
+        identity = {**evaluation_identity(config, method, steps), "checkpoint": path.name}
         model = _load_for_evaluation(method, path, config, identity, None)
         results.append(evaluate(method, scenario, model, trials, files, identity, workers))
     return results
@@ -226,7 +238,9 @@ def evaluate_run(
     conditions; the run keeps its sensing, reward and termination settings
     (:data:`SENSING_SECTIONS`) because its model was trained on them. ``precision`` (``fp32``,
     ``bf16``) evaluates the model in another precision than it was trained in (the result records
-    it); ``workers`` spreads the trials' environments over processes.
+    it); ``workers`` spreads the trials' environments over processes. An outside policy's folder
+    (``lkbench eval --policy``) drives its policy again: the folder's copy of its model file, or its
+    factory imported again, refused when the file is not the one recorded.
     """
     import torch
 
@@ -240,8 +254,15 @@ def evaluate_run(
         data = other.to_dict()
         data.update({key: config["scenario"][key] for key in SENSING_SECTIONS})
         scenario = scenario_from_dict(data, source=other.source)
-    identity = _identity(config, method, config["steps"] if method.trains else 0)
-    model = _load_for_evaluation(method, run.model_path, config, identity, precision) if method.trains else None
+    identity = evaluation_identity(config, method, config["steps"] if method.trains else 0)
+    if "policy" in config:
+        if precision is not None:
+            raise RunInputError(f"--precision: {folder} holds an outside policy, which is driven as it was given")
+        model = outside_driver(reload_policy(config, run), method, scenario)
+    elif method.trains:
+        model = _load_for_evaluation(method, run.model_path, config, identity, precision)
+    else:
+        model = None
     return evaluate(
         method,
         scenario,

@@ -4,7 +4,8 @@ Layout::
 
     config.yaml           the resolved scenario, method settings, seed, versions, command
     status.json           {"state": running | complete | failed | interrupted, ...}
-    model.zip             the trained model (written once training has ended)
+    model.zip             the trained model (written once training has ended); an outside policy's model file
+    vecnormalize.pkl      an outside policy's VecNormalize statistics, when it was given them
     train.csv             one row per training episode (TRAIN_LOG_COLUMNS)
     diagnostics.csv       the learner's losses, KL, entropy per update; steering statistics (DIAGNOSTICS_COLUMNS)
     tb/                   TensorBoard
@@ -14,7 +15,11 @@ Layout::
     eval.json, eval_steps.parquet, eval_episodes.parquet          on the scenario it was trained on
     eval-NAME.json, eval_steps-NAME.parquet, eval_episodes-NAME.parquet   driven on scenario NAME
 
-and, beside it, ``PARENT/.locks/NAME.lock`` while a process works on it. Every file is written
+An outside policy's folder (``lkbench eval --policy``) has the same files without ``tb/``,
+``diagnostics.csv`` and ``checkpoints/``, its ``train.csv`` holding only the header, and
+``config.yaml`` recording the policy under ``policy``.
+
+And, beside it, ``PARENT/.locks/NAME.lock`` while a process works on it. Every file is written
 atomically and ``status.json`` says ``complete`` only once the last one is in place, so a folder
 whose state is anything else is never read as a finished run.
 """
@@ -32,7 +37,7 @@ from typing import Any
 
 import yaml
 
-from baselines.registry import Method, UnknownMethod, get_method
+from baselines.registry import Method, UnknownMethod, get_method, outside_method
 from lkbench.atomic import write_json
 
 __all__ = [
@@ -138,6 +143,7 @@ class RunFolder:
         self.config_path = self.path / "config.yaml"
         self.status_path = self.path / "status.json"
         self.model_path = self.path / "model.zip"
+        self.vecnormalize_path = self.path / "vecnormalize.pkl"
         self.train_log_path = self.path / "train.csv"
         self.diagnostics_path = self.path / "diagnostics.csv"
         self.tensorboard_dir = self.path / "tb"
@@ -176,6 +182,27 @@ class RunFolder:
                 f"{self.path}: not a finished run (state: {state or 'no status.json'}) (allowed: a complete run folder)"
             )
 
+    def create(self) -> None:
+        """Make the folder of a new run: refuse one that is a file, holds something, or cannot be made
+        and written (``--out`` names it)."""
+        out = self.path
+        if out.exists() and not out.is_dir():
+            raise RunInputError(f"--out: {out} is a file (allowed: a new or empty folder)")
+        if out.is_dir() and any(out.iterdir()):
+            raise RunInputError(
+                f"--out: {out} already holds a run (state: {self.state() or 'unknown'}) "
+                "(allowed: a new or empty folder)"
+            )
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            probe = out / ".lkbench-write-test"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as exc:
+            raise RunInputError(
+                f"--out: cannot create or write {out} ({exc.strerror or exc}) (allowed: a folder you can write)"
+            ) from None
+
     def lock(self):
         """The lock the folder is worked on under (``PARENT/.locks/NAME.lock``), by sweeps and ``run --resume``."""
         resolved = self.path.resolve()
@@ -183,8 +210,9 @@ class RunFolder:
 
     # --- config -----------------------------------------------------------------------------
     def read_config(self) -> tuple[dict[str, Any], Method]:
-        """``config.yaml`` and the method it names; :class:`RunInputError` naming the file (and field)
-        for a missing or unreadable file or an unknown method."""
+        """``config.yaml`` and the method it names (for an outside policy's folder, the row it is evaluated
+        under); :class:`RunInputError` naming the file (and field) for a missing or unreadable file or an
+        unknown method."""
         self.require_folder()
         path = self.config_path
         if not path.is_file():
@@ -193,6 +221,8 @@ class RunFolder:
         missing = [key for key in CONFIG_KEYS if key not in config]
         if missing:
             raise RunInputError(f"{path}: missing {', '.join(missing)} (allowed: the file as lkbench run wrote it)")
+        if "policy" in config:
+            return config, outside_method(str(config["method"]), tuple(config["observation"]), config["policy"]["spec"])
         try:
             return config, get_method(config["method"], where=f"{path}: method")
         except UnknownMethod as exc:

@@ -36,26 +36,6 @@ DIAGNOSTICS_WINDOW_STEPS = 2048
 """Steps per row of steering statistics for learners that do not learn in rollouts (DDPG)."""
 
 
-def _check_out_dir(out: Path) -> None:
-    """Refuse an ``--out`` that is a file, holds something, or cannot be made and written (then make it)."""
-    if out.exists() and not out.is_dir():
-        raise RunInputError(f"--out: {out} is a file (allowed: a new or empty folder)")
-    if out.is_dir() and any(out.iterdir()):
-        raise RunInputError(
-            f"--out: {out} already holds a run (state: {RunFolder(out).state() or 'unknown'}) "
-            "(allowed: a new or empty folder)"
-        )
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".lkbench-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise RunInputError(
-            f"--out: cannot create or write {out} ({exc.strerror or exc}) (allowed: a folder you can write)"
-        ) from None
-
-
 class _TrainLog:
     """Callback pieces: per-episode rows of train.csv, a progress bar, TensorBoard charts."""
 
@@ -242,7 +222,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
             raise RunInputError(f"--resume: {out} is already complete (allowed: an unfinished run folder)")
         checkpoint, done_steps, trained = resume_point(plan, run)
     else:
-        _check_out_dir(out)
+        run.create()
     started = time.time()
     run.write_status("running", started_unix=started, resumed_from_step=done_steps)
     if not resume:
