@@ -91,6 +91,8 @@ class Evaluation:
     command: tuple[str, ...] = ()
     machine: str = "not recorded"
     wall_s: float = float("nan")
+    outside: bool = False
+    """An outside policy's (``lkbench eval --policy``): trained, if at all, outside lkbench."""
 
     @property
     def label(self) -> str:
@@ -198,6 +200,7 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                         command=tuple(config.get("command") or ()),
                         machine=_machine(config.get("machine")),
                         wall_s=float(data.get("wall_s", "nan")),
+                        outside="policy" in config,
                     )
                 )
             except RunInputError as exc:

@@ -266,7 +266,7 @@ def _check_cores(flag: str, count: int) -> None:
         raise UsageError(f"{flag}: {count} (allowed: 1..{cores}, this machine's cores)")
 
 
-POLICY_ONLY = ("algo", "vecnormalize", "observation", "name", "seed", "budget", "out")
+POLICY_ONLY = ("algo", "vecnormalize", "observation", "name", "seed", "budget", "set", "out")
 """Options of ``lkbench eval`` that only an outside policy (``--policy``) takes."""
 
 
@@ -340,6 +340,7 @@ def _eval_policy(args) -> int:
             name=name,
             seed=seed,
             budget=args.budget,
+            overrides=args.set,
             workers=args.workers,
             command=("lkbench", *sys.argv[1:]),
         )
@@ -678,6 +679,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="smoke|quick|standard|paper",
         help="observe the camera of this budget's runs "
         "and be compared with them (default: the scenario's own camera, budget none)",
+    )
+    outside.add_argument(
+        "--set", action="append", metavar="scenario.SECTION.FIELD=VALUE", help="change a scenario field, as for run"
     )
     outside.add_argument("--out", metavar="DIR", help="run folder (default runs/SCENARIO__NAME__seedS__TIME)")
     evaluate.set_defaults(func=_cmd_eval)

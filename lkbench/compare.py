@@ -80,7 +80,10 @@ def _steering_deg(group: Group) -> np.ndarray:
 
 def _protocol_line(agg: Aggregate) -> str:
     e = agg.group.first
-    steps = f"{e.steps_trained} training steps" if e.steps_trained else "no training"
+    if e.outside:
+        steps = "an outside policy (trained outside lkbench, if at all)"
+    else:
+        steps = f"{e.steps_trained} training steps" if e.steps_trained else "no training"
     return (
         f"`{agg.group.method}`: budget `{e.budget}`, {steps}, seeds {agg.group.seeds}, {e.trials} trials "
         f"(seeds {e.eval_seed_base}..{e.eval_seed_base + e.trials - 1})"

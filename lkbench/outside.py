@@ -19,7 +19,7 @@ from typing import Any
 
 from baselines.registry import all_methods
 from lkbench.atomic import atomic_path, write_with, write_yaml
-from lkbench.plan import BUDGETS, budget_scenario, evaluation_record, provenance
+from lkbench.plan import BUDGETS, budget_scenario, evaluation_record, parse_overrides, provenance
 from lkbench.policies import OutsidePolicy
 from lkbench.protocol import EVAL_SEED_BASE, checked_trials, evaluate, evaluation_identity, outside_driver
 from lkbench.run_folder import TRAIN_LOG_COLUMNS, RunFolder, RunInputError
@@ -54,6 +54,7 @@ def evaluate_policy(
     name: str | None = None,
     seed: int = 0,
     budget: str | None = None,
+    overrides: list[str] | None = None,
     workers: int = 1,
     command: tuple[str, ...] = (),
 ) -> dict[str, Any]:
@@ -64,6 +65,7 @@ def evaluate_policy(
     :param name: the method name it is compared under (default ``policy:`` and the file's or factory's name).
     :param seed: the seed it was trained with, recorded for grouping (the trials' seeds are the protocol's).
     :param budget: a budget of ``lkbench run`` whose camera it observes and whose runs it is compared with.
+    :param overrides: ``scenario.section.field=value`` changes to the scenario (``--set``), as for a run.
     :param workers: processes that step a ``predict`` policy's environments (the results do not depend on it).
     """
     from lkbench.semantic import check_semantic
@@ -71,8 +73,12 @@ def evaluate_policy(
     name = _checked_name(policy.default_name if name is None else name)
     if not 0 <= seed < EVAL_SEED_BASE:
         raise RunInputError(f"--seed: {seed} (allowed: 0..{EVAL_SEED_BASE - 1}, the seed it was trained with)")
-    if budget is not None:
-        scenario = budget_scenario(scenario, budget)
+    settings, changes = parse_overrides(overrides or [])
+    if settings:
+        raise RunInputError(
+            f"--set: {', '.join(settings)}: an outside policy has no settings (allowed: scenario.section.field=value)"
+        )
+    scenario = budget_scenario(scenario, budget, changes)
     default_trials = BUDGETS[budget].eval_trials if budget is not None else DEFAULT_TRIALS
     trials = checked_trials(default_trials if trials is None else trials)
     check_semantic(scenario, captions="semantic" in policy.observation)

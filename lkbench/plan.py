@@ -142,18 +142,30 @@ def _budget(name: str) -> Budget:
     return BUDGETS[name]
 
 
-def _budget_camera(camera: dict[str, Any], budget: Budget) -> dict[str, Any]:
-    """A scenario's camera section at ``budget``'s pixel count, seeing the same ground width."""
-    view_px = budget.camera_px
-    return {**camera, "width_px": view_px, "height_px": view_px, "m_per_px": CAMERA_VIEW_M / view_px}
+def budget_scenario(scenario: Scenario, budget: str | None, changes: dict[str, Any] | None = None) -> Scenario:
+    """``scenario`` with ``budget``'s camera, as ``lkbench run --budget`` trains and evaluates on it (None: its
+    own camera), and ``changes`` (``--set scenario.*`` fields, :func:`parse_overrides`) merged in.
 
-
-def budget_scenario(scenario: Scenario, budget: str) -> Scenario:
-    """``scenario`` with ``budget``'s camera, as ``lkbench run --budget`` trains and evaluates on it (to
-    train a policy elsewhere on the observation a built-in method of that budget sees)."""
+    To train a policy elsewhere on the observation a built-in method of that budget sees:
+    ``gym.make("lkbench/LaneKeeping-v0", scenario=budget_scenario(load_scenario("curved-traffic"), "quick"))``.
+    Raises :class:`RunInputError` for an unknown budget, ScenarioError (blaming ``--set``) for bad changes.
+    """
     data = scenario.to_dict()
-    data["camera"] = _budget_camera(data["camera"], _budget(budget))
-    return scenario_from_dict(data, source=scenario.source)
+    if budget is not None:
+        view_px = _budget(budget).camera_px  # the same ground width at the budget's pixel count
+        data["camera"] = {
+            **data["camera"],
+            "width_px": view_px,
+            "height_px": view_px,
+            "m_per_px": CAMERA_VIEW_M / view_px,
+        }
+    data = deep_merge(data, changes or {})
+    try:
+        return scenario_from_dict(data, source=scenario.source)
+    except ScenarioError as exc:
+        # The scenario itself was valid: what is wrong now came from --set.
+        prefix = f"{scenario.source}: "
+        raise ScenarioError([f"--set: scenario.{line.removeprefix(prefix)}" for line in exc.problems]) from None
 
 
 def _resolve_device(device: str) -> str:
@@ -203,16 +215,9 @@ def plan_run(
         raise RunInputError(f"--seed: {seed} (allowed: 0..{EVAL_SEED_BASE - 1}; higher seeds are kept for evaluation)")
     method_overrides, scenario_overrides = parse_overrides(overrides or [])
 
-    data = scenario.to_dict()
-    data["camera"] = _budget_camera(data["camera"], preset)
-    data["reward"] = {**data["reward"], "variant": chosen.reward_variant}
-    data = deep_merge(data, scenario_overrides)
-    try:
-        resolved = scenario_from_dict(data, source=scenario.source)
-    except ScenarioError as exc:
-        # The scenario itself was valid: what is wrong now came from --set.
-        prefix = f"{scenario.source}: "
-        raise ScenarioError([f"--set: scenario.{line.removeprefix(prefix)}" for line in exc.problems]) from None
+    resolved = budget_scenario(
+        scenario, preset.name, deep_merge({"reward": {"variant": chosen.reward_variant}}, scenario_overrides)
+    )
     if captioner is not None:
         resolved = with_captioner(resolved, captioner)
     check_semantic(resolved, captions=chosen.uses_semantic, safety=chosen.scores_safety)

@@ -50,6 +50,8 @@ __all__ = [
     "parse_observation",
     "observation_keys",
     "read_model",
+    "is_factory",
+    "default_name",
     "file_sha256",
     "SB3_ALGORITHMS",
     "DEFAULT_OBSERVATION",
@@ -197,9 +199,7 @@ class OutsidePolicy:
 
     @property
     def default_name(self) -> str:
-        """``policy:`` and the model file's stem or the factory's name."""
-        stem = Path(self.spec).stem if self.record["kind"] == "model" else self.spec.rpartition(":")[2]
-        return f"policy:{stem}"
+        return default_name(self.spec)
 
     def method(self, name: str) -> Method:
         """The row it is evaluated under, called ``name``."""
@@ -224,6 +224,17 @@ class OutsidePolicy:
         if self.drive == "predict":
             return _BatchDriver(self.policy, shape, self.spec, self.normalizer)
         return _SerialDriver(self.policy, self.drive == "controller", shape, self.spec)
+
+
+def is_factory(spec: str) -> bool:
+    """Whether ``spec`` names ``package.module:factory`` (and no file of that name exists)."""
+    return bool(_FACTORY.match(spec)) and not Path(spec).exists()
+
+
+def default_name(spec: str) -> str:
+    """The method name an outside policy is compared under without ``--name``: ``policy:`` and the
+    factory's name or the model file's stem."""
+    return f"policy:{spec.rpartition(':')[2] if is_factory(spec) else Path(spec).stem}"
 
 
 def _algorithm(path: Path, algo: str | None) -> str:
@@ -407,7 +418,7 @@ def load_outside_policy(
         if observation is not None:
             raise RunInputError("--observation: only for a module:factory policy (a model file observes its space's)")
         return _load_model_file(path, algo, Path(vecnormalize) if vecnormalize else None)
-    if _FACTORY.match(spec):
+    if is_factory(spec):
         refused = [flag for flag, given in (("--algo", algo), ("--vecnormalize", vecnormalize)) if given]
         if refused:
             raise RunInputError(f"{', '.join(refused)}: only for a model file (got the factory {spec})")

@@ -1,6 +1,8 @@
 """``lkbench sweep``: every (scenario, method, seed) run of a benchmark, on local processes or Ray.
 
-One run folder per task, ``OUT/SCENARIO__METHOD__seedS``. A rerun skips finished runs, resumes
+One run folder per task, ``OUT/SCENARIO__METHOD__seedS``; an outside policy of ``policies`` is
+evaluated on every scenario (as ``lkbench eval --policy`` with the sweep's budget), into
+``OUT/SCENARIO__NAME__seedS``. A rerun skips finished runs, resumes
 interrupted ones from their last checkpoint and starts failed ones again. Each task holds an
 exclusive lock on its folder while it works (``OUT/.locks``), and a sweep holds one on ``OUT``, so
 two sweeps on one folder refuse rather than interleave. The scheduling is an existing engine's: a
@@ -22,17 +24,19 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from baselines.registry import METHODS
+from baselines.registry import all_methods
 from lkbench.atomic import write_json
 from lkbench.plan import BUDGETS, plan_from_folder, plan_run
+from lkbench.policies import ALLOWED_SPECS, default_name, is_factory
 from lkbench.protocol import EVAL_SEED_BASE
 from lkbench.run_folder import RunFolder, exclusive_lock, read_json_file
 from lkbench.scenario import SCENARIO_DIR, InputProblems, format_errors, load_scenario
 
 __all__ = [
     "SweepSpec",
+    "SweepPolicy",
     "SweepError",
     "Task",
     "Outcome",
@@ -57,12 +61,44 @@ class SweepError(InputProblems):
     """A sweep that cannot start (exit 2)."""
 
 
+class SweepPolicy(BaseModel):
+    """An outside policy a sweep evaluates on each of its scenarios: the options of ``lkbench eval --policy``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    policy: str = Field(description="SPEC: a stable-baselines3 model file or package.module:factory")
+    name: str | None = Field(default=None, description="the method name it is compared under")
+    algo: str | None = None
+    vecnormalize: str | None = None
+    observation: str | None = Field(default=None, description="a factory's keys, e.g. lidar,pid, or none")
+    seed: int = Field(default=0, ge=0, lt=EVAL_SEED_BASE, description="the seed it was trained with")
+
+    @field_validator("policy")
+    @classmethod
+    def _spec_exists(cls, spec: str) -> str:
+        if not Path(spec).is_file() and not is_factory(spec):
+            raise ValueError(f"{spec!r}: no such file (allowed: {ALLOWED_SPECS})")
+        return spec
+
+    @field_validator("vecnormalize")
+    @classmethod
+    def _statistics_exist(cls, path: str | None) -> str | None:
+        if path is not None and not Path(path).is_file():
+            raise ValueError(f"{path!r}: no such file (allowed: the VecNormalize statistics saved in training)")
+        return path
+
+    @property
+    def shown_name(self) -> str:
+        return self.name or default_name(self.policy)
+
+
 class SweepSpec(BaseModel):
     """What a sweep runs: the fields of a sweep YAML file, and of ``lkbench sweep``'s options."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    methods: list[str] = Field(min_length=1)
+    methods: list[str] = Field(default_factory=list, description="at least one of methods and policies")
+    policies: list[SweepPolicy] = Field(default_factory=list, description="outside policies to evaluate")
     scenarios: list[str] = Field(min_length=1, description="shipped scenario names or scenario files")
     seeds: list[int] = Field(min_length=1)
     budget: str = "smoke"
@@ -80,10 +116,24 @@ class SweepSpec(BaseModel):
     @field_validator("methods")
     @classmethod
     def _known_methods(cls, methods: list[str]) -> list[str]:
-        unknown = [m for m in methods if m not in METHODS]
+        known = all_methods()
+        unknown = [m for m in methods if m not in known]
         if unknown:
-            raise ValueError(f"unknown method(s) {', '.join(unknown)} (allowed: {', '.join(METHODS)})")
+            raise ValueError(f"unknown method(s) {', '.join(unknown)} (allowed: {', '.join(known)})")
         return methods
+
+    @model_validator(mode="after")
+    def _something_to_run(self) -> SweepSpec:
+        if not self.methods and not self.policies:
+            raise ValueError("methods, policies: both empty (allowed: at least one method or outside policy)")
+        names = [(p.shown_name, p.seed) for p in self.policies]
+        clashes = sorted({name for name, seed in names if names.count((name, seed)) > 1 or name in all_methods()})
+        if clashes:
+            raise ValueError(
+                f"policies: {', '.join(clashes)} named twice with one seed, or as a method (allowed: a name of "
+                "their own for each, with name: ...)"
+            )
+        return self
 
     @field_validator("seeds")
     @classmethod
@@ -167,6 +217,7 @@ class Task:
     eval_trials: int | None
     overrides: tuple[str, ...]
     shown_folder: str  # the folder under --out as the user gave it, for the recorded command
+    policy: SweepPolicy | None = None  # an outside policy to evaluate, not a method to train
 
     @property
     def name(self) -> str:
@@ -192,36 +243,93 @@ def _scenario_stem(scenario: str) -> str:
 
 
 def plan_tasks(spec: SweepSpec) -> list[Task]:
-    """The sweep's tasks, scenario-major, in the order given."""
+    """The sweep's tasks, scenario-major, in the order given: the methods' runs, then the outside policies'."""
     # Absolute folders: a Ray task on another node writes to the same (shared) path.
     out = Path(spec.out).resolve()
-    names = [
-        (scenario, method, seed, f"{_scenario_stem(scenario)}__{method}__seed{seed}")
-        for scenario in spec.scenarios
-        for method in spec.methods
-        for seed in spec.seeds
-    ]
-    return [
-        Task(
-            method,
-            scenario,
-            seed,
-            str(out / name),
-            spec.budget,
-            spec.steps,
-            spec.trials,
-            tuple(spec.eval_scenarios),
-            spec.eval_trials,
-            tuple(spec.set),
-            str(Path(spec.out) / name),
+    tasks = []
+    for scenario in spec.scenarios:
+        runs: list[tuple[str, int, SweepPolicy | None]] = [(m, s, None) for m in spec.methods for s in spec.seeds]
+        runs += [(p.shown_name, p.seed, p) for p in spec.policies]
+        for method, seed, policy in runs:
+            name = f"{_scenario_stem(scenario)}__{method.replace(':', '-')}__seed{seed}"
+            tasks.append(
+                Task(
+                    method,
+                    scenario,
+                    seed,
+                    str(out / name),
+                    spec.budget,
+                    spec.steps,
+                    spec.trials,
+                    tuple(spec.eval_scenarios),
+                    spec.eval_trials,
+                    tuple(spec.set),
+                    str(Path(spec.out) / name),
+                    policy,
+                )
+            )
+    return tasks
+
+
+def _record_failure(run: RunFolder, exc: Exception) -> None:
+    """A run that could not even start (a broken scenario, bad settings, a policy that does not load):
+    its error goes into its own folder."""
+    if run.state() is None:
+        run.path.mkdir(parents=True, exist_ok=True)
+        run.write_status("failed", error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
+
+
+def _evaluate_outside(task: Task, policy: SweepPolicy, folder: Path) -> OutcomeState:
+    """An outside policy's task: evaluated unless complete (an unfinished evaluation is made again)."""
+    from lkbench.outside import evaluate_policy  # torch: in the workers, not the sweep's driver
+    from lkbench.policies import load_outside_policy, parse_observation
+
+    run = RunFolder(folder)
+    if run.state() == "complete":
+        return "skipped"
+    if folder.exists():
+        shutil.rmtree(folder)
+    options = {
+        "--name": policy.name,
+        "--algo": policy.algo,
+        "--vecnormalize": policy.vecnormalize,
+        "--observation": policy.observation,
+        "--seed": str(policy.seed),
+        "--trials": None if task.trials is None else str(task.trials),
+    }
+    command = ["lkbench", "eval", "--policy", policy.policy, "--scenario", task.scenario, "--budget", task.budget]
+    command += [part for flag, value in options.items() if value is not None for part in (flag, value)]
+    scenario_changes = [pair for pair in task.overrides if pair.startswith("scenario.")]
+    command += [part for pair in scenario_changes for part in ("--set", pair)] + ["--out", task.shown_folder]
+    try:
+        loaded = load_outside_policy(
+            str(Path(policy.policy).resolve()) if not is_factory(policy.policy) else policy.policy,
+            policy.algo,
+            Path(policy.vecnormalize).resolve() if policy.vecnormalize else None,
+            None if policy.observation is None else parse_observation(policy.observation),
         )
-        for scenario, method, seed, name in names
-    ]
+        evaluate_policy(
+            loaded,
+            load_scenario(task.scenario),
+            folder,
+            trials=task.trials,
+            name=policy.shown_name,
+            seed=policy.seed,
+            budget=task.budget,
+            overrides=scenario_changes,
+            command=tuple(command),
+        )
+    except Exception as exc:
+        _record_failure(run, exc)
+        raise
+    return "done"
 
 
 def _train_or_resume(task: Task, folder: Path) -> OutcomeState:
     from lkbench.runner import execute_run  # torch: in the workers, not the sweep's driver
 
+    if task.policy is not None:
+        return _evaluate_outside(task, task.policy, folder)
     run = RunFolder(folder)
     state = run.state()
     if state == "complete":
@@ -263,9 +371,7 @@ def _train_or_resume(task: Task, folder: Path) -> OutcomeState:
             command=tuple(command),
         )
     except Exception as exc:
-        # The run cannot even start (a broken scenario, bad settings): record it in its own folder.
-        folder.mkdir(parents=True, exist_ok=True)
-        run.write_status("failed", error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
+        _record_failure(run, exc)
         raise
     execute_run(plan, folder, show_progress=False)
     return "done"
