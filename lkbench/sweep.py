@@ -77,14 +77,14 @@ class SweepPolicy(BaseModel):
     @classmethod
     def _spec_exists(cls, spec: str) -> str:
         if not Path(spec).is_file() and not is_factory(spec):
-            raise ValueError(f"{spec!r}: no such file (allowed: {ALLOWED_SPECS})")
+            raise ValueError(f"no such file {spec!r} (allowed: {ALLOWED_SPECS})")
         return spec
 
     @field_validator("vecnormalize")
     @classmethod
     def _statistics_exist(cls, path: str | None) -> str | None:
         if path is not None and not Path(path).is_file():
-            raise ValueError(f"{path!r}: no such file (allowed: the VecNormalize statistics saved in training)")
+            raise ValueError(f"no such file {path!r} (allowed: the VecNormalize statistics saved in training)")
         return path
 
     @property

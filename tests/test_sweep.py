@@ -9,7 +9,9 @@ import sys
 import time
 
 import pytest
+import yaml
 
+from lkbench.compare import compare
 from lkbench.run_folder import RunFolder, exclusive_lock
 from lkbench.sweep import (
     RAY_INSTALL,
@@ -137,6 +139,70 @@ def test_finished_runs_are_skipped_and_a_broken_scenario_fails_alone(tmp_path, s
     assert (tmp_path / "out" / "tiny__pid__seed0" / "status.json").read_text() == finished
     record = json.loads((tmp_path / "out" / "sweep.json").read_text())
     assert len(record["outcomes"]) == 4 and record["spec"]["methods"] == ["pid"]
+
+
+PID_FACTORY = "baselines.classical:LaneKeepingAssistant"
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        ({"methods": []}, r"test: methods, policies: both empty \(allowed: at least one method or outside policy\)"),
+        (
+            {"policies": [{"policy": "nowhere/model.zip"}]},
+            r"test: policies\[0\]\.policy: no such file 'nowhere/model.zip' \(allowed: a stable-baselines3",
+        ),
+        (
+            {"policies": [{"policy": PID_FACTORY, "name": "pid"}]},
+            r"policies: pid named twice with one seed, or as a method",
+        ),
+        (
+            {"policies": [{"policy": PID_FACTORY}, {"policy": PID_FACTORY, "observation": "none"}]},
+            r"policies: policy:LaneKeepingAssistant named twice with one seed",
+        ),
+        ({"policies": [{"policy": PID_FACTORY, "seed": -1}]}, r"test: policies\[0\]\.seed: -1 is out of range"),
+        ({"policies": [{"policy": PID_FACTORY, "algoo": "ppo"}]}, r"test: policies\[0\]\.algoo: unknown key"),
+    ],
+)
+def test_bad_policy_entries_name_the_field(tmp_path, scenarios, fields, message):
+    with pytest.raises(SweepError, match=message):
+        spec(tmp_path, **fields)
+
+
+def test_outside_policies_are_evaluated_beside_the_methods_runs(tmp_path, scenarios):
+    sweep = spec(
+        tmp_path,
+        policies=[
+            {"policy": PID_FACTORY, "name": "policy:pid", "seed": 2},
+            {"policy": PID_FACTORY, "observation": "none"},
+        ],
+        eval_scenarios=["straight-clear"],
+        set=["scenario.traffic.vehicles=0"],
+    )
+    names = ["tiny__pid__seed0", "tiny__policy-pid__seed2", "tiny__policy-LaneKeepingAssistant__seed0"]
+    assert [task.name for task in plan_tasks(sweep)] == names
+    assert {os.path.basename(o.folder): o.state for o in run_sweep(sweep, show=False)} == dict.fromkeys(names, "done")
+    out = tmp_path / "out"
+    results = {name: json.loads((out / name / "eval.json").read_text()) for name in names}
+    assert results["tiny__policy-pid__seed2"]["rmse_m"] == results["tiny__pid__seed0"]["rmse_m"]
+    assert (results["tiny__policy-pid__seed2"]["method"], results["tiny__policy-pid__seed2"]["seed"]) == (
+        "policy:pid",
+        2,
+    )
+    config = yaml.safe_load((out / "tiny__policy-pid__seed2" / "config.yaml").read_text())
+    assert config["scenario"]["traffic"]["vehicles"] == 0 and config["budget"] == "smoke"
+    assert config["command"][:4] == ["lkbench", "eval", "--policy", PID_FACTORY]
+    assert (out / "tiny__policy-pid__seed2" / "eval_episodes-straight-clear.parquet").is_file()
+    report = compare([out], tmp_path / "cmp")
+    grouped = {(a.group.method, a.group.scenario, tuple(a.group.seeds)) for a in report.aggregates}
+    assert grouped == {
+        (method, scenario, seeds)
+        for method, seeds in (("pid", (0,)), ("policy:pid", (2,)), ("policy:LaneKeepingAssistant", (0,)))
+        for scenario in ("tiny", "straight-clear")
+    }
+    assert report.left_out == []
+    again = {os.path.basename(o.folder): o.state for o in run_sweep(sweep, show=False)}
+    assert again == dict.fromkeys(names, "skipped")
 
 
 def test_two_sweeps_on_one_folder_refuse_and_a_locked_run_is_not_touched(tmp_path, scenarios):
