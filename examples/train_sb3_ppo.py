@@ -10,6 +10,7 @@ and ``lkbench compare`` puts it beside them. Nothing here is lkbench's but the e
 """
 
 import argparse
+from pathlib import Path
 
 import gymnasium as gym
 from stable_baselines3 import PPO
@@ -31,8 +32,9 @@ def main() -> None:
     env = gym.make("lkbench/LaneKeeping-v0", scenario=budget_scenario(load_scenario(args.scenario), args.budget))
     model = PPO("MultiInputPolicy", env, n_steps=min(2048, args.steps), batch_size=64, seed=args.seed, device="cpu")
     model.learn(args.steps)
-    model.save(f"{args.out}/model.zip")
-    print(f"wrote {args.out}/model.zip")
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    model.save(Path(args.out) / "model.zip")
+    print(f"wrote {Path(args.out) / 'model.zip'}")
 
 
 if __name__ == "__main__":

@@ -164,7 +164,9 @@ def test_sweep_errors_carry_one_prefix(tmp_path, capsys):
     assert (
         main(["sweep", "--methods", "", "--scenarios", "straight-clear", "--seeds", "0", "--out", str(tmp_path)]) == 2
     )
-    assert capsys.readouterr().err.strip() == "lkbench sweep: methods: needs at least 1 item(s)"
+    assert capsys.readouterr().err.strip() == (
+        "lkbench sweep: methods, policies: both empty (allowed: at least one method or outside policy)"
+    )
 
 
 def test_an_interrupted_sweep_writes_sweep_json_with_the_states_so_far(tmp_path):

@@ -98,7 +98,8 @@ def test_run_trains_and_evaluates_a_plugin_method_with_its_own_settings(site, ti
     assert result["method"] == "linear-lidar-pid" and result["episodes"] == 2 and result["steps_trained"] == 64
     config = yaml.safe_load((out / "config.yaml").read_text())
     assert config["family"] == "linear-ppo" and config["observation"] == ["lidar", "pid"]
-    assert config["method_settings"]["learning_rate"] == 1e-3 and config["method_settings"]["n_steps"] == 32
+    settings = config["method_settings"]
+    assert settings["learning_rate"] == 1e-3 and settings["n_steps"] == 32 and settings["precision"] == "fp32"
     model = PPO.load(out / "model.zip", device="cpu")
     # Linear: no hidden layer between the 30 LiDAR beams + 1 PID value and the action mean or the value.
     assert len(model.policy.mlp_extractor.policy_net) == 0 and len(model.policy.mlp_extractor.value_net) == 0

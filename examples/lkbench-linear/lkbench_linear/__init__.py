@@ -8,6 +8,8 @@ lkbench imports this module when it lists methods, and the torch code (:mod:`lkb
 only when the method trains.
 """
 
+from typing import Literal
+
 from pydantic import Field
 
 from baselines.registry import Learner, LearnerSettings, Method
@@ -16,9 +18,11 @@ __all__ = ["METHOD", "LinearSettings"]
 
 
 class LinearSettings(LearnerSettings):
-    """``--set`` settings of ``linear-lidar-pid`` (stable-baselines3 PPO's, with its defaults); ``precision``
-    and ``gamma`` come from every learner's settings (a linear network has nothing to run in bf16)."""
+    """``--set`` settings of ``linear-lidar-pid``: stable-baselines3 PPO's, with its defaults, and those of
+    every learner (``gamma``, ``normalize_reward``, ``precision``)."""
 
+    precision: Literal["fp32"] = "fp32"
+    """A linear network has nothing to gain from bf16: it runs, and is recorded, in fp32."""
     learning_rate: float = Field(default=3e-4, gt=0)
     n_steps: int = Field(default=2048, ge=8)
     """Rollout length per environment (a budget sets it, as for the PPO family)."""
