@@ -259,46 +259,11 @@ class SensorObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         )
 
 
-class CameraObservation(SensorObservation):
-    """Adds ``image``: lkbench's bird's-eye camera, uint8 ``(3, H, W)``. Parameters as :class:`SensorObservation`'s."""
+class _OneKeyObservation(SensorObservation):
+    """A :class:`SensorObservation` of the sensors that one observation key needs (``_sensors`` says which).
 
-    def __init__(
-        self,
-        env: gym.Env,
-        settings: SensorSettings | Scenario | None = None,
-        keep_original: bool = False,
-        original_key: str = ORIGINAL_KEY,
-    ):
-        gym.utils.RecordConstructorArgs.__init__(
-            self, settings=settings, keep_original=keep_original, original_key=original_key, _disable_deepcopy=True
-        )
-        camera = _settings(settings).camera
-        super().__init__(env, [ImageSensor(camera.height_px, camera.width_px)], settings, keep_original, original_key)
-
-
-class LidarObservation(SensorObservation):
-    """Adds ``lidar``: the pseudo-LiDAR's ranges over its range, float32 ``(beams,)`` in [0, 1], beam 0 on the left."""
-
-    def __init__(
-        self,
-        env: gym.Env,
-        settings: SensorSettings | Scenario | None = None,
-        keep_original: bool = False,
-        original_key: str = ORIGINAL_KEY,
-    ):
-        gym.utils.RecordConstructorArgs.__init__(
-            self, settings=settings, keep_original=keep_original, original_key=original_key, _disable_deepcopy=True
-        )
-        beams = _settings(settings).lidar.beams
-        super().__init__(env, [LidarSensor(beams)], settings, keep_original, original_key)
-
-
-class PidObservation(SensorObservation):
-    """Adds ``pid``: the PID correction over its clip, float32 ``(1,)`` in [-1, 1].
-
-    Its error is the Hough lane estimate of the camera frame (``pid.source: estimated``, rendered
-    for it) or, with ``ground_truth`` and until a marking is seen, the ego's offset from its lane's
-    centre. Parameters as :class:`SensorObservation`'s.
+    :param env: as for :class:`SensorObservation`; ``settings``, ``keep_original`` and
+        ``original_key`` too.
     """
 
     def __init__(
@@ -311,10 +276,43 @@ class PidObservation(SensorObservation):
         gym.utils.RecordConstructorArgs.__init__(
             self, settings=settings, keep_original=keep_original, original_key=original_key, _disable_deepcopy=True
         )
-        super().__init__(env, [PidSensor()], settings, keep_original, original_key)
+        super().__init__(env, self._sensors(_settings(settings)), settings, keep_original, original_key)
+
+    @staticmethod
+    def _sensors(settings: SensorSettings) -> list[Sensor]:
+        raise NotImplementedError
 
 
-class CaptionObservation(SensorObservation):
+class CameraObservation(_OneKeyObservation):
+    """Adds ``image``: lkbench's bird's-eye camera, uint8 ``(3, H, W)``. Parameters as :class:`SensorObservation`'s."""
+
+    @staticmethod
+    def _sensors(settings: SensorSettings) -> list[Sensor]:
+        return [ImageSensor(settings.camera.height_px, settings.camera.width_px)]
+
+
+class LidarObservation(_OneKeyObservation):
+    """Adds ``lidar``: the pseudo-LiDAR's ranges over its range, float32 ``(beams,)`` in [0, 1], beam 0 on the left."""
+
+    @staticmethod
+    def _sensors(settings: SensorSettings) -> list[Sensor]:
+        return [LidarSensor(settings.lidar.beams)]
+
+
+class PidObservation(_OneKeyObservation):
+    """Adds ``pid``: the PID correction over its clip, float32 ``(1,)`` in [-1, 1].
+
+    Its error is the Hough lane estimate of the camera frame (``pid.source: estimated``, rendered
+    for it) or, with ``ground_truth`` and until a marking is seen, the ego's offset from its lane's
+    centre. Parameters as :class:`SensorObservation`'s.
+    """
+
+    @staticmethod
+    def _sensors(settings: SensorSettings) -> list[Sensor]:
+        return [PidSensor()]
+
+
+class CaptionObservation(_OneKeyObservation):
     """Adds ``semantic`` (and, with ``semantic.mirror``, ``semantic_mirror``): the encoded caption of the frame.
 
     The ``template`` captioner writes from the scene's facts on the derived road (lane count and
@@ -324,14 +322,6 @@ class CaptionObservation(SensorObservation):
     :raises lkbench.semantic.ModelUnavailableError: when ``blip`` weights are not available offline.
     """
 
-    def __init__(
-        self,
-        env: gym.Env,
-        settings: SensorSettings | Scenario | None = None,
-        keep_original: bool = False,
-        original_key: str = ORIGINAL_KEY,
-    ):
-        gym.utils.RecordConstructorArgs.__init__(
-            self, settings=settings, keep_original=keep_original, original_key=original_key, _disable_deepcopy=True
-        )
-        super().__init__(env, semantic_sensors(_settings(settings)), settings, keep_original, original_key)
+    @staticmethod
+    def _sensors(settings: SensorSettings) -> list[Sensor]:
+        return semantic_sensors(settings)
