@@ -13,7 +13,6 @@ from __future__ import annotations
 import re
 import shutil
 import time
-import traceback
 from pathlib import Path
 from typing import Any
 
@@ -89,7 +88,7 @@ def evaluate_policy(
     run.create()
     started = time.time()
     run.write_status("running", started_unix=started)
-    try:
+    with run.marking_failures(started):
         config = {
             "method": name,
             "family": "outside",
@@ -122,11 +121,3 @@ def evaluate_policy(
         finished = time.time()
         run.write_status("complete", started_unix=started, finished_unix=finished, wall_s=finished - started)
         return result
-    except KeyboardInterrupt:
-        run.write_status("interrupted", started_unix=started, stopped_unix=time.time())
-        raise
-    except Exception as exc:
-        run.write_status(
-            "failed", started_unix=started, error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc()
-        )
-        raise

@@ -29,6 +29,8 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import time
+import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -167,6 +169,24 @@ class RunFolder:
 
     def write_status(self, state: str, **fields: Any) -> None:
         write_json(self.status_path, {"state": state, **fields})
+
+    @contextmanager
+    def marking_failures(self, started_unix: float) -> Iterator[None]:
+        """Work on the folder; if the work raises, ``status.json`` says ``interrupted`` (Ctrl-C, SIGTERM)
+        or ``failed`` (with the error and traceback) before the exception goes on."""
+        try:
+            yield
+        except KeyboardInterrupt:
+            self.write_status("interrupted", started_unix=started_unix, stopped_unix=time.time())
+            raise
+        except Exception as exc:
+            self.write_status(
+                "failed",
+                started_unix=started_unix,
+                error=f"{type(exc).__name__}: {exc}",
+                traceback=traceback.format_exc(),
+            )
+            raise
 
     def require_folder(self) -> None:
         if not self.path.is_dir():

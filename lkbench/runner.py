@@ -12,7 +12,6 @@ import csv
 import math
 import sys
 import time
-import traceback
 from pathlib import Path
 from typing import Any, cast
 
@@ -233,79 +232,74 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     train_log: _TrainLog | None = None
     diagnostics: _Diagnostics | None = None
     try:
-        if trained:
-            model = load_policy(plan.method, run.model_path, plan.device)
-        elif plan.method.trains:
-            # A resumed run seeds its environments by the checkpoint's step, not to replay the first episodes.
-            vec_env = training_env(
-                make_vec_env(
-                    lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs, seed=plan.seed + done_steps
-                ),
-                cast(LearnerSettings, plan.settings),  # a method that trains has a learner's settings
-                run.normalizer_path(done_steps) if checkpoint is not None else None,
-            )
-            if checkpoint is None:
-                model = plan.method.build_model(
-                    vec_env, plan.settings, plan.seed, plan.device, str(run.tensorboard_dir), plan.steps
+        with run.marking_failures(started):
+            if trained:
+                model = load_policy(plan.method, run.model_path, plan.device)
+            elif plan.method.trains:
+                # A resumed run seeds its environments by the checkpoint's step, not to replay the first episodes.
+                vec_env = training_env(
+                    make_vec_env(
+                        lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs, seed=plan.seed + done_steps
+                    ),
+                    cast(LearnerSettings, plan.settings),  # a method that trains has a learner's settings
+                    run.normalizer_path(done_steps) if checkpoint is not None else None,
                 )
+                if checkpoint is None:
+                    model = plan.method.build_model(
+                        vec_env, plan.settings, plan.seed, plan.device, str(run.tensorboard_dir), plan.steps
+                    )
+                else:
+                    model = load_policy(
+                        plan.method, checkpoint, plan.device, env=vec_env, tensorboard_log=str(run.tensorboard_dir)
+                    )
+                train_log = _TrainLog(
+                    run.train_log_path, plan.steps, plan.n_envs, show_progress, resume_from=done_steps
+                )
+                every, rollout = _checkpoint_every(plan)
+                diagnostics = _Diagnostics(
+                    run.diagnostics_path,
+                    plan.scenario.ego.max_steering_rad,
+                    rollout or DIAGNOSTICS_WINDOW_STEPS,
+                    done_steps,
+                )
+                model.learn(
+                    plan.steps - done_steps,
+                    callback=_callback(train_log, diagnostics, run, every, rollout),
+                    tb_log_name="run",
+                    reset_num_timesteps=checkpoint is None,
+                )
+                train_log.close()
+                write_with(run.model_path, lambda tmp: model.save(tmp))
+                vec_env.close()
             else:
-                model = load_policy(
-                    plan.method, checkpoint, plan.device, env=vec_env, tensorboard_log=str(run.tensorboard_dir)
-                )
-            train_log = _TrainLog(run.train_log_path, plan.steps, plan.n_envs, show_progress, resume_from=done_steps)
-            every, rollout = _checkpoint_every(plan)
-            diagnostics = _Diagnostics(
-                run.diagnostics_path,
-                plan.scenario.ego.max_steering_rad,
-                rollout or DIAGNOSTICS_WINDOW_STEPS,
-                done_steps,
+                write_with(run.train_log_path, lambda tmp: tmp.write_text(",".join(TRAIN_LOG_COLUMNS) + "\n"))
+                model = None
+            if plan.method.trains and plan.budget.checkpoint_trials:
+                evaluate_checkpoints(out, plan.budget.checkpoint_trials, workers=plan.threads)
+            result = evaluate(
+                plan.method,
+                plan.scenario,
+                model,
+                plan.eval_trials,
+                run.evaluation(),
+                {
+                    "method": plan.method.name,
+                    "seed": plan.seed,
+                    "budget": plan.budget.name,
+                    "steps_trained": plan.steps if plan.method.trains else 0,
+                    **({"precision": plan.precision} if plan.method.trains else {}),
+                },
+                workers=plan.threads,
             )
-            model.learn(
-                plan.steps - done_steps,
-                callback=_callback(train_log, diagnostics, run, every, rollout),
-                tb_log_name="run",
-                reset_num_timesteps=checkpoint is None,
+            finished = time.time()
+            run.write_status(
+                "complete",
+                started_unix=started,
+                finished_unix=finished,
+                wall_s=finished - started,
+                resumed_from_step=done_steps,
             )
-            train_log.close()
-            write_with(run.model_path, lambda tmp: model.save(tmp))
-            vec_env.close()
-        else:
-            write_with(run.train_log_path, lambda tmp: tmp.write_text(",".join(TRAIN_LOG_COLUMNS) + "\n"))
-            model = None
-        if plan.method.trains and plan.budget.checkpoint_trials:
-            evaluate_checkpoints(out, plan.budget.checkpoint_trials, workers=plan.threads)
-        result = evaluate(
-            plan.method,
-            plan.scenario,
-            model,
-            plan.eval_trials,
-            run.evaluation(),
-            {
-                "method": plan.method.name,
-                "seed": plan.seed,
-                "budget": plan.budget.name,
-                "steps_trained": plan.steps if plan.method.trains else 0,
-                **({"precision": plan.precision} if plan.method.trains else {}),
-            },
-            workers=plan.threads,
-        )
-        finished = time.time()
-        run.write_status(
-            "complete",
-            started_unix=started,
-            finished_unix=finished,
-            wall_s=finished - started,
-            resumed_from_step=done_steps,
-        )
-        return result
-    except KeyboardInterrupt:
-        run.write_status("interrupted", started_unix=started, stopped_unix=time.time())
-        raise
-    except Exception as exc:
-        run.write_status(
-            "failed", started_unix=started, error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc()
-        )
-        raise
+            return result
     finally:
         for log in (train_log, diagnostics):
             if log is not None:
