@@ -46,7 +46,7 @@ FIGURES = {
     ),
 }
 """Training-curve figures: name -> (methods, what it shows); drawn where two of its methods are present."""
-SAMPLE_EFFICIENCY_KEYS = ("steps_trained", "trials", "rmse_m", "departure_rate")
+SAMPLE_EFFICIENCY_KEYS = ("steps_trained", "trials", *tables.SAMPLE_EFFICIENCY_METRICS)
 """What the sample-efficiency figure reads from each checkpoint evaluation."""
 
 

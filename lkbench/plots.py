@@ -167,15 +167,15 @@ def generalisation_heatmap(
 
 
 def sample_efficiency(frame: pd.DataFrame, path: Path, title: str) -> None:
-    """RMSE and departure rate against training steps: a line per method (mean over seeds), a band for its
-    95 % interval over seeds; ``frame`` as :func:`lkbench.tables.sample_efficiency_frame` makes it."""
-    panels = {"rmse_m": "lateral RMSE (m)", "departure_rate": "departure rate"}
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.6 * len(panels), 4.2))
+    """RMSE, departure rate and completion against training steps: a line per method (mean over seeds), a
+    band for its 95 % interval over seeds; ``frame`` as :func:`lkbench.tables.sample_efficiency_frame` makes it."""
+    panels = {"rmse_m": "lateral RMSE (m)", "departure_rate": "departure rate", "completion": "completion"}
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.2))
     for method, rows in frame.groupby("method", sort=False):
+        seeds = int(rows.seeds.max())
         for ax, key in zip(axes, panels):
-            (line,) = ax.plot(
-                rows.steps_trained, rows[key], marker="o", markersize=3, label=f"{method} ({rows.seeds.max()} seeds)"
-            )
+            label = f"{method} ({seeds} seed{'s' * (seeds > 1)})"
+            (line,) = ax.plot(rows.steps_trained, rows[key], marker="o", markersize=3, label=label)
             ax.fill_between(
                 rows.steps_trained, rows[f"{key}_low"], rows[f"{key}_high"], color=line.get_color(), alpha=0.2, lw=0
             )

@@ -25,6 +25,7 @@ __all__ = [
     "generalisation_markdown",
     "MATRIX_METRICS",
     "sample_efficiency_frame",
+    "SAMPLE_EFFICIENCY_METRICS",
 ]
 
 TABLE_METRICS = {
@@ -170,18 +171,22 @@ def generalisation_markdown(
     return "\n".join(lines) + "\n"
 
 
-def sample_efficiency_frame(records: pd.DataFrame, n_boot: int = 2000, seed: int = 0) -> pd.DataFrame:
-    """Per method and training stage: the mean over seeds of ``rmse_m`` and ``departure_rate`` and a 95 %
-    percentile-bootstrap interval of that mean over seeds (a single seed's interval is its value).
+SAMPLE_EFFICIENCY_METRICS = ("rmse_m", "departure_rate", "completion")
+"""The metrics of the sample-efficiency table and figure."""
 
-    :param records: one row per evaluated checkpoint: method, seed, steps_trained, trials, rmse_m, departure_rate.
+
+def sample_efficiency_frame(records: pd.DataFrame, n_boot: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """Per method and training stage: the mean over seeds of ``rmse_m``, ``departure_rate`` and ``completion``
+    and a 95 % percentile-bootstrap interval of that mean over seeds (a single seed's interval is its value).
+
+    :param records: one row per evaluated checkpoint: method, seed, steps_trained, trials and the three metrics.
     :return: columns method, steps_trained, seeds, trials, and per metric ``KEY``, ``KEY_low``, ``KEY_high``.
     """
     rng = np.random.default_rng(seed)
     rows = []
     for (method, steps), stage in records.groupby(["method", "steps_trained"], sort=False):
         row = {"method": method, "steps_trained": int(steps), "seeds": len(stage), "trials": int(stage.trials.min())}
-        for key in ("rmse_m", "departure_rate"):
+        for key in SAMPLE_EFFICIENCY_METRICS:
             values = stage[key].to_numpy(dtype=float)
             means = rng.choice(values, size=(n_boot, len(values))).mean(axis=1)
             row[key] = float(values.mean())

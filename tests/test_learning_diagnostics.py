@@ -151,11 +151,12 @@ def test_sample_efficiency_frame_is_the_mean_over_seeds_with_an_interval():
             {"method": "ppo", "seed": 1, "steps_trained": 100, "trials": 20, "rmse_m": 0.4, "departure_rate": 0.5},
             {"method": "ddpg", "seed": 0, "steps_trained": 50, "trials": 20, "rmse_m": 0.3, "departure_rate": 0.1},
         ]
-    )
+    ).assign(completion=[1.0, 0.5, 0.25])
     frame = sample_efficiency_frame(records).set_index("method")
     assert frame.loc["ppo", "rmse_m"] == pytest.approx(0.3) and frame.loc["ppo", "seeds"] == 2
     assert 0.2 <= frame.loc["ppo", "rmse_m_low"] < 0.3 < frame.loc["ppo", "rmse_m_high"] <= 0.4
     assert frame.loc["ddpg", "rmse_m_low"] == frame.loc["ddpg", "rmse_m_high"] == 0.3
+    assert frame.loc["ppo", "completion"] == pytest.approx(0.75) and frame.loc["ddpg", "completion"] == 0.25
 
 
 def test_compare_draws_the_sample_efficiency_figure_from_checkpoint_evaluations(tmp_path):
