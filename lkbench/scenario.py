@@ -196,13 +196,24 @@ class Conditions(_Strict):
 
 
 class Camera(_Strict):
-    """Ego-centred, heading-aligned bird's-eye camera."""
+    """The ego's camera: a heading-aligned bird's-eye view (``bev``) or a windscreen camera (``front``).
 
+    ``m_per_px`` and ``ego_row_fraction`` shape the bird's-eye view only; ``height_m``, ``pitch_deg``
+    and ``fov_deg`` the front view only (see :mod:`lkbench.sensors.camera`).
+    """
+
+    view: Literal["bev", "front"] = "bev"
     width_px: int = Field(default=96, ge=16, le=512)
     height_px: int = Field(default=96, ge=16, le=512)
     m_per_px: float = Field(default=0.3, gt=0.01, le=2.0)
     ego_row_fraction: float = Field(default=0.8, ge=0.5, le=1.0)
     """Row of the ego car's centre as a fraction of the image height from the top."""
+    height_m: float = Field(default=1.3, ge=0.5, le=4.0)
+    """Front view: height of the windscreen camera above the road."""
+    pitch_deg: float = Field(default=5.0, ge=2.0, le=45.0)
+    """Front view: angle of the optical axis below the horizon; the image is the frame below the axis."""
+    fov_deg: float = Field(default=90.0, ge=30.0, le=140.0)
+    """Front view: horizontal field of view."""
 
 
 class Lidar(_Strict):

@@ -8,6 +8,14 @@ pixel ``[r, c]`` covers ``[c - 0.5, c + 0.5] x [r - 0.5, r + 0.5]``. The ego cen
 and its right is image right, so with highway-env's y-down world a right curve bends right in the
 image. In the ego frame, forward is ``(cos h, sin h)`` and right is ``(-sin h, cos h)``.
 
+The ``front`` view (``camera.view: front``) is what a pinhole camera ``height_m`` above the road,
+:data:`MOUNT_AHEAD_M` ahead of the ego centre and pitched ``pitch_deg`` down sees of the road
+ahead: the lower half of a 4:3 frame whose optical axis passes through the
+top edge of the image (the paper's crop of the lower road area, resized to the image size). Its ground is the same drawing, a
+bird's-eye patch of the road ahead (:class:`FrontProjection`), warped by the ground-to-image
+homography; vehicles are upright boxes of :data:`VEHICLE_HEIGHT_M`, nearest drawn last. Lighting,
+fog and rain are the same functions of each pixel's ground point as in the bird's-eye view.
+
 Everything that does not change per frame (colours, the lighting, fog and rain layers, the road
 edge polylines) is computed once in :class:`CameraRenderer`; a frame is a few culled OpenCV calls
 plus one affine colour pass ``image * gain + bias`` that carries lighting and weather.
@@ -29,6 +37,7 @@ __all__ = [
     "TRAFFIC_RGB",
     "MARKING_WIDTH_M",
     "CameraRenderer",
+    "FrontProjection",
     "ego_pixel",
     "marking_thickness_px",
     "world_to_pixel",
@@ -83,6 +92,18 @@ FOG_RGB = (196, 200, 206)
 FOG_MAX = 0.9
 FOG_SCALE_M = 10.0
 """Fog weight ``FOG_MAX * (1 - exp(-distance / FOG_SCALE_M))``: thin at the car, thick far away."""
+MOUNT_AHEAD_M = 1.0
+"""Front view: the camera sits on the ego's centre line this far ahead of its centre (the windscreen)."""
+VEHICLE_HEIGHT_M = 1.5
+"""Front view: height of the upright vehicle boxes."""
+NEAR_CLIP_M = 0.2
+"""Front view: a vehicle box with a corner nearer the camera plane than this is not drawn."""
+CROP_HEIGHT_OF_WIDTH = 3.0 / 8.0
+"""Front view: the image is the lower half of a 4:3 frame (3/8 of its width tall), resized to the image size."""
+GROUND_MAX_PX = 512
+"""Front view: the ground patch is at most this many pixels either way ..."""
+GROUND_MIN_M_PER_PX = 0.04
+"""... and no finer than this (a marking stays ~4 px wide in it)."""
 RAIN_TEXTURE_SEED = 7
 """Seed of the fixed rain texture; per-frame variety comes from the caller's rng (random offsets)."""
 
@@ -135,12 +156,90 @@ def _box_corners(xy: np.ndarray, heading: np.ndarray, length_m: np.ndarray, widt
     return xy[:, None, :] + along * length_m[:, None, None] * forward + across * width_m[:, None, None] * right
 
 
+class FrontProjection:
+    """The pinhole model of the ``front`` view, and the bird's-eye ground patch it is warped from.
+
+    Ground points are ``(lateral_m, ahead_m)`` from the camera's foot: right of the ego's centre
+    line and ahead of the camera along the ego heading.
+
+    :param camera: a ``view: front`` camera (image size, ``height_m``, ``pitch_deg``, ``fov_deg``).
+    """
+
+    def __init__(self, camera: Camera):
+        self.camera = camera
+        width, height = camera.width_px, camera.height_px
+        h, pitch = camera.height_m, math.radians(camera.pitch_deg)
+        self.focal_px = (width / 2.0) / math.tan(math.radians(camera.fov_deg) / 2.0)
+        # The crop is the lower half of a 4:3 frame, stretched to height_px rows as the paper resizes it.
+        self.focal_row_px = self.focal_px * height / (width * CROP_HEIGHT_OF_WIDTH)
+        f_col, f_row = self.focal_px, self.focal_row_px
+        cos_p, sin_p = math.cos(pitch), math.sin(pitch)
+        col0, row0 = (width - 1) / 2.0, -0.5  # the optical axis meets the image's top edge
+        # Homogeneous (col, row, 1) ~ ground_to_image @ (lateral, ahead, 1) for a point on the road.
+        self.ground_to_image = np.array(
+            [
+                [f_col, col0 * cos_p, col0 * h * sin_p],
+                [0.0, row0 * cos_p - f_row * sin_p, h * (f_row * cos_p + row0 * sin_p)],
+                [0.0, cos_p, h * sin_p],
+            ]
+        )
+        self.image_to_ground = np.linalg.inv(self.ground_to_image)
+        # The ground seen lies between the bottom edge's ray and the top edge's (the axis) ray.
+        near_m = h / math.tan(min(pitch + math.atan(height / f_row), math.radians(89.0)))
+        far_m = h / math.tan(pitch)
+        half_m = (width / 2.0) / f_col * h / sin_p  # half-width seen at the far edge
+        m_per_px = max(GROUND_MIN_M_PER_PX, 2.0 * half_m / GROUND_MAX_PX, (far_m - near_m) / GROUND_MAX_PX)
+        self.near_m = near_m
+        self.ground = Camera(
+            width_px=min(GROUND_MAX_PX, math.ceil(2.0 * half_m / m_per_px) + 2),
+            height_px=min(GROUND_MAX_PX, math.ceil((far_m - near_m) / m_per_px) + 2),
+            m_per_px=m_per_px,
+            ego_row_fraction=1.0,
+        )
+        """The bird's-eye patch drawn per frame: its "ego" is the ground point ``near_m`` ahead at its bottom edge."""
+        g = self.ground
+        patch_to_ground = np.array(
+            [
+                [m_per_px, 0.0, -m_per_px * (g.width_px - 1) / 2.0],
+                [0.0, -m_per_px, near_m + m_per_px * (g.height_px - 0.5)],
+                [0, 0, 1.0],
+            ]
+        )
+        self.patch_to_image = self.ground_to_image @ patch_to_ground
+
+    def to_ground(self, pixels: np.ndarray) -> np.ndarray:
+        """Continuous image ``(col, row)`` pixels ``(n, 2)`` to ground ``(lateral_m, ahead_m)`` ``(n, 2)``."""
+        points = (
+            np.asarray(pixels, dtype=float).reshape(-1, 2) @ self.image_to_ground[:, :2].T + self.image_to_ground[:, 2]
+        )
+        return points[:, :2] / points[:, 2:]
+
+    def to_image(self, lateral_m: np.ndarray, ahead_m: np.ndarray, up_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Image ``(col, row)`` of camera-relative points ``up_m`` above the road, and their depth (m)."""
+        h, pitch = self.camera.height_m, math.radians(self.camera.pitch_deg)
+        below = h - up_m
+        depth = ahead_m * math.cos(pitch) + below * math.sin(pitch)
+        down = below * math.cos(pitch) - ahead_m * math.sin(pitch)
+        safe = np.where(depth > 0.0, depth, 1.0)
+        cols = (self.camera.width_px - 1) / 2.0 + self.focal_px * lateral_m / safe
+        rows = -0.5 + self.focal_row_px * down / safe
+        return np.stack([cols, rows], axis=-1), depth
+
+    def pixel_grid_m(self) -> tuple[np.ndarray, np.ndarray]:
+        """Forward and rightward metres from the ego centre of the ground seen by every pixel, each (H, W)."""
+        cam = self.camera
+        rows, cols = np.mgrid[0 : cam.height_px, 0 : cam.width_px].astype(float)
+        ground = self.to_ground(np.stack([cols.ravel(), rows.ravel()], axis=1))
+        shape = (cam.height_px, cam.width_px)
+        return ground[:, 1].reshape(shape) + MOUNT_AHEAD_M, ground[:, 0].reshape(shape)
+
+
 class CameraRenderer:
-    """Draws the bird's-eye camera image of one road under fixed conditions.
+    """Draws the camera image (bird's-eye or front view) of one road under fixed conditions.
 
     :param geometry: the road to draw (from :func:`lkbench.road.build_geometry` or
         :func:`lkbench.network_road.derive_road`; wear already applied).
-    :param camera: image size, metres per pixel and the ego's row.
+    :param camera: the view and its image size, scale or pinhole model.
     :param conditions: lighting and weather (precomputed here into per-pixel gain and bias layers).
     """
 
@@ -148,9 +247,13 @@ class CameraRenderer:
         self.geometry = geometry
         self.camera = camera
         self.conditions = conditions
-        height, width = camera.height_px, camera.width_px
-        m = camera.m_per_px
-        col0, row0 = ego_pixel(camera)
+        self.front = FrontProjection(camera) if camera.view == "front" else None
+        # What is drawn with OpenCV: the image itself, or the front view's bird's-eye ground patch.
+        drawn = camera if self.front is None else self.front.ground
+        self._drawn = drawn
+        height, width = drawn.height_px, drawn.width_px
+        m = drawn.m_per_px
+        col0, row0 = ego_pixel(drawn)
         # Farthest image corner from the ego, in metres: anything farther cannot be seen.
         reach_m = m * math.hypot(max(col0, width - 1 - col0) + 0.5, max(row0, height - 1 - row0) + 0.5)
         self._reach_m = reach_m
@@ -166,7 +269,7 @@ class CameraRenderer:
         self._mark_ends = marks.reshape(-1, 2, 2)
         self._mark_mid = 0.5 * (marks[:, :2] + marks[:, 2:])
         self._mark_r2 = (reach_m + 2.0) ** 2
-        self._mark_px = marking_thickness_px(camera)
+        self._mark_px = marking_thickness_px(drawn)
 
         rails = geometry.boundary_segments if geometry.guardrails else np.zeros((0, 4))
         self._rail_ends = rails.reshape(-1, 2, 2)
@@ -184,7 +287,9 @@ class CameraRenderer:
     # ----- precomputed condition layers -------------------------------------------------------
 
     def _pixel_grid_m(self) -> tuple[np.ndarray, np.ndarray]:
-        """Forward and rightward metres from the ego centre of every pixel centre, each (H, W)."""
+        """Forward and rightward metres from the ego centre of every pixel centre (its ground point), each (H, W)."""
+        if self.front is not None:
+            return self.front.pixel_grid_m()
         cam = self.camera
         col0, row0 = ego_pixel(cam)
         rows, cols = np.mgrid[0 : cam.height_px, 0 : cam.width_px].astype(float)
@@ -261,7 +366,7 @@ class CameraRenderer:
         vehicles: np.ndarray,
         rng: np.random.Generator,
     ) -> np.ndarray:
-        """One camera frame ``(height_px, width_px, 3)`` uint8 RGB centred on the ego.
+        """One camera frame ``(height_px, width_px, 3)`` uint8 RGB of the ego's view.
 
         :param ego_xy: ego centre, world metres (2,).
         :param ego_heading: ego heading, radians (highway-env convention).
@@ -273,7 +378,33 @@ class CameraRenderer:
         Positions are drawn to 1/16 px (anti-aliased), so sub-pixel motion shows in the image.
         """
         ego_xy = np.asarray(ego_xy, dtype=float)
-        matrix, offset = _affine(ego_xy, ego_heading, self.camera)
+        vehicles = np.asarray(vehicles, dtype=float).reshape(-1, 5)
+        if self.front is None:
+            image, matrix, offset = self._draw_ground(ego_xy, ego_heading)
+            self._draw_top_boxes(image, ego_xy, ego_heading, ego_size_m, vehicles, matrix, offset)
+        else:
+            ahead = (MOUNT_AHEAD_M + self.front.near_m) * np.array([math.cos(ego_heading), math.sin(ego_heading)])
+            ground, _, _ = self._draw_ground(ego_xy + ahead, ego_heading)
+            cam = self.camera
+            # The patch holds all the ground seen; replicate its edge for the half pixel a bilinear tap reaches beyond.
+            size = (cam.width_px, cam.height_px)
+            image = cv2.warpPerspective(ground, self.front.patch_to_image, size, borderMode=cv2.BORDER_REPLICATE)
+            self._draw_upright_boxes(image, ego_xy, ego_heading, vehicles)
+
+        if self._rain is not None:
+            dy, dx = rng.integers(0, (self.camera.height_px + 1, self.camera.width_px + 1))
+            cv2.add(image, self._rain[dy : dy + self.camera.height_px, dx : dx + self.camera.width_px], dst=image)
+        if self._gain is not None and self._bias is not None:
+            cv2.multiply(image, self._gain, dst=image, scale=1.0 / 255.0)
+            cv2.add(image, self._bias, dst=image)
+        return image
+
+    def _draw_ground(self, ego_xy: np.ndarray, heading: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The road, guardrails and markings of the bird's-eye drawing with its ego point at ``ego_xy``.
+
+        :returns: the new drawing and its world-to-pixel affine ``(M, t)``.
+        """
+        matrix, offset = _affine(ego_xy, heading, self._drawn)
         image = self._background.copy()
         ex, ey = ego_xy
 
@@ -303,8 +434,20 @@ class CameraRenderer:
             lines = _fixed(ends @ matrix.T + offset).reshape(-1, 2, 2)
             # An (N, 2, 2) array is N polylines to OpenCV; its stubs want a sequence of arrays.
             cv2.polylines(image, lines, False, MARKING_RGB, self._mark_px, cv2.LINE_AA, SHIFT_BITS)  # type: ignore[call-overload]
+        return image, matrix, offset
 
-        vehicles = np.asarray(vehicles, dtype=float).reshape(-1, 5)
+    def _draw_top_boxes(
+        self,
+        image: np.ndarray,
+        ego_xy: np.ndarray,
+        ego_heading: float,
+        ego_size_m: tuple[float, float],
+        vehicles: np.ndarray,
+        matrix: np.ndarray,
+        offset: np.ndarray,
+    ) -> None:
+        """The bird's-eye view's cars seen from above, the ego last."""
+        ex, ey = ego_xy
         seen = ((vehicles[:, :2] - ego_xy) ** 2).sum(axis=1) < (self._reach_m + vehicles[:, 3]) ** 2
         boxes = np.concatenate([vehicles[seen], np.array([[ex, ey, ego_heading, ego_size_m[0], ego_size_m[1]]])])
         colours = [TRAFFIC_RGB[i % len(TRAFFIC_RGB)] for i in np.flatnonzero(seen)] + [EGO_RGB]
@@ -314,13 +457,25 @@ class CameraRenderer:
             cv2.fillConvexPoly(image, body, colour, cv2.LINE_AA, SHIFT_BITS)
             cv2.fillConvexPoly(image, screen, WINDSCREEN_RGB, cv2.LINE_AA, SHIFT_BITS)
 
-        if self._rain is not None:
-            dy, dx = rng.integers(0, (self.camera.height_px + 1, self.camera.width_px + 1))
-            cv2.add(image, self._rain[dy : dy + self.camera.height_px, dx : dx + self.camera.width_px], dst=image)
-        if self._gain is not None and self._bias is not None:
-            cv2.multiply(image, self._gain, dst=image, scale=1.0 / 255.0)
-            cv2.add(image, self._bias, dst=image)
-        return image
+    def _draw_upright_boxes(
+        self, image: np.ndarray, ego_xy: np.ndarray, ego_heading: float, vehicles: np.ndarray
+    ) -> None:
+        """The front view's other cars: upright boxes, the farthest first so that nearer ones hide them."""
+        assert self.front is not None
+        if not len(vehicles):
+            return
+        forward = np.array([math.cos(ego_heading), math.sin(ego_heading)])
+        right = np.array([-forward[1], forward[0]])
+        camera_xy = ego_xy + MOUNT_AHEAD_M * forward
+        footprint = _box_corners(vehicles[:, :2], vehicles[:, 2], vehicles[:, 3], vehicles[:, 4])[:, :4] - camera_xy
+        lateral = np.tile(footprint @ right, 2)
+        ahead = np.tile(footprint @ forward, 2)
+        up = np.repeat(np.array([0.0, VEHICLE_HEIGHT_M]), 4)[None, :]
+        pixels, depth = self.front.to_image(lateral, ahead, up)
+        in_front = np.flatnonzero(depth.min(axis=1) > NEAR_CLIP_M)
+        for i in in_front[np.argsort(-depth[in_front].mean(axis=1))]:
+            hull = cv2.convexHull(_fixed(pixels[i]))
+            cv2.fillConvexPoly(image, hull, TRAFFIC_RGB[i % len(TRAFFIC_RGB)], cv2.LINE_AA, SHIFT_BITS)
 
     def _draw_guardrails(self, image: np.ndarray, ego_xy: np.ndarray, matrix: np.ndarray, offset: np.ndarray) -> None:
         """Metallic rails along the kerbs with dark posts every ~2 m."""
