@@ -10,11 +10,12 @@ image. In the ego frame, forward is ``(cos h, sin h)`` and right is ``(-sin h, c
 
 The ``front`` view (``camera.view: front``) is what a pinhole camera ``height_m`` above the road,
 :data:`MOUNT_AHEAD_M` ahead of the ego centre and pitched ``pitch_deg`` down sees of the road
-ahead: the lower half of a 4:3 frame whose optical axis passes through the
-top edge of the image (the paper's crop of the lower road area, resized to the image size). Its ground is the same drawing, a
-bird's-eye patch of the road ahead (:class:`FrontProjection`), warped by the ground-to-image
-homography; vehicles are upright boxes of :data:`VEHICLE_HEIGHT_M`, nearest drawn last. Lighting,
-fog and rain are the same functions of each pixel's ground point as in the bird's-eye view.
+ahead: the lower half of a 4:3 frame whose optical axis passes through the top edge of the image
+(the paper's crop of the lower road area), resized to the image size. Its ground is the same
+drawing, a bird's-eye patch of the road ahead (:class:`FrontProjection`), warped by the
+ground-to-image homography; vehicles are upright boxes of :data:`VEHICLE_HEIGHT_M`, nearest drawn
+last, and the ego is not in view. Lighting, fog and rain are the same functions of each pixel's
+ground point as in the bird's-eye view.
 
 Everything that does not change per frame (colours, the lighting, fog and rain layers, the road
 edge polylines) is computed once in :class:`CameraRenderer`; a frame is a few culled OpenCV calls
