@@ -134,6 +134,11 @@ def test_arc_length_and_road_length():
             r"conditions\.marking_wear: 1\.5 is out of range \(allowed: <= 1",
         ),
         ({**MINIMAL, "ego": {"lane": 4}}, r"ego\.lane: 4 does not exist \(allowed: 0\.\.1\)"),
+        (
+            {**MINIMAL, "camera": {"view": "sideways"}},
+            r"camera\.view: 'sideways' is not allowed \(allowed: 'bev' or 'front'\)",
+        ),
+        ({**MINIMAL, "camera": {"view": "front", "pitch_deg": 70}}, r"camera\.pitch_deg: 70 is out of range"),
         ({**MINIMAL, "extends": 3}, r"extends: 3 has the wrong type"),
         ({**MINIMAL, "extends": "missing.yaml"}, r"extends: 'missing\.yaml' not found"),
     ],
