@@ -28,6 +28,12 @@ Gaussian blur 5x5 -> Canny(50, 150) -> morphological close 5x5 -> ``cv2.HoughLin
 * With one side only, the lane centre is inferred from the lane width; a line more than a lane
   width from the ego belongs to another lane and is ignored. The offset (not the line end points,
   as the authors did) is smoothed by an EMA that :meth:`LaneDetector.reset` clears.
+
+On the ``front`` view, :class:`FrontLaneDetector` runs the authors' pipeline on the whole image
+(already their crop of the lower road area) and back-projects each Hough segment to the road
+through the camera's pinhole model; the nearest segments each side of the ego, within 45 degrees
+of its heading, give the two lane lines in metres, extrapolated to the ego centre.
+:func:`make_lane_detector` picks the detector of a camera's view.
 """
 
 from __future__ import annotations
@@ -41,9 +47,9 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from lkbench.road import build_geometry, build_network, segment_nodes
 from lkbench.scenario import Camera, Scenario
-from lkbench.sensors.camera import CameraRenderer, ego_pixel, marking_thickness_px
+from lkbench.sensors.camera import MOUNT_AHEAD_M, CameraRenderer, FrontProjection, ego_pixel, marking_thickness_px
 
-__all__ = ["LaneEstimate", "LaneDetector", "measure_accuracy", "EGO_SIZE_M"]
+__all__ = ["LaneEstimate", "LaneDetector", "FrontLaneDetector", "make_lane_detector", "measure_accuracy", "EGO_SIZE_M"]
 
 LOOKAHEAD_M = 10.0
 """The ROI starts this far ahead of the ego centre ..."""
@@ -79,6 +85,12 @@ WIDTH_TOLERANCE = 0.35
 """Two crossings further apart or closer than the lane width by this fraction are not one lane."""
 EGO_SIZE_M = (Vehicle.LENGTH, Vehicle.WIDTH)
 """highway-env's car (length, width) in metres: the ego's size when none is given."""
+FRONT_HOUGH_THRESHOLD = 15
+"""Front view: the authors' HoughLinesP votes, at their 224 px; scaled with the image width."""
+FRONT_MIN_LENGTH_M = 1.0
+"""Front view: a segment shorter than this on the road is no lane line."""
+FRONT_PAIR_M = 0.4
+"""Front view: segments this close to the nearest one at the ego are the same marking (its two edges)."""
 
 
 @dataclass(frozen=True)
@@ -89,7 +101,7 @@ class LaneEstimate:
     (highway-env's sign); the previous value when nothing is found, NaN if nothing since reset.
     ``found``: whether this frame showed at least one marking of the ego lane.
     ``left_px`` / ``right_px``: continuous image columns where the left / right marking crosses the
-    ego row in this frame (unsmoothed), None when not seen.
+    ego row (front view: the bottom row) in this frame (unsmoothed), None when not seen.
     """
 
     offset_m: float
@@ -331,6 +343,119 @@ class LaneDetector:
         return LaneEstimate(self._smoothed, True, left, right)
 
 
+class FrontLaneDetector:
+    """Estimates the ego's lane offset from the ``front`` camera image (the authors' Hough pipeline).
+
+    :param camera: the ``view: front`` camera the images come from (size and pinhole model).
+    :param lane_width_m: lane width, used when only one side's marking is seen.
+    :param ema_alpha: weight of the newest offset in the smoothing average (1 = no smoothing).
+    """
+
+    def __init__(self, camera: Camera, lane_width_m: float, ema_alpha: float):
+        if not 0.0 < ema_alpha <= 1.0:
+            raise ValueError(f"ema_alpha: {ema_alpha!r} is out of range (allowed: 0 < ema_alpha <= 1)")
+        self.camera = camera
+        self.lane_width_m = lane_width_m
+        self.ema_alpha = ema_alpha
+        self.projection = FrontProjection(camera)
+        scale = camera.width_px / 224.0  # the authors' thresholds are for a 224 px image
+        self._threshold = max(8, round(FRONT_HOUGH_THRESHOLD * scale))
+        self._min_length_px = max(3, round(5 * scale))
+        self._max_gap_px = max(4, round(100 * scale))
+        self._smoothed = math.nan
+
+    def reset(self) -> None:
+        """Forget the smoothed offset: call at the start of every episode."""
+        self._smoothed = math.nan
+
+    def detect(self, image: np.ndarray) -> LaneEstimate:
+        """Estimate the lane offset from one RGB image ``(H, W, 3)`` uint8 of :attr:`camera`."""
+        grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+        cv2.normalize(grey, grey, 0, 255, cv2.NORM_MINMAX)
+        edges = cv2.Canny(cv2.GaussianBlur(grey, (5, 5), 0), CANNY_LOW, CANNY_HIGH)
+        edges = cv2.morphologyEx(edges, cv2.MORPH_CLOSE, CLOSE_KERNEL)
+        lines = cv2.HoughLinesP(
+            edges,
+            HOUGH_RHO_PX,
+            HOUGH_THETA_RAD,
+            self._threshold,
+            minLineLength=self._min_length_px,
+            maxLineGap=self._max_gap_px,
+        )
+        sides: dict[str, tuple[float, float]] = {}
+        if lines is not None:
+            sides = self._sides(lines.reshape(-1, 4).astype(float))
+        return self._estimate(sides.get("left"), sides.get("right"))
+
+    def _sides(self, lines: np.ndarray) -> dict[str, tuple[float, float]]:
+        """The nearest lane line each side: ``{side: (signed distance from the ego centre m, slope)}``.
+
+        Each segment's ends go to the road; its line is ``lateral = b0 + slope * ahead`` with ``b0``
+        at the ego centre (``MOUNT_AHEAD_M`` behind the camera), and ``b0 / sqrt(1 + slope^2)`` its
+        distance from the ego centre, right positive.
+        """
+        ends = self.projection.to_ground(lines.reshape(-1, 2)).reshape(-1, 2, 2)  # (n, end, [lateral, ahead])
+        d_lat, d_ahead = (ends[:, 1] - ends[:, 0]).T
+        length_m = np.hypot(d_lat, d_ahead)
+        slope = d_lat / np.where(d_ahead == 0.0, 1e-9, d_ahead)
+        distance_m = (ends[:, 0, 0] + slope * (-MOUNT_AHEAD_M - ends[:, 0, 1])) / np.sqrt(1.0 + slope * slope)
+        # Within 45 degrees of the heading, long enough, and of the ego lane (a lane width at most).
+        keep = (np.abs(slope) <= 1.0) & (length_m >= FRONT_MIN_LENGTH_M) & (np.abs(distance_m) <= self.lane_width_m)
+        sides = {}
+        for side, mask in (("left", keep & (distance_m < 0.0)), ("right", keep & (distance_m >= 0.0))):
+            if not mask.any():
+                continue
+            nearest = distance_m[mask][np.argmin(np.abs(distance_m[mask]))]
+            # Both edges of the nearest marking (and its other segments), weighted by their length.
+            same = mask & (np.abs(distance_m - nearest) < FRONT_PAIR_M)
+            weight = length_m[same]
+            sides[side] = (float(weight @ distance_m[same] / weight.sum()), float(weight @ slope[same] / weight.sum()))
+        return sides
+
+    def _estimate(self, left: tuple[float, float] | None, right: tuple[float, float] | None) -> LaneEstimate:
+        """Offset from the two lines (the lane width fills a missing side), smoothed by the EMA."""
+        half = self.lane_width_m / 2.0
+        if left is not None and right is not None:
+            if abs(right[0] - left[0] - self.lane_width_m) > WIDTH_TOLERANCE * self.lane_width_m:
+                # Not one lane: keep the side nearer to where a lane edge should be.
+                if abs(-left[0] - half) <= abs(right[0] - half):
+                    right = None
+                else:
+                    left = None
+        if left is None and right is None:
+            return LaneEstimate(self._smoothed, False, None, None)
+        if left is not None and right is not None:
+            centre_m = 0.5 * (left[0] + right[0])
+        elif left is not None:
+            centre_m = left[0] + half
+        elif right is not None:
+            centre_m = right[0] - half
+        offset_m = -centre_m
+        if math.isnan(self._smoothed):
+            self._smoothed = offset_m
+        else:
+            self._smoothed = self.ema_alpha * offset_m + (1.0 - self.ema_alpha) * self._smoothed
+        return LaneEstimate(self._smoothed, True, self._bottom_col(left), self._bottom_col(right))
+
+    def _bottom_col(self, line: tuple[float, float] | None) -> float | None:
+        """Image column where a lane line meets the bottom row, None for no line."""
+        if line is None:
+            return None
+        ahead_m = self.projection.near_m
+        lateral_m = line[0] * math.sqrt(1.0 + line[1] ** 2) + line[1] * (ahead_m + MOUNT_AHEAD_M)
+        pixels, _ = self.projection.to_image(np.array(lateral_m), np.array(ahead_m), np.array(0.0))
+        return float(pixels[0])
+
+
+def make_lane_detector(
+    camera: Camera, lane_width_m: float, ema_alpha: float, ego_size_m: tuple[float, float] = EGO_SIZE_M
+) -> LaneDetector | FrontLaneDetector:
+    """The Hough lane detector of ``camera``'s view (``ego_size_m``: the bird's-eye view's ego body)."""
+    if camera.view == "front":
+        return FrontLaneDetector(camera, lane_width_m, ema_alpha)
+    return LaneDetector(camera, lane_width_m, ema_alpha, ego_size_m)
+
+
 def measure_accuracy(scenario: Scenario, samples: int, rng: np.random.Generator) -> dict[str, float]:
     """Single-frame accuracy of the detector on ``scenario``'s road, camera and conditions.
 
@@ -343,7 +468,7 @@ def measure_accuracy(scenario: Scenario, samples: int, rng: np.random.Generator)
     """
     network = build_network(scenario)
     renderer = CameraRenderer(build_geometry(scenario), scenario.camera, scenario.conditions)
-    detector = LaneDetector(scenario.camera, scenario.road.lane_width_m, ema_alpha=1.0)
+    detector = make_lane_detector(scenario.camera, scenario.road.lane_width_m, ema_alpha=1.0)
     pieces = len(network.graph)  # start nodes: one per road piece
     lanes = [
         [network.get_lane(segment_nodes(i) + (lane_id,)) for i in range(pieces)]
