@@ -91,6 +91,9 @@ FRONT_MIN_LENGTH_M = 1.0
 """Front view: a segment shorter than this on the road is no lane line."""
 FRONT_PAIR_M = 0.4
 """Front view: segments this close to the nearest one at the ego are the same marking (its two edges)."""
+FRONT_FIT_M = ((8.0, 0.45), (14.0, 0.3), (14.0, 0.3))
+"""Front view: the lane lines are fitted in turn to the edge pixels up to ``[0]`` m ahead of the ego and
+within ``[1]`` m of the previous lines (a marking's two edges lie ~0.15 m either side of its centre)."""
 
 
 @dataclass(frozen=True)
@@ -372,19 +375,20 @@ class FrontLaneDetector:
         """Estimate the lane offset from one RGB image ``(H, W, 3)`` uint8 of :attr:`camera`."""
         grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
         cv2.normalize(grey, grey, 0, 255, cv2.NORM_MINMAX)
-        edges = cv2.Canny(cv2.GaussianBlur(grey, (5, 5), 0), CANNY_LOW, CANNY_HIGH)
-        edges = cv2.morphologyEx(edges, cv2.MORPH_CLOSE, CLOSE_KERNEL)
+        raw = cv2.Canny(cv2.GaussianBlur(grey, (5, 5), 0), CANNY_LOW, CANNY_HIGH)
         lines = cv2.HoughLinesP(
-            edges,
+            cv2.morphologyEx(raw, cv2.MORPH_CLOSE, CLOSE_KERNEL),
             HOUGH_RHO_PX,
             HOUGH_THETA_RAD,
             self._threshold,
             minLineLength=self._min_length_px,
             maxLineGap=self._max_gap_px,
         )
-        sides: dict[str, tuple[float, float]] = {}
-        if lines is not None:
-            sides = self._sides(lines.reshape(-1, 4).astype(float))
+        if lines is None:
+            return self._estimate(None, None)
+        seeds = self._sides(lines.reshape(-1, 4).astype(float))
+        rows, cols = np.nonzero(raw)
+        sides = self._refine(seeds, self.projection.to_ground(np.stack([cols, rows], axis=1).astype(float)))
         return self._estimate(sides.get("left"), sides.get("right"))
 
     def _sides(self, lines: np.ndarray) -> dict[str, tuple[float, float]]:
@@ -411,6 +415,39 @@ class FrontLaneDetector:
             weight = length_m[same]
             sides[side] = (float(weight @ distance_m[same] / weight.sum()), float(weight @ slope[same] / weight.sum()))
         return sides
+
+    def _refine(self, seeds: dict[str, tuple[float, float]], points: np.ndarray) -> dict[str, tuple[float, float]]:
+        """The seed lines re-placed by one least-squares fit of the edge pixels on the road near them.
+
+        The fit is ``lateral = b_side + s * x + c * x^2`` (``x`` metres ahead of the ego centre,
+        heading ``s`` and curvature ``c`` shared by the sides, as on a road of parallel markings),
+        first over the near road, then farther around the first fit. Hough end points are whole
+        pixels, which on the far road are metres; the many edge pixels of both sides of a marking
+        place its centre line.
+        """
+        if not seeds:
+            return seeds
+        lateral, ahead = points[:, 0], points[:, 1] + MOUNT_AHEAD_M
+        names = list(seeds)
+        # Each seed as (b, s, c) of the model: its line through the ego centre's distance.
+        model = [(d * math.sqrt(1.0 + k * k), k, 0.0) for d, k in seeds.values()]
+        for reach_m, band_m in FRONT_FIT_M:
+            near = ahead <= reach_m
+            members = [near & (np.abs(lateral - (b + k * ahead + c * ahead**2)) < band_m) for b, k, c in model]
+            counts = [int(m.sum()) for m in members]
+            if min(counts) < 3:
+                break
+            x = np.concatenate([ahead[m] for m in members])
+            design = np.zeros((len(x), len(names) + 2))
+            start = 0
+            for j, count in enumerate(counts):
+                design[start : start + count, j] = 1.0
+                start += count
+            design[:, -2], design[:, -1] = x, x * x
+            solution = np.linalg.lstsq(design, np.concatenate([lateral[m] for m in members]), rcond=None)[0]
+            model = [(float(b), float(solution[-2]), float(solution[-1])) for b in solution[:-2]]
+        # Distance from the ego centre (x = 0) across the line, and its slope there.
+        return {name: (b / math.sqrt(1.0 + k * k), k) for name, (b, k, _) in zip(names, model)}
 
     def _estimate(self, left: tuple[float, float] | None, right: tuple[float, float] | None) -> LaneEstimate:
         """Offset from the two lines (the lane width fills a missing side), smoothed by the EMA."""
