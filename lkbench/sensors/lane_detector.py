@@ -91,9 +91,10 @@ FRONT_MIN_LENGTH_M = 1.0
 """Front view: a segment shorter than this on the road is no lane line."""
 FRONT_PAIR_M = 0.4
 """Front view: segments this close to the nearest one at the ego are the same marking (its two edges)."""
-FRONT_FIT_M = ((8.0, 0.45), (14.0, 0.3), (14.0, 0.3))
+FRONT_FIT_M = ((8.0, 0.45, False), (14.0, 0.3, True), (14.0, 0.3, True))
 """Front view: the lane lines are fitted in turn to the edge pixels up to ``[0]`` m ahead of the ego and
-within ``[1]`` m of the previous lines (a marking's two edges lie ~0.15 m either side of its centre)."""
+within ``[1]`` m of the previous lines (a marking's two edges lie ~0.15 m either side of its centre),
+with a curvature term when ``[2]``."""
 
 
 @dataclass(frozen=True)
@@ -386,68 +387,78 @@ class FrontLaneDetector:
         )
         if lines is None:
             return self._estimate(None, None)
-        seeds = self._sides(lines.reshape(-1, 4).astype(float))
+        seeds, slope = self._seeds(lines.reshape(-1, 4).astype(float))
         rows, cols = np.nonzero(raw)
-        sides = self._refine(seeds, self.projection.to_ground(np.stack([cols, rows], axis=1).astype(float)))
+        sides = self._refine(seeds, slope, self.projection.to_ground(np.stack([cols, rows], axis=1).astype(float)))
         return self._estimate(sides.get("left"), sides.get("right"))
 
-    def _sides(self, lines: np.ndarray) -> dict[str, tuple[float, float]]:
-        """The nearest lane line each side: ``{side: (signed distance from the ego centre m, slope)}``.
+    def _seeds(self, lines: np.ndarray) -> tuple[dict[str, float], float]:
+        """The nearest Hough line each side, ``{side: lateral m at the ego centre}``, and their shared slope.
 
-        Each segment's ends go to the road; its line is ``lateral = b0 + slope * ahead`` with ``b0``
-        at the ego centre (``MOUNT_AHEAD_M`` behind the camera), and ``b0 / sqrt(1 + slope^2)`` its
-        distance from the ego centre, right positive.
+        Each segment's ends go to the road (``x`` ahead of the ego centre, lateral right). A short
+        far segment's own slope is noise (its end points are whole pixels, metres apart on the far
+        road), so the slope is the length-weighted median of the long ones, shared by all as the
+        markings are parallel; each segment's lateral at ``x = 0`` follows from its midpoint.
         """
         ends = self.projection.to_ground(lines.reshape(-1, 2)).reshape(-1, 2, 2)  # (n, end, [lateral, ahead])
+        ends[..., 1] += MOUNT_AHEAD_M
         d_lat, d_ahead = (ends[:, 1] - ends[:, 0]).T
         length_m = np.hypot(d_lat, d_ahead)
         slope = d_lat / np.where(d_ahead == 0.0, 1e-9, d_ahead)
-        distance_m = (ends[:, 0, 0] + slope * (-MOUNT_AHEAD_M - ends[:, 0, 1])) / np.sqrt(1.0 + slope * slope)
-        # Within 45 degrees of the heading, long enough, and of the ego lane (a lane width at most).
-        keep = (np.abs(slope) <= 1.0) & (length_m >= FRONT_MIN_LENGTH_M) & (np.abs(distance_m) <= self.lane_width_m)
-        sides = {}
-        for side, mask in (("left", keep & (distance_m < 0.0)), ("right", keep & (distance_m >= 0.0))):
-            if not mask.any():
-                continue
-            nearest = distance_m[mask][np.argmin(np.abs(distance_m[mask]))]
-            # Both edges of the nearest marking (and its other segments), weighted by their length.
-            same = mask & (np.abs(distance_m - nearest) < FRONT_PAIR_M)
-            weight = length_m[same]
-            sides[side] = (float(weight @ distance_m[same] / weight.sum()), float(weight @ slope[same] / weight.sum()))
-        return sides
+        # Within 45 degrees of the heading and long enough on the road.
+        steady = (np.abs(slope) <= 1.0) & (length_m >= FRONT_MIN_LENGTH_M)
+        if not steady.any():
+            return {}, 0.0
+        order = np.argsort(slope[steady])
+        cumulative = np.cumsum(length_m[steady][order])
+        shared = float(slope[steady][order][np.searchsorted(cumulative, cumulative[-1] / 2.0)])
+        mid = ends.mean(axis=1)
+        lateral_m = mid[:, 0] - shared * mid[:, 1]
+        # Along the shared heading (a marking's dashes may be short), and of the ego lane at most.
+        keep = (np.abs(slope - shared) <= 1.0) & (np.abs(lateral_m) <= self.lane_width_m)
+        seeds = {}
+        for side, mask in (("left", keep & (lateral_m < 0.0)), ("right", keep & (lateral_m >= 0.0))):
+            if mask.any():
+                nearest = lateral_m[mask][np.argmin(np.abs(lateral_m[mask]))]
+                # Both edges of the nearest marking (and its other segments), weighted by their length.
+                same = mask & (np.abs(lateral_m - nearest) < FRONT_PAIR_M)
+                seeds[side] = float(length_m[same] @ lateral_m[same] / length_m[same].sum())
+        return seeds, shared
 
-    def _refine(self, seeds: dict[str, tuple[float, float]], points: np.ndarray) -> dict[str, tuple[float, float]]:
-        """The seed lines re-placed by one least-squares fit of the edge pixels on the road near them.
+    def _refine(self, seeds: dict[str, float], slope: float, points: np.ndarray) -> dict[str, tuple[float, float]]:
+        """The seed lines re-placed by least-squares fits of the edge pixels on the road near them.
 
-        The fit is ``lateral = b_side + s * x + c * x^2`` (``x`` metres ahead of the ego centre,
+        The fit is ``lateral = b_side + s * x (+ c * x^2)`` (``x`` metres ahead of the ego centre,
         heading ``s`` and curvature ``c`` shared by the sides, as on a road of parallel markings),
-        first over the near road, then farther around the first fit. Hough end points are whole
-        pixels, which on the far road are metres; the many edge pixels of both sides of a marking
-        place its centre line.
+        first straight over the near road, then curved and farther around the previous fit (see
+        :data:`FRONT_FIT_M`). The many edge pixels of both sides of a marking place its centre line.
+
+        :returns: ``{side: (signed distance from the ego centre m, slope at the ego)}``, right positive.
         """
-        if not seeds:
-            return seeds
         lateral, ahead = points[:, 0], points[:, 1] + MOUNT_AHEAD_M
         names = list(seeds)
-        # Each seed as (b, s, c) of the model: its line through the ego centre's distance.
-        model = [(d * math.sqrt(1.0 + k * k), k, 0.0) for d, k in seeds.values()]
-        for reach_m, band_m in FRONT_FIT_M:
+        model = ([seeds[name] for name in names], slope, 0.0)
+        for reach_m, band_m, curved in FRONT_FIT_M:
+            fitted = model[0]
             near = ahead <= reach_m
-            members = [near & (np.abs(lateral - (b + k * ahead + c * ahead**2)) < band_m) for b, k, c in model]
+            members = [near & (np.abs(lateral - (b + model[1] * ahead + model[2] * ahead**2)) < band_m) for b in fitted]
             counts = [int(m.sum()) for m in members]
-            if min(counts) < 3:
+            if min(counts, default=0) < 3:
                 break
             x = np.concatenate([ahead[m] for m in members])
-            design = np.zeros((len(x), len(names) + 2))
-            start = 0
-            for j, count in enumerate(counts):
-                design[start : start + count, j] = 1.0
-                start += count
-            design[:, -2], design[:, -1] = x, x * x
+            design = np.zeros((len(x), len(names) + 1 + curved))
+            design[np.arange(len(x)), np.repeat(np.arange(len(names)), counts)] = 1.0
+            design[:, len(names)] = x
+            if curved:
+                design[:, -1] = x * x
             solution = np.linalg.lstsq(design, np.concatenate([lateral[m] for m in members]), rcond=None)[0]
-            model = [(float(b), float(solution[-2]), float(solution[-1])) for b in solution[:-2]]
-        # Distance from the ego centre (x = 0) across the line, and its slope there.
-        return {name: (b / math.sqrt(1.0 + k * k), k) for name, (b, k, _) in zip(names, model)}
+            model = (
+                solution[: len(names)].tolist(),
+                float(solution[len(names)]),
+                float(solution[-1]) if curved else 0.0,
+            )
+        fitted, slope = model[0], model[1]
+        return {name: (b / math.sqrt(1.0 + slope * slope), slope) for name, b in zip(names, fitted)}
 
     def _estimate(self, left: tuple[float, float] | None, right: tuple[float, float] | None) -> LaneEstimate:
         """Offset from the two lines (the lane width fills a missing side), smoothed by the EMA."""
