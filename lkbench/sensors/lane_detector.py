@@ -91,6 +91,8 @@ FRONT_MIN_LENGTH_M = 1.0
 """Front view: a segment shorter than this on the road is no lane line."""
 FRONT_PAIR_M = 0.4
 """Front view: segments this close to the nearest one at the ego are the same marking (its two edges)."""
+FRONT_MARGIN_M = 0.4
+"""Front view: an edge pixel counts only if the road this far either side of it is in the image."""
 FRONT_FIT_M = ((8.0, 0.45, False), (14.0, 0.3, True), (14.0, 0.3, True))
 """Front view: the lane lines are fitted in turn to the edge pixels up to ``[0]`` m ahead of the ego and
 within ``[1]`` m of the previous lines (a marking's two edges lie ~0.15 m either side of its centre),
@@ -389,7 +391,8 @@ class FrontLaneDetector:
             return self._estimate(None, None)
         seeds, slope = self._seeds(lines.reshape(-1, 4).astype(float))
         rows, cols = np.nonzero(raw)
-        sides = self._refine(seeds, slope, self.projection.to_ground(np.stack([cols, rows], axis=1).astype(float)))
+        points = self.projection.to_ground(np.stack([cols, rows], axis=1).astype(float))
+        sides = self._refine(seeds, slope, points[self._whole_marking_in_view(points)])
         return self._estimate(sides.get("left"), sides.get("right"))
 
     def _seeds(self, lines: np.ndarray) -> tuple[dict[str, float], float]:
@@ -425,6 +428,20 @@ class FrontLaneDetector:
                 seeds[side] = float(length_m[same] @ lateral_m[same] / length_m[same].sum())
         return seeds, shared
 
+    def _whole_marking_in_view(self, points: np.ndarray) -> np.ndarray:
+        """Which road points have the road a marking's width either side of them inside the image.
+
+        Where the image's side edge cuts a marking only one of its two edges is seen, which would pull
+        the fitted line towards the ego.
+        """
+        width = self.camera.width_px
+        up = np.zeros(len(points))
+        inside = np.ones(len(points), bool)
+        for side_m in (-FRONT_MARGIN_M, FRONT_MARGIN_M):
+            pixels, _ = self.projection.to_image(points[:, 0] + side_m, points[:, 1], up)
+            inside &= (pixels[:, 0] >= 2.0) & (pixels[:, 0] <= width - 3.0)
+        return inside
+
     def _refine(self, seeds: dict[str, float], slope: float, points: np.ndarray) -> dict[str, tuple[float, float]]:
         """The seed lines re-placed by least-squares fits of the edge pixels on the road near them.
 
@@ -451,7 +468,10 @@ class FrontLaneDetector:
             design[:, len(names)] = x
             if curved:
                 design[:, -1] = x * x
-            solution = np.linalg.lstsq(design, np.concatenate([lateral[m] for m in members]), rcond=None)[0]
+            # A pixel spans more road the farther it looks: weight each point by 1 / its distance.
+            weight = 1.0 / x[:, None]
+            target = np.concatenate([lateral[m] for m in members])
+            solution = np.linalg.lstsq(design * weight, target * weight[:, 0], rcond=None)[0]
             model = (
                 solution[: len(names)].tolist(),
                 float(solution[len(names)]),
