@@ -211,7 +211,7 @@ class Camera(_Strict):
     height_m: float = Field(default=1.3, ge=0.5, le=4.0)
     """Front view: height of the windscreen camera above the road."""
     pitch_deg: float = Field(default=5.0, ge=2.0, le=45.0)
-    """Front view: angle of the optical axis below the horizon; the image is the frame below the axis."""
+    """Front view: angle of the optical axis below the horizon; the image is the road area just below the axis."""
     fov_deg: float = Field(default=90.0, ge=30.0, le=140.0)
     """Front view: horizontal field of view."""
 

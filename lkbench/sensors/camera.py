@@ -10,8 +10,9 @@ image. In the ego frame, forward is ``(cos h, sin h)`` and right is ``(-sin h, c
 
 The ``front`` view (``camera.view: front``) is what a pinhole camera ``height_m`` above the road,
 :data:`MOUNT_AHEAD_M` ahead of the ego centre and pitched ``pitch_deg`` down sees of the road
-ahead: the lower half of a 4:3 frame whose optical axis passes through the top edge of the image
-(the paper's crop of the lower road area), resized to the image size. Its ground is the same
+ahead: the band of a 16:9 frame (:data:`CROP_HEIGHT_OF_WIDTH`) just below its optical axis, which
+passes through the top edge of the image (the paper's crop of the lower road area), resized to
+the image size. Its ground is the same
 drawing, a bird's-eye patch of the road ahead (:class:`FrontProjection`), warped by the
 ground-to-image homography; vehicles are upright boxes of :data:`VEHICLE_HEIGHT_M`, nearest drawn
 last, and the ego is not in view. Lighting, fog and rain are the same functions of each pixel's
@@ -99,8 +100,10 @@ VEHICLE_HEIGHT_M = 1.5
 """Front view: height of the upright vehicle boxes."""
 NEAR_CLIP_M = 0.2
 """Front view: a vehicle box with a corner nearer the camera plane than this is not drawn."""
-CROP_HEIGHT_OF_WIDTH = 3.0 / 8.0
-"""Front view: the image is the lower half of a 4:3 frame (3/8 of its width tall), resized to the image size."""
+CROP_HEIGHT_OF_WIDTH = 3.0 / 16.0
+"""Front view: the image is the band from the optical axis down to 3/16 of the frame's width (the lower
+road area of a 16:9 frame, where both lane lines of the ego lane reach the bottom edge), resized to
+the image size."""
 GROUND_MAX_PX = 512
 """Front view: the ground patch is at most this many pixels either way ..."""
 GROUND_MIN_M_PER_PX = 0.04
@@ -171,7 +174,7 @@ class FrontProjection:
         width, height = camera.width_px, camera.height_px
         h, pitch = camera.height_m, math.radians(camera.pitch_deg)
         self.focal_px = (width / 2.0) / math.tan(math.radians(camera.fov_deg) / 2.0)
-        # The crop is the lower half of a 4:3 frame, stretched to height_px rows as the paper resizes it.
+        # The crop is CROP_HEIGHT_OF_WIDTH of the frame's width tall, resized to height_px rows as the paper does.
         self.focal_row_px = self.focal_px * height / (width * CROP_HEIGHT_OF_WIDTH)
         f_col, f_row = self.focal_px, self.focal_row_px
         cos_p, sin_p = math.cos(pitch), math.sin(pitch)

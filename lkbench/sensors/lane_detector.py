@@ -29,10 +29,8 @@ Gaussian blur 5x5 -> Canny(50, 150) -> morphological close 5x5 -> ``cv2.HoughLin
   width from the ego belongs to another lane and is ignored. The offset (not the line end points,
   as the authors did) is smoothed by an EMA that :meth:`LaneDetector.reset` clears.
 
-On the ``front`` view, :class:`FrontLaneDetector` runs the authors' pipeline on the whole image
-(already their crop of the lower road area) and back-projects each Hough segment to the road
-through the camera's pinhole model; the nearest segments each side of the ego, within 45 degrees
-of its heading, give the two lane lines in metres, extrapolated to the ego centre.
+On the ``front`` view, :class:`FrontLaneDetector` rectifies the image to the road through the
+camera's pinhole model and runs the same pipeline on the rectified image.
 :func:`make_lane_detector` picks the detector of a camera's view.
 """
 
@@ -85,18 +83,10 @@ WIDTH_TOLERANCE = 0.35
 """Two crossings further apart or closer than the lane width by this fraction are not one lane."""
 EGO_SIZE_M = (Vehicle.LENGTH, Vehicle.WIDTH)
 """highway-env's car (length, width) in metres: the ego's size when none is given."""
-FRONT_HOUGH_THRESHOLD = 15
-"""Front view: the authors' HoughLinesP votes, at their 224 px; scaled with the image width."""
-FRONT_MIN_LENGTH_M = 1.0
-"""Front view: a segment shorter than this on the road is no lane line."""
-FRONT_PAIR_M = 0.4
-"""Front view: segments this close to the nearest one at the ego are the same marking (its two edges)."""
-FRONT_MARGIN_M = 0.4
-"""Front view: an edge pixel counts only if the road this far either side of it is in the image."""
-FRONT_FIT_M = ((8.0, 0.45, False), (14.0, 0.3, True), (14.0, 0.3, True))
-"""Front view: the lane lines are fitted in turn to the edge pixels up to ``[0]`` m ahead of the ego and
-within ``[1]`` m of the previous lines (a marking's two edges lie ~0.15 m either side of its centre),
-with a curvature term when ``[2]``."""
+RECTIFIED_M_PER_PX = 0.12
+"""Front view: scale of the rectified road image the detector runs on. Coarser than the near road's
+pixels, about the far road's: a finer one only interpolates the far road, whose blurred markings
+then fail the ridge test, and the lines are traced from it."""
 
 
 @dataclass(frozen=True)
@@ -107,7 +97,7 @@ class LaneEstimate:
     (highway-env's sign); the previous value when nothing is found, NaN if nothing since reset.
     ``found``: whether this frame showed at least one marking of the ego lane.
     ``left_px`` / ``right_px``: continuous image columns where the left / right marking crosses the
-    ego row (front view: the bottom row) in this frame (unsmoothed), None when not seen.
+    ego row in this frame (unsmoothed; front view: of the rectified image), None when not seen.
     """
 
     offset_m: float
@@ -350,7 +340,15 @@ class LaneDetector:
 
 
 class FrontLaneDetector:
-    """Estimates the ego's lane offset from the ``front`` camera image (the authors' Hough pipeline).
+    """Estimates the ego's lane offset from the ``front`` camera image.
+
+    The image is rectified to the road through the camera's pinhole model (an inverse perspective
+    mapping: one ``cv2.warpPerspective`` into a bird's-eye image of the road ahead, ``m_per_px``
+    :data:`RECTIFIED_M_PER_PX`, from where the image's bottom edge sees the road to
+    :data:`LOOKAHEAD_M` ahead of the ego) and the :class:`LaneDetector` pipeline runs on that, with
+    the ego centre's row below the rectified image (the camera does not see the road under the car):
+    its joint fit of both lines extrapolates them to the ego, and its offset is in metres already.
+    ``left_px`` / ``right_px`` of the estimates are columns of the rectified image.
 
     :param camera: the ``view: front`` camera the images come from (size and pinhole model).
     :param lane_width_m: lane width, used when only one side's marking is seen.
@@ -358,161 +356,46 @@ class FrontLaneDetector:
     """
 
     def __init__(self, camera: Camera, lane_width_m: float, ema_alpha: float):
-        if not 0.0 < ema_alpha <= 1.0:
-            raise ValueError(f"ema_alpha: {ema_alpha!r} is out of range (allowed: 0 < ema_alpha <= 1)")
         self.camera = camera
-        self.lane_width_m = lane_width_m
-        self.ema_alpha = ema_alpha
         self.projection = FrontProjection(camera)
-        scale = camera.width_px / 224.0  # the authors' thresholds are for a 224 px image
-        self._threshold = max(8, round(FRONT_HOUGH_THRESHOLD * scale))
-        self._min_length_px = max(3, round(5 * scale))
-        self._max_gap_px = max(4, round(100 * scale))
-        self._smoothed = math.nan
+        m = RECTIFIED_M_PER_PX
+        near_m = MOUNT_AHEAD_M + self.projection.near_m  # ahead of the ego centre
+        height_px = math.ceil((LOOKAHEAD_M - near_m) / m)
+        width_px = 2 * math.ceil((lane_width_m + ASIDE_M) / m) + 1
+        # The ego row lies below the image: built without the scenario bounds, as no user sets it.
+        row_fraction = (near_m / m + height_px) / height_px
+        fields = {"view": "bev", "width_px": width_px, "height_px": height_px, "m_per_px": m}
+        self.rectified = Camera.model_construct(**{**camera.model_dump(), **fields, "ego_row_fraction": row_fraction})
+        col0, row0 = ego_pixel(self.rectified)
+        # Rectified pixel (col, row) -> road point (lateral, ahead of the camera), then -> image.
+        rectified_to_ground = np.array([[m, 0.0, -m * col0], [0.0, -m, m * row0 - MOUNT_AHEAD_M], [0.0, 0.0, 1.0]])
+        self._rectified_to_image = self.projection.ground_to_image @ rectified_to_ground
+        self._detector = LaneDetector(self.rectified, lane_width_m, ema_alpha)
+        # A rectified pixel whose bilinear taps leave the image is not seen (warp of a white image).
+        self._unseen = self._warp(np.full((camera.height_px, camera.width_px, 3), 255, np.uint8))[..., 0] < 255
 
     def reset(self) -> None:
         """Forget the smoothed offset: call at the start of every episode."""
-        self._smoothed = math.nan
+        self._detector.reset()
+
+    def rectify(self, image: np.ndarray) -> np.ndarray:
+        """The bird's-eye image of the road ahead ``(H, W, 3)`` of :attr:`rectified` seen in ``image``.
+
+        Road the camera does not see (beside the near road, outside the field of view) gets the
+        median colour of the road it sees: no edge for Canny there, and no smeared marking.
+        """
+        rectified = self._warp(image)
+        rectified[self._unseen] = np.median(rectified[~self._unseen], axis=0)
+        return rectified
+
+    def _warp(self, image: np.ndarray) -> np.ndarray:
+        size = (self.rectified.width_px, self.rectified.height_px)
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP  # the matrix maps rectified pixels to the image
+        return cv2.warpPerspective(image, self._rectified_to_image, size, flags=flags)
 
     def detect(self, image: np.ndarray) -> LaneEstimate:
         """Estimate the lane offset from one RGB image ``(H, W, 3)`` uint8 of :attr:`camera`."""
-        grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-        cv2.normalize(grey, grey, 0, 255, cv2.NORM_MINMAX)
-        raw = cv2.Canny(cv2.GaussianBlur(grey, (5, 5), 0), CANNY_LOW, CANNY_HIGH)
-        lines = cv2.HoughLinesP(
-            cv2.morphologyEx(raw, cv2.MORPH_CLOSE, CLOSE_KERNEL),
-            HOUGH_RHO_PX,
-            HOUGH_THETA_RAD,
-            self._threshold,
-            minLineLength=self._min_length_px,
-            maxLineGap=self._max_gap_px,
-        )
-        if lines is None:
-            return self._estimate(None, None)
-        seeds, slope = self._seeds(lines.reshape(-1, 4).astype(float))
-        rows, cols = np.nonzero(raw)
-        points = self.projection.to_ground(np.stack([cols, rows], axis=1).astype(float))
-        sides = self._refine(seeds, slope, points[self._whole_marking_in_view(points)])
-        return self._estimate(sides.get("left"), sides.get("right"))
-
-    def _seeds(self, lines: np.ndarray) -> tuple[dict[str, float], float]:
-        """The nearest Hough line each side, ``{side: lateral m at the ego centre}``, and their shared slope.
-
-        Each segment's ends go to the road (``x`` ahead of the ego centre, lateral right). A short
-        far segment's own slope is noise (its end points are whole pixels, metres apart on the far
-        road), so the slope is the length-weighted median of the long ones, shared by all as the
-        markings are parallel; each segment's lateral at ``x = 0`` follows from its midpoint.
-        """
-        ends = self.projection.to_ground(lines.reshape(-1, 2)).reshape(-1, 2, 2)  # (n, end, [lateral, ahead])
-        ends[..., 1] += MOUNT_AHEAD_M
-        d_lat, d_ahead = (ends[:, 1] - ends[:, 0]).T
-        length_m = np.hypot(d_lat, d_ahead)
-        slope = d_lat / np.where(d_ahead == 0.0, 1e-9, d_ahead)
-        # Within 45 degrees of the heading and long enough on the road.
-        steady = (np.abs(slope) <= 1.0) & (length_m >= FRONT_MIN_LENGTH_M)
-        if not steady.any():
-            return {}, 0.0
-        order = np.argsort(slope[steady])
-        cumulative = np.cumsum(length_m[steady][order])
-        shared = float(slope[steady][order][np.searchsorted(cumulative, cumulative[-1] / 2.0)])
-        mid = ends.mean(axis=1)
-        lateral_m = mid[:, 0] - shared * mid[:, 1]
-        # Along the shared heading (a marking's dashes may be short), and of the ego lane at most.
-        keep = (np.abs(slope - shared) <= 1.0) & (np.abs(lateral_m) <= self.lane_width_m)
-        seeds = {}
-        for side, mask in (("left", keep & (lateral_m < 0.0)), ("right", keep & (lateral_m >= 0.0))):
-            if mask.any():
-                nearest = lateral_m[mask][np.argmin(np.abs(lateral_m[mask]))]
-                # Both edges of the nearest marking (and its other segments), weighted by their length.
-                same = mask & (np.abs(lateral_m - nearest) < FRONT_PAIR_M)
-                seeds[side] = float(length_m[same] @ lateral_m[same] / length_m[same].sum())
-        return seeds, shared
-
-    def _whole_marking_in_view(self, points: np.ndarray) -> np.ndarray:
-        """Which road points have the road a marking's width either side of them inside the image.
-
-        Where the image's side edge cuts a marking only one of its two edges is seen, which would pull
-        the fitted line towards the ego.
-        """
-        width = self.camera.width_px
-        up = np.zeros(len(points))
-        inside = np.ones(len(points), bool)
-        for side_m in (-FRONT_MARGIN_M, FRONT_MARGIN_M):
-            pixels, _ = self.projection.to_image(points[:, 0] + side_m, points[:, 1], up)
-            inside &= (pixels[:, 0] >= 2.0) & (pixels[:, 0] <= width - 3.0)
-        return inside
-
-    def _refine(self, seeds: dict[str, float], slope: float, points: np.ndarray) -> dict[str, tuple[float, float]]:
-        """The seed lines re-placed by least-squares fits of the edge pixels on the road near them.
-
-        The fit is ``lateral = b_side + s * x (+ c * x^2)`` (``x`` metres ahead of the ego centre,
-        heading ``s`` and curvature ``c`` shared by the sides, as on a road of parallel markings),
-        first straight over the near road, then curved and farther around the previous fit (see
-        :data:`FRONT_FIT_M`). The many edge pixels of both sides of a marking place its centre line.
-
-        :returns: ``{side: (signed distance from the ego centre m, slope at the ego)}``, right positive.
-        """
-        lateral, ahead = points[:, 0], points[:, 1] + MOUNT_AHEAD_M
-        names = list(seeds)
-        model = ([seeds[name] for name in names], slope, 0.0)
-        for reach_m, band_m, curved in FRONT_FIT_M:
-            fitted = model[0]
-            near = ahead <= reach_m
-            members = [near & (np.abs(lateral - (b + model[1] * ahead + model[2] * ahead**2)) < band_m) for b in fitted]
-            counts = [int(m.sum()) for m in members]
-            if min(counts, default=0) < 3:
-                break
-            x = np.concatenate([ahead[m] for m in members])
-            design = np.zeros((len(x), len(names) + 1 + curved))
-            design[np.arange(len(x)), np.repeat(np.arange(len(names)), counts)] = 1.0
-            design[:, len(names)] = x
-            if curved:
-                design[:, -1] = x * x
-            # A pixel spans more road the farther it looks: weight each point by 1 / its distance.
-            weight = 1.0 / x[:, None]
-            target = np.concatenate([lateral[m] for m in members])
-            solution = np.linalg.lstsq(design * weight, target * weight[:, 0], rcond=None)[0]
-            model = (
-                solution[: len(names)].tolist(),
-                float(solution[len(names)]),
-                float(solution[-1]) if curved else 0.0,
-            )
-        fitted, slope = model[0], model[1]
-        return {name: (b / math.sqrt(1.0 + slope * slope), slope) for name, b in zip(names, fitted)}
-
-    def _estimate(self, left: tuple[float, float] | None, right: tuple[float, float] | None) -> LaneEstimate:
-        """Offset from the two lines (the lane width fills a missing side), smoothed by the EMA."""
-        half = self.lane_width_m / 2.0
-        if left is not None and right is not None:
-            if abs(right[0] - left[0] - self.lane_width_m) > WIDTH_TOLERANCE * self.lane_width_m:
-                # Not one lane: keep the side nearer to where a lane edge should be.
-                if abs(-left[0] - half) <= abs(right[0] - half):
-                    right = None
-                else:
-                    left = None
-        if left is None and right is None:
-            return LaneEstimate(self._smoothed, False, None, None)
-        if left is not None and right is not None:
-            centre_m = 0.5 * (left[0] + right[0])
-        elif left is not None:
-            centre_m = left[0] + half
-        elif right is not None:
-            centre_m = right[0] - half
-        offset_m = -centre_m
-        if math.isnan(self._smoothed):
-            self._smoothed = offset_m
-        else:
-            self._smoothed = self.ema_alpha * offset_m + (1.0 - self.ema_alpha) * self._smoothed
-        return LaneEstimate(self._smoothed, True, self._bottom_col(left), self._bottom_col(right))
-
-    def _bottom_col(self, line: tuple[float, float] | None) -> float | None:
-        """Image column where a lane line meets the bottom row, None for no line."""
-        if line is None:
-            return None
-        ahead_m = self.projection.near_m
-        lateral_m = line[0] * math.sqrt(1.0 + line[1] ** 2) + line[1] * (ahead_m + MOUNT_AHEAD_M)
-        pixels, _ = self.projection.to_image(np.array(lateral_m), np.array(ahead_m), np.array(0.0))
-        return float(pixels[0])
+        return self._detector.detect(self.rectify(image))
 
 
 def make_lane_detector(
