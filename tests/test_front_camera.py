@@ -1,4 +1,4 @@
-"""The front (windscreen) camera: the pinhole model, what is drawn where, and the exact mirror."""
+"""The front (windscreen) camera: the pinhole model, what is drawn where, the exact mirror, the lane detector."""
 
 import dataclasses
 import math
@@ -9,7 +9,8 @@ import pytest
 
 from lkbench.road import build_geometry, build_network, segment_nodes
 from lkbench.scenario import Camera, Conditions, load_scenario
-from lkbench.sensors.camera import MOUNT_AHEAD_M, TRAFFIC_RGB, VERGE_RGB, CameraRenderer, FrontProjection
+from lkbench.sensors.camera import MOUNT_AHEAD_M, TRAFFIC_RGB, VERGE_RGB, CameraRenderer, FrontProjection, ego_pixel
+from lkbench.sensors.lane_detector import FrontLaneDetector, LaneDetector, make_lane_detector, measure_accuracy
 
 STRAIGHT = load_scenario("straight-clear")
 CURVED = load_scenario("curved-traffic")
@@ -154,3 +155,31 @@ def test_the_mirrored_frame_is_the_frame_of_the_mirrored_world(view, conditions)
     # Equal up to OpenCV's anti-aliased edges, which are not mirror symmetric to the last grey levels.
     assert difference.mean() < 0.1 and (difference > 2).mean() < 0.005, (difference.mean(), difference.max())
     assert np.abs(frames[0].astype(int) - frames[1]).mean() > 5 * difference.mean() + 1  # the road is not symmetric
+
+
+def front_scenario(scenario):
+    return scenario.model_copy(update={"camera": scenario.camera.model_copy(update={"view": "front"})})
+
+
+def test_make_lane_detector_picks_the_view():
+    assert isinstance(make_lane_detector(STRAIGHT.camera, 4.0, 1.0), LaneDetector)
+    assert isinstance(make_lane_detector(front_scenario(STRAIGHT).camera, 4.0, 1.0), FrontLaneDetector)
+
+
+def test_a_centred_ego_sees_symmetric_lines_and_a_lateral_offset_shifts_the_estimate_by_as_much():
+    scenario = front_scenario(STRAIGHT)
+    detector = FrontLaneDetector(scenario.camera, scenario.road.lane_width_m, ema_alpha=1.0)
+    col0, _ = ego_pixel(detector.rectified)
+    # At 103 m the dash painted over 108-111 m of the centre line is in view (3.7 m to 10 m ahead).
+    centred = detector.detect(render(scenario, *pose(scenario, 0, 0, 103.0), camera=scenario.camera))
+    assert centred.found and centred.left_px is not None and centred.right_px is not None
+    assert col0 - centred.left_px == pytest.approx(centred.right_px - col0, abs=1.0)  # pixels of 0.12 m
+    assert centred.offset_m == pytest.approx(0.0, abs=0.06)
+    for lateral_m in (-0.6, -0.3, 0.3, 0.6):
+        estimate = detector.detect(render(scenario, *pose(scenario, 0, 0, 103.0, lateral_m), camera=scenario.camera))
+        assert estimate.found and estimate.offset_m - centred.offset_m == pytest.approx(lateral_m, abs=0.08)
+
+
+def test_front_accuracy_on_the_curved_road_meets_the_target():
+    result = measure_accuracy(front_scenario(load_scenario("curved-clear")), samples=150, rng=np.random.default_rng(3))
+    assert result["found_rate"] >= 0.95 and result["mean_abs_error_m"] <= 0.15

@@ -114,6 +114,7 @@ class LaneDetector:
     :param ema_alpha: weight of the newest offset in the smoothing average (1 = no smoothing).
     :param ego_size_m: ego ``(length, width)``; its own drawn body and outline are ignored, as a
         real camera's mask hides the bonnet.
+    :param near_row_m: a Hough line is a candidate only if it comes this close to the ego row.
     """
 
     def __init__(
@@ -122,6 +123,7 @@ class LaneDetector:
         lane_width_m: float,
         ema_alpha: float,
         ego_size_m: tuple[float, float] = EGO_SIZE_M,
+        near_row_m: float = NEAR_ROW_M,
     ):
         if not 0.0 < ema_alpha <= 1.0:
             raise ValueError(f"ema_alpha: {ema_alpha!r} is out of range (allowed: 0 < ema_alpha <= 1)")
@@ -138,7 +140,7 @@ class LaneDetector:
         self._right = min(camera.width_px, math.ceil(self._ego_col + aside_px) + 1)
         self._min_length_px = max(2, round(HOUGH_MIN_LENGTH_M / m))
         self._max_gap_px = max(1, round(HOUGH_MAX_GAP_M / m))
-        self._near_row_px = NEAR_ROW_M / m
+        self._near_row_px = near_row_m / m
         self._line_offset = np.array([self._left, self._top - self._ego_row] * 2, dtype=float)
         self._lane_px = lane_width_m / m
         self._curve_px = m / (2.0 * MIN_CURVE_RADIUS_M)  # lateral drift per row^2 on the tightest curve
@@ -370,7 +372,8 @@ class FrontLaneDetector:
         # Rectified pixel (col, row) -> road point (lateral, ahead of the camera), then -> image.
         rectified_to_ground = np.array([[m, 0.0, -m * col0], [0.0, -m, m * row0 - MOUNT_AHEAD_M], [0.0, 0.0, 1.0]])
         self._rectified_to_image = self.projection.ground_to_image @ rectified_to_ground
-        self._detector = LaneDetector(self.rectified, lane_width_m, ema_alpha)
+        # The road under and just ahead of the car is out of view: candidate lines start beyond it.
+        self._detector = LaneDetector(self.rectified, lane_width_m, ema_alpha, near_row_m=near_m + NEAR_ROW_M)
         # A rectified pixel whose bilinear taps leave the image is not seen (warp of a white image).
         self._unseen = self._warp(np.full((camera.height_px, camera.width_px, 3), 255, np.uint8))[..., 0] < 255
 
