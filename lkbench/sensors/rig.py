@@ -21,7 +21,7 @@ from lkbench.road import RoadGeometry
 from lkbench.scenario import Camera, Conditions, Lidar, Pid
 from lkbench.scenario import LaneDetector as LaneDetectorSettings
 from lkbench.sensors.camera import CameraRenderer
-from lkbench.sensors.lane_detector import LaneDetector, LaneEstimate
+from lkbench.sensors.lane_detector import LaneEstimate, make_lane_detector
 from lkbench.sensors.lidar import LidarScanner
 from lkbench.sensors.pid import PIDFeature
 from lkbench.sensors.scene import SceneFacts
@@ -80,7 +80,7 @@ class SensorRig:
         self.geometry = geometry
         self.camera = CameraRenderer(geometry, camera, conditions)
         self.lidar = LidarScanner(lidar)
-        self.lane_detector = LaneDetector(camera, lane_width_m, lane_detector.ema_alpha)
+        self.lane_detector = make_lane_detector(camera, lane_width_m, lane_detector.ema_alpha)
         self.pid = PIDFeature(pid, dt_s)
 
     def reset(self) -> None:
@@ -121,7 +121,7 @@ class Measurements:
 
     @cached_property
     def image(self) -> np.ndarray:
-        """(H, W, 3) uint8 RGB, the heading-up bird's-eye camera view."""
+        """(H, W, 3) uint8 RGB, the camera view: heading-up bird's-eye or front (``camera.view``)."""
         f = self.frame
         return self._rig.camera.render(f.ego_xy, f.ego_heading_rad, f.ego_size_m, f.traffic, self._rng)
 
