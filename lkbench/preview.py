@@ -1,4 +1,7 @@
-"""A top-down picture of a scenario: road, lane markings, guardrails, traffic and ego start poses."""
+"""A top-down picture of a scenario: road, lane markings, guardrails, traffic and ego start poses.
+
+With ``camera.view: front`` an inset shows the front camera's frame at the reset's ego pose.
+"""
 
 from __future__ import annotations
 
@@ -31,7 +34,7 @@ def _scale_bar_m(span_m: float) -> float:
 
 def draw_preview(scenario: Scenario, out: Path, seed: int = 0) -> Path:
     """Draw ``scenario`` to the PNG ``out`` (traffic placed as at a reset with ``seed``)."""
-    env = LaneKeepingEnv(scenario)
+    env = LaneKeepingEnv(scenario, render_mode="rgb_array")
     env.reset(seed=seed)
     geometry = env.geometry
     xy, heading = geometry.centerline_xy, geometry.centerline_heading
@@ -117,6 +120,13 @@ def draw_preview(scenario: Scenario, out: Path, seed: int = 0) -> Path:
         fontsize=10,
     )
     ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    if scenario.camera.view == "front":
+        # What the windscreen camera sees at the reset's ego pose, as drive --video shows it.
+        inset = ax.inset_axes((0.64, 0.04, 0.34, 0.34))
+        inset.imshow(env.render())
+        inset.set_xticks([])
+        inset.set_yticks([])
+        inset.set_xlabel("front camera at the ego start", fontsize=8)
     write_with(out, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png"))
     plt.close(fig)
     env.close()
