@@ -6,8 +6,9 @@ steering with the opposite sign. So every collected transition gives a second, e
 (used by :class:`baselines.fuse_ppo.MirrorPPO`). The reflection of each observation key:
 
 ============================  ==============================================================
-``image`` (..., C, H, W)      flipped along the width axis (the last one): the ego sits on the
-                              centre column, so the flip is the reflection about the ego
+``image`` (..., C, H, W)      flipped along the width axis (the last one): in both camera views
+                              the ego's heading is the centre column, so the flip is the
+                              reflection about the ego
 ``lidar`` (..., B)            beams reversed: beam ``i`` at angle ``a`` becomes beam ``B-1-i`` at
                               ``-a`` (beam 0 is the car's left, the layout is symmetric)
 ``pid`` (..., 1)              negated: the correction steers the other way

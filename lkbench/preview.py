@@ -123,7 +123,9 @@ def draw_preview(scenario: Scenario, out: Path, seed: int = 0) -> Path:
     if scenario.camera.view == "front":
         # What the windscreen camera sees at the reset's ego pose, as drive --video shows it.
         inset = ax.inset_axes((0.64, 0.04, 0.34, 0.34))
-        inset.imshow(env.render())
+        frame = env.render()
+        assert frame is not None  # render_mode="rgb_array"
+        inset.imshow(frame)
         inset.set_xticks([])
         inset.set_yticks([])
         inset.set_xlabel("front camera at the ego start", fontsize=8)
