@@ -194,13 +194,13 @@ class FrontProjection:
         half_m = (width / 2.0) / f_col * h / sin_p  # half-width seen at the far edge
         m_per_px = max(GROUND_MIN_M_PER_PX, 2.0 * half_m / GROUND_MAX_PX, (far_m - near_m) / GROUND_MAX_PX)
         self.near_m = near_m
+        # The bird's-eye patch drawn per frame: its "ego" is the road point near_m ahead, at its bottom edge.
         self.ground = Camera(
             width_px=min(GROUND_MAX_PX, math.ceil(2.0 * half_m / m_per_px) + 2),
             height_px=min(GROUND_MAX_PX, math.ceil((far_m - near_m) / m_per_px) + 2),
             m_per_px=m_per_px,
             ego_row_fraction=1.0,
         )
-        """The bird's-eye patch drawn per frame: its "ego" is the ground point ``near_m`` ahead at its bottom edge."""
         g = self.ground
         patch_to_ground = np.array(
             [
