@@ -27,6 +27,17 @@ class UsageError(Exception):
     """Bad input found after parsing: printed as one line, exit 2."""
 
 
+def _flat(result: dict, prefix: str = "") -> dict:
+    """Nested results as one level, keys joined by dots (``bev.curved-clear.static_error_m``)."""
+    flat: dict = {}
+    for key, value in result.items():
+        if isinstance(value, dict):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
 def _print_metrics(title: str, metrics: dict) -> None:
     print(title)
     for key, value in metrics.items():
@@ -554,7 +565,7 @@ def _cmd_bench(args) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        for key, value in result.items():
+        for key, value in _flat(result).items():
             if isinstance(value, list):
                 value = ", ".join(f"{v:.4g}" for v in value)
             print(f"{key:<28} {value:.4g}" if isinstance(value, float) else f"{key:<28} {value}")
