@@ -28,6 +28,10 @@ Gaussian blur 5x5 -> Canny(50, 150) -> morphological close 5x5 -> ``cv2.HoughLin
 * With one side only, the lane centre is inferred from the lane width; a line more than a lane
   width from the ego belongs to another lane and is ignored. The offset (not the line end points,
   as the authors did) is smoothed by an EMA that :meth:`LaneDetector.reset` clears.
+
+On the ``front`` view, :class:`FrontLaneDetector` rectifies the image to the road through the
+camera's pinhole model and runs the same pipeline on the rectified image.
+:func:`make_lane_detector` picks the detector of a camera's view.
 """
 
 from __future__ import annotations
@@ -41,9 +45,9 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from lkbench.road import build_geometry, build_network, segment_nodes
 from lkbench.scenario import Camera, Scenario
-from lkbench.sensors.camera import CameraRenderer, ego_pixel, marking_thickness_px
+from lkbench.sensors.camera import MOUNT_AHEAD_M, CameraRenderer, FrontProjection, ego_pixel, marking_thickness_px
 
-__all__ = ["LaneEstimate", "LaneDetector", "measure_accuracy", "EGO_SIZE_M"]
+__all__ = ["LaneEstimate", "LaneDetector", "FrontLaneDetector", "make_lane_detector", "measure_accuracy", "EGO_SIZE_M"]
 
 LOOKAHEAD_M = 10.0
 """The ROI starts this far ahead of the ego centre ..."""
@@ -79,6 +83,10 @@ WIDTH_TOLERANCE = 0.35
 """Two crossings further apart or closer than the lane width by this fraction are not one lane."""
 EGO_SIZE_M = (Vehicle.LENGTH, Vehicle.WIDTH)
 """highway-env's car (length, width) in metres: the ego's size when none is given."""
+RECTIFIED_M_PER_PX = 0.12
+"""Front view: scale of the rectified road image the detector runs on. Coarser than the near road's
+pixels, about the far road's: a finer one only interpolates the far road, whose blurred markings
+then fail the ridge test, and the lines are traced from it."""
 
 
 @dataclass(frozen=True)
@@ -89,7 +97,7 @@ class LaneEstimate:
     (highway-env's sign); the previous value when nothing is found, NaN if nothing since reset.
     ``found``: whether this frame showed at least one marking of the ego lane.
     ``left_px`` / ``right_px``: continuous image columns where the left / right marking crosses the
-    ego row in this frame (unsmoothed), None when not seen.
+    ego row in this frame (unsmoothed; front view: of the rectified image), None when not seen.
     """
 
     offset_m: float
@@ -106,6 +114,7 @@ class LaneDetector:
     :param ema_alpha: weight of the newest offset in the smoothing average (1 = no smoothing).
     :param ego_size_m: ego ``(length, width)``; its own drawn body and outline are ignored, as a
         real camera's mask hides the bonnet.
+    :param near_row_m: a Hough line is a candidate only if it comes this close to the ego row.
     """
 
     def __init__(
@@ -114,6 +123,7 @@ class LaneDetector:
         lane_width_m: float,
         ema_alpha: float,
         ego_size_m: tuple[float, float] = EGO_SIZE_M,
+        near_row_m: float = NEAR_ROW_M,
     ):
         if not 0.0 < ema_alpha <= 1.0:
             raise ValueError(f"ema_alpha: {ema_alpha!r} is out of range (allowed: 0 < ema_alpha <= 1)")
@@ -130,7 +140,7 @@ class LaneDetector:
         self._right = min(camera.width_px, math.ceil(self._ego_col + aside_px) + 1)
         self._min_length_px = max(2, round(HOUGH_MIN_LENGTH_M / m))
         self._max_gap_px = max(1, round(HOUGH_MAX_GAP_M / m))
-        self._near_row_px = NEAR_ROW_M / m
+        self._near_row_px = near_row_m / m
         self._line_offset = np.array([self._left, self._top - self._ego_row] * 2, dtype=float)
         self._lane_px = lane_width_m / m
         self._curve_px = m / (2.0 * MIN_CURVE_RADIUS_M)  # lateral drift per row^2 on the tightest curve
@@ -331,6 +341,75 @@ class LaneDetector:
         return LaneEstimate(self._smoothed, True, left, right)
 
 
+class FrontLaneDetector:
+    """Estimates the ego's lane offset from the ``front`` camera image.
+
+    The image is rectified to the road through the camera's pinhole model (an inverse perspective
+    mapping: one ``cv2.warpPerspective`` into a bird's-eye image of the road ahead, ``m_per_px``
+    :data:`RECTIFIED_M_PER_PX`, from where the image's bottom edge sees the road to
+    :data:`LOOKAHEAD_M` ahead of the ego) and the :class:`LaneDetector` pipeline runs on that, with
+    the ego centre's row below the rectified image (the camera does not see the road under the car):
+    its joint fit of both lines extrapolates them to the ego, and its offset is in metres already.
+    ``left_px`` / ``right_px`` of the estimates are columns of the rectified image.
+
+    :param camera: the ``view: front`` camera the images come from (size and pinhole model).
+    :param lane_width_m: lane width, used when only one side's marking is seen.
+    :param ema_alpha: weight of the newest offset in the smoothing average (1 = no smoothing).
+    """
+
+    def __init__(self, camera: Camera, lane_width_m: float, ema_alpha: float):
+        self.camera = camera
+        self.projection = FrontProjection(camera)
+        m = RECTIFIED_M_PER_PX
+        near_m = MOUNT_AHEAD_M + self.projection.near_m  # ahead of the ego centre
+        height_px = math.ceil((LOOKAHEAD_M - near_m) / m)
+        width_px = 2 * math.ceil((lane_width_m + ASIDE_M) / m) + 1
+        # The ego row lies below the image: built without the scenario bounds, as no user sets it.
+        row_fraction = (near_m / m + height_px) / height_px
+        fields = {"view": "bev", "width_px": width_px, "height_px": height_px, "m_per_px": m}
+        self.rectified = Camera.model_construct(**{**camera.model_dump(), **fields, "ego_row_fraction": row_fraction})
+        col0, row0 = ego_pixel(self.rectified)
+        # Rectified pixel (col, row) -> road point (lateral, ahead of the camera), then -> image.
+        rectified_to_ground = np.array([[m, 0.0, -m * col0], [0.0, -m, m * row0 - MOUNT_AHEAD_M], [0.0, 0.0, 1.0]])
+        self._rectified_to_image = self.projection.ground_to_image @ rectified_to_ground
+        # The road under and just ahead of the car is out of view: candidate lines start beyond it.
+        self._detector = LaneDetector(self.rectified, lane_width_m, ema_alpha, near_row_m=near_m + NEAR_ROW_M)
+        # A rectified pixel whose bilinear taps leave the image is not seen (warp of a white image).
+        self._unseen = self._warp(np.full((camera.height_px, camera.width_px, 3), 255, np.uint8))[..., 0] < 255
+
+    def reset(self) -> None:
+        """Forget the smoothed offset: call at the start of every episode."""
+        self._detector.reset()
+
+    def rectify(self, image: np.ndarray) -> np.ndarray:
+        """The bird's-eye image of the road ahead ``(H, W, 3)`` of :attr:`rectified` seen in ``image``.
+
+        Road the camera does not see (beside the near road, outside the field of view) gets the
+        median colour of the road it sees: no edge for Canny there, and no smeared marking.
+        """
+        rectified = self._warp(image)
+        rectified[self._unseen] = np.median(rectified[~self._unseen], axis=0)
+        return rectified
+
+    def _warp(self, image: np.ndarray) -> np.ndarray:
+        size = (self.rectified.width_px, self.rectified.height_px)
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP  # the matrix maps rectified pixels to the image
+        return cv2.warpPerspective(image, self._rectified_to_image, size, flags=flags)
+
+    def detect(self, image: np.ndarray) -> LaneEstimate:
+        """Estimate the lane offset from one RGB image ``(H, W, 3)`` uint8 of :attr:`camera`."""
+        return self._detector.detect(self.rectify(image))
+
+
+def make_lane_detector(
+    camera: Camera, lane_width_m: float, ema_alpha: float, ego_size_m: tuple[float, float] = EGO_SIZE_M
+) -> LaneDetector | FrontLaneDetector:
+    """The Hough lane detector of ``camera``'s view (``ego_size_m``: the bird's-eye view's ego body)."""
+    if camera.view == "front":
+        return FrontLaneDetector(camera, lane_width_m, ema_alpha)
+    return LaneDetector(camera, lane_width_m, ema_alpha, ego_size_m)
+
+
 def measure_accuracy(scenario: Scenario, samples: int, rng: np.random.Generator) -> dict[str, float]:
     """Single-frame accuracy of the detector on ``scenario``'s road, camera and conditions.
 
@@ -343,7 +422,7 @@ def measure_accuracy(scenario: Scenario, samples: int, rng: np.random.Generator)
     """
     network = build_network(scenario)
     renderer = CameraRenderer(build_geometry(scenario), scenario.camera, scenario.conditions)
-    detector = LaneDetector(scenario.camera, scenario.road.lane_width_m, ema_alpha=1.0)
+    detector = make_lane_detector(scenario.camera, scenario.road.lane_width_m, ema_alpha=1.0)
     pieces = len(network.graph)  # start nodes: one per road piece
     lanes = [
         [network.get_lane(segment_nodes(i) + (lane_id,)) for i in range(pieces)]
