@@ -171,9 +171,9 @@ class DDPGSettings(LearnerSettings):
 
 
 _DDPG_RECIPE = (
-    "DrQ-v2's recipe for DDPG from pixels, taken together (one seed measured so far): with lkbench's first "
-    "settings the actor steered at a bound on every step and learned nothing (1.24 m, 67 % departures at 8k "
-    "steps); with these, 0.25 m and no departures at 100k (docs/learning.md)"
+    "DrQ-v2's recipe for DDPG from pixels, taken together: with lkbench's first settings the actor steered at "
+    "a bound on every step and learned nothing (1.24 m, 67 % departures at 8k steps); with these, 0.25 and "
+    "0.28 m, 0 and 20 % departures at 100k on seeds 0 and 1 (docs/learning.md)"
 )
 DDPG_DEPARTURES = (
     Departure(
