@@ -3,8 +3,8 @@
 # curved-traffic at the standard budget (100,000 steps, 64 px camera), 100 evaluation trials each, every
 # checkpoint's deterministic policy on 20 trials (the sample-efficiency figure), and 20 trials each on
 # night-rain, fog-worn-markings and dense-traffic; WORKERS runs at a time (default 2), one torch thread
-# each; then `lkbench compare`. It takes hours (a PPO-family run is about 25 minutes on one core of this
-# 2-core machine; see results/standard/README.md for what was measured).
+# each; then `lkbench compare`. It takes hours: on this 2-core machine a PPO-family run took 35 minutes
+# (training, checkpoint and other-scenario evaluations) beside a second run, a DDPG run about an hour.
 # Rerunnable: finished runs are skipped, interrupted ones resume from their last checkpoint.
 # METHODS (comma-separated) limits the learned methods run, e.g. to add one later.
 set -euo pipefail
