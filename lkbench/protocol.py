@@ -207,9 +207,12 @@ def evaluate_checkpoints(folder: Path, trials: int = CHECKPOINT_TRIALS, workers:
     config, method = run.read_config()
     if not method.trains:
         raise RunInputError(f"{folder}: method {method.name} does not train, so it has no checkpoints")
-    models = run.checkpoints()
+    by_steps = dict(run.checkpoints())
     if run.model_path.is_file():
-        models.append((int(config["steps"]), run.model_path))
+        # The final model replaces a checkpoint saved at the last step (off-policy learners save one
+        # before their last update).
+        by_steps[int(config["steps"])] = run.model_path
+    models = sorted(by_steps.items())
     if not models:
         raise RunInputError(f"{folder}: no checkpoints yet (allowed: a run that has trained past its first checkpoint)")
     scenario = scenario_from_dict(config["scenario"], source=str(run.config_path))

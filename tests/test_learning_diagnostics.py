@@ -2,6 +2,7 @@
 learning settings (reward normalisation, KL limit, learning-rate schedule) that the methods share."""
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -65,6 +66,9 @@ def test_checkpoints_are_evaluated_once_each_and_listed(tmp_path, monkeypatch):
     def no_second_evaluation(*args, **kwargs):
         raise AssertionError("an evaluation already made was made again")
 
+    # A checkpoint saved at the run's last step is superseded by the final model, not evaluated beside it.
+    shutil.copyfile(out / "checkpoints" / "model_64_steps.zip", out / "checkpoints" / "model_96_steps.zip")
+    assert [r["checkpoint"] for r in protocol.evaluate_checkpoints(out, trials=2)][-1] == "model.zip"
     monkeypatch.setattr(protocol, "evaluate", no_second_evaluation)
     assert protocol.evaluate_checkpoints(out, trials=2) == results
     with pytest.raises(AssertionError):
