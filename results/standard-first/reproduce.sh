@@ -3,8 +3,10 @@
 # with both cores (16 min and, undisturbed, about 27 min here), then every checkpoint on 20 trials.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-.venv/bin/lkbench run --method blip-fuseppo --budget standard --seed 0 --threads 2 --out runs/standard/blip-fuseppo-s0
-.venv/bin/lkbench run --method blip-fuseppo --budget standard --seed 0 --threads 2 --set precision=fp32 \
+# These runs used the paper's PPO table, lkbench's defaults when they were made (they depart from it now).
+PAPER_PPO=(--set learning_rate=0.0003 --set batch_size=64 --set learning_rate_schedule=constant --set log_std_init=0.0 --set normalize_reward=False)
+.venv/bin/lkbench run --method blip-fuseppo --budget standard --seed 0 --threads 2 "${PAPER_PPO[@]}" --out runs/standard/blip-fuseppo-s0
+.venv/bin/lkbench run --method blip-fuseppo --budget standard --seed 0 --threads 2 --set precision=fp32 "${PAPER_PPO[@]}" \
   --out runs/standard/blip-fuseppo-s0-fp32
 .venv/bin/python results/standard-first/checkpoints.py runs/standard/blip-fuseppo-s0 runs/standard/blip-fuseppo-s0-fp32 \
   --json results/standard-first/checkpoints.json
