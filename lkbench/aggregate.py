@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
+from baselines.registry import UnknownMethod, get_method
 from lkbench.metrics import METRIC_KEYS, bootstrap_draws, percentile_interval
 from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError, read_json_file, read_yaml_file
 
@@ -186,7 +187,7 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                     Evaluation(
                         folder=folder,
                         suffix=suffix,
-                        method=str(data["method"]),
+                        method=shown_method(str(data["method"]), config),
                         seed=int(data["seed"]),
                         budget=str(data["budget"]),
                         steps_trained=int(data["steps_trained"]),
@@ -208,6 +209,17 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
             except (TypeError, ValueError) as exc:
                 left_out.append(LeftOut(str(path), f"a value is not as lkbench wrote it ({exc})"))
     return evaluations, left_out
+
+
+def shown_method(method: str, config: dict) -> str:
+    """The name a run's evaluations are grouped and shown under: the method's, with ``(captioner C)``
+    when it observes the captions and its scenario's captioner is not ``template`` (the default)."""
+    captioner = ((config.get("scenario") or {}).get("semantic") or {}).get("captioner", "template")
+    try:
+        observes_captions = get_method(method).uses_semantic
+    except UnknownMethod:  # an outside policy, named by its user, or a plugin not installed here
+        return method
+    return f"{method} (captioner {captioner})" if observes_captions and captioner != "template" else method
 
 
 def _readable_run(run: RunFolder) -> dict:

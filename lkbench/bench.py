@@ -49,6 +49,7 @@ __all__ = [
     "bench_train",
     "bench_eval",
     "bench_sweep",
+    "bench_captioner",
 ]
 
 BLOCK_STEPS = 50
@@ -489,7 +490,11 @@ def bench_semantic(scenario: Scenario, seconds: float = 5.0, steps: int = 1000) 
     checkpoint is timed too (``blip_ms_per_caption``). BLIP runs on one torch thread, as in
     training: on 2 shared cores, two threads made the tiny BLIP 20 times slower.
     """
-    configured = build_captioner(scenario.semantic, scenario.source) if scenario.semantic.captioner == "blip" else None
+    configured = (
+        build_captioner(scenario.semantic, scenario.source, scenario.camera.view)
+        if scenario.semantic.captioner == "blip"
+        else None
+    )
     template_scenario = with_captioner(scenario, "template")
     semantic = [_TimedSensor(sensor) for sensor in semantic_sensors(template_scenario)]
     env = LaneKeepingEnv(template_scenario, sensors=[*default_sensors(template_scenario), *semantic])
@@ -561,6 +566,44 @@ BENCH_SWEEP_TRIALS = 6
 """Evaluation trials per bench-sweep run: with them a smoke run lasts about 5 s, so per-task overheads stay small."""
 BENCH_SWEEP_REPEATS = 3
 """Pairs of sweeps (1 and 2 workers) per backend: one pair alone moved by +-0.15 on this machine."""
+
+
+CAPTIONER_FRAMES = 300
+"""Held-out frames per condition in ``bench captioner``."""
+
+
+def bench_captioner(model: Path | None = None, frames_per_condition: int = CAPTIONER_FRAMES, calls: int = 2000) -> dict:
+    """The learned captioner on held-out frames: per-slot accuracy and exact match per condition, and speed.
+
+    Frames: ``frames_per_condition`` per condition of :data:`~lkbench.semantic.captioner_training.CONDITIONS`
+    (day, night, rain, fog, worn), rendered from episode seeds training never uses, labelled by the
+    template captioner. Speed: ``calls`` single-frame captions (the semantic channel captions one
+    frame at a time) of 64 px frames on one torch thread, the caption's text included.
+
+    :param model: a weights folder from ``lkbench captioner train``; None = the shipped weights.
+    :returns: ``{"conditions": {name: {"slot_accuracy": {slot: x}, "exact_match": x, "frames": n}},
+        "ms_per_caption": x, "model": folder}``.
+    """
+    import torch
+
+    from lkbench.semantic.captioner_training import condition_frames, slot_accuracy
+    from lkbench.semantic.learned import LearnedCaptioner
+
+    captioner = LearnedCaptioner(model)
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        held_out = condition_frames(frames_per_condition, captioner.card["view"])
+        conditions = {name: slot_accuracy(captioner.net, frames) for name, frames in held_out.items()}
+        images = held_out["day"].images
+        captioner.caption(images[0])  # warm-up
+        start = time.perf_counter()
+        for i in range(calls):
+            captioner.caption(images[i % len(images)])
+        ms_per_caption = 1e3 * (time.perf_counter() - start) / calls
+    finally:
+        torch.set_num_threads(previous_threads)
+    return {"conditions": conditions, "ms_per_caption": ms_per_caption, "model": str(captioner.folder)}
 
 
 def bench_sweep(
@@ -643,8 +686,10 @@ def run(
     device: str = "cpu",
     run_folder: Path | None = None,
     highway_env: str | None = None,
+    model: Path | None = None,
 ) -> dict:
-    """Dispatch ``lkbench bench WHAT``; ``env`` with ``highway_env`` times that highway-env id under the wrappers."""
+    """Dispatch ``lkbench bench WHAT``; ``env`` with ``highway_env`` times that highway-env id under the wrappers;
+    ``captioner`` measures the learned captioner's weights in ``model`` (None: the shipped ones)."""
     if what == "env" and highway_env is not None:
         return bench_highway_env(highway_env, SensorSettings.from_scenario(scenario), seconds)
     if what == "env":
@@ -659,4 +704,8 @@ def run(
         return bench_semantic(scenario, seconds)
     if what == "sweep":
         return bench_sweep(scenario, method, repeats=repeats)
-    raise ValueError(f"bench: unknown measurement {what!r} (allowed: env, lane-detector, train, eval, semantic, sweep)")
+    if what == "captioner":
+        return bench_captioner(model)
+    raise ValueError(
+        f"bench: unknown measurement {what!r} (allowed: env, lane-detector, train, eval, semantic, captioner, sweep)"
+    )

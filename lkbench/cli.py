@@ -540,6 +540,8 @@ def _cmd_bench(args) -> int:
         resolve_device(args.device)
     except ValueError as exc:
         raise UsageError(f"--device: {exc}") from None
+    if args.model and args.what != "captioner":
+        raise UsageError(f"--model: only `bench captioner` reads a captioner's weights (got `bench {args.what}`)")
     if args.run and args.what != "eval":
         raise UsageError(f"--run: only `bench eval` times a run's model (got `bench {args.what}`)")
     if args.highway_env is not None:
@@ -559,6 +561,7 @@ def _cmd_bench(args) -> int:
             device=args.device,
             run_folder=Path(args.run) if args.run else None,
             highway_env=args.highway_env,
+            model=Path(args.model) if args.model else None,
         )
     except RunInputError as exc:
         raise UsageError(str(exc)) from None
@@ -569,6 +572,34 @@ def _cmd_bench(args) -> int:
             if isinstance(value, list):
                 value = ", ".join(f"{v:.4g}" for v in value)
             print(f"{key:<28} {value:.4g}" if isinstance(value, float) else f"{key:<28} {value}")
+    return 0
+
+
+def _cmd_captioner_train(args) -> int:
+    from dataclasses import fields
+
+    import torch
+
+    from lkbench.semantic.captioner_training import CaptionerTraining, train_captioner
+
+    _check_cores("--threads", args.threads)
+    given = {f.name: getattr(args, f.name) for f in fields(CaptionerTraining) if getattr(args, f.name) is not None}
+    for name in ("frames", "epochs", "batch_size"):
+        if name in given and given[name] < 1:
+            raise UsageError(f"--{name.replace('_', '-')}: {given[name]} (allowed: >= 1)")
+    if "learning_rate" in given and not given["learning_rate"] > 0:
+        raise UsageError(f"--learning-rate: {given['learning_rate']:g} (allowed: > 0)")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} is a file (allowed: a folder, new or to overwrite)")
+    torch.set_num_threads(args.threads)
+    command = ("lkbench", *sys.argv[1:])
+    card = train_captioner(CaptionerTraining(**given), out, command, log=lambda line: print(line, file=sys.stderr))
+    accuracy = card["validation"]
+    for slot, value in accuracy["slot_accuracy"].items():
+        print(f"{slot:<12} {value:.3f}")
+    print(f"{'exact match':<12} {accuracy['exact_match']:.3f}  ({accuracy['frames']} validation frames)")
+    print(f"wrote {out / 'weights.pt'} and {out / 'card.json'}")
     return 0
 
 
@@ -631,7 +662,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--steps", type=int, help="training steps (default: the budget's)")
     run.add_argument("--seed", type=int, help="training seed (default: drawn and printed)")
     run.add_argument("--out", metavar="DIR", help="run folder (default runs/SCENARIO__METHOD__SEED__TIME)")
-    run.add_argument("--captioner", metavar="template|blip", help="override the scenario's semantic.captioner")
+    run.add_argument("--captioner", metavar="template|blip|learned", help="override the scenario's semantic.captioner")
     run.add_argument("--device", default="auto", metavar="auto|cpu|cuda")
     run.add_argument("--trials", type=int, help="evaluation trials after training (default: the budget's)")
     run.add_argument("--n-envs", type=int, default=1, dest="n_envs", help="parallel environments")
@@ -737,7 +768,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.set_defaults(func=_cmd_sweep)
 
     bench = commands.add_parser("bench", help="measure speeds, side by side in one run")
-    bench.add_argument("what", choices=["env", "lane-detector", "train", "eval", "semantic", "sweep"])
+    bench.add_argument("what", choices=["env", "lane-detector", "train", "eval", "semantic", "captioner", "sweep"])
     bench.add_argument(
         "--method", default="blip-fuseppo", help="the method `bench train`, `bench eval` and `bench sweep` use"
     )
@@ -758,8 +789,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="`bench env`: time this highway-env environment bare and under lkbench's sensor wrappers "
         "(e.g. racetrack-v0; the sensors' settings from --scenario)",
     )
+    bench.add_argument(
+        "--model", metavar="DIR", help="`bench captioner`: weights from `lkbench captioner train` (default: shipped)"
+    )
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(func=_cmd_bench)
+
+    captioner = commands.add_parser("captioner", help="train the learned captioner (image -> template caption)")
+    captioner_cmds = captioner.add_subparsers(dest="captioner_command", required=True, metavar="SUBCOMMAND")
+    train = captioner_cmds.add_parser(
+        "train", help="render labelled frames, train, write weights.pt and card.json into --out"
+    )
+    train.add_argument("--out", metavar="DIR", required=True, help="folder for the weights and their card")
+    train.add_argument("--frames", type=int, help="rendered training frames, each also mirrored (default 20000)")
+    train.add_argument("--epochs", type=int, help="passes over the training frames (default 12)")
+    train.add_argument("--batch-size", type=int, help="frames per gradient step (default 128)")
+    train.add_argument("--learning-rate", type=float, help="Adam's initial step size, cosine to 0 (default 0.002)")
+    train.add_argument("--seed", type=int, help="network, batch order and training episodes (default 0)")
+    train.add_argument("--view", choices=["bev", "front"], help="camera view of the frames (default bev)")
+    train.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    train.set_defaults(func=_cmd_captioner_train)
     return parser
 
 

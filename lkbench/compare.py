@@ -44,6 +44,10 @@ FIGURES = {
         ("blip-fuseppo", "blip-fuseppo-linear"),
         "non-linear (paper) against linear reward; each return on its own reward",
     ),
+    "captioner_ablation": (
+        ("blip-fuseppo", "blip-fuseppo (captioner learned)"),
+        "captions from ground truth (template) against captions from the image (learned)",
+    ),
 }
 """Training-curve figures: name -> (methods, what it shows); drawn where two of its methods are present."""
 SAMPLE_EFFICIENCY_KEYS = ("steps_trained", "trials", *tables.SAMPLE_EFFICIENCY_METRICS)

@@ -294,10 +294,13 @@ class Semantic(_Strict):
     choice (``ppo-pid`` and ``ppo`` leave the semantic sensor out, ``vl-safe`` adds the scorer).
     """
 
-    captioner: Literal["template", "blip"] = "template"
-    """``template``: offline captions from the simulator's ground truth (an idealised VLM); ``blip``: BLIP."""
+    captioner: Literal["template", "blip", "learned"] = "template"
+    """``template``: offline captions from the simulator's ground truth (an idealised VLM); ``blip``: BLIP;
+    ``learned``: lkbench's small image-to-caption network, which reads the camera frame only."""
     model: str = "Salesforce/blip-image-captioning-base"
-    """BLIP captioning checkpoint: a local folder, or a model id already in the Hugging Face cache."""
+    """BLIP captioning checkpoint: a local folder, or a model id already in the Hugging Face cache. For
+    ``learned``: a folder written by ``lkbench captioner train``; left at this default, the weights shipped
+    with lkbench."""
     prompt: str = ""
     """Conditional prompt for ``blip`` ('' = unconditional); it is never part of the caption."""
     max_new_tokens: int = Field(default=20, ge=1, le=300)

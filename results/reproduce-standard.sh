@@ -6,11 +6,14 @@
 # each; then `lkbench compare`. It takes hours: on this 2-core machine a PPO-family run took 35 minutes
 # (training, checkpoint and other-scenario evaluations) beside a second run, a DDPG run about an hour.
 # Rerunnable: finished runs are skipped, interrupted ones resume from their last checkpoint.
+# The run folders live in results/standard/runs/ so that finished ones can be committed as the sweep
+# goes: their models, checkpoints' models and TensorBoard logs are git-ignored (a few MB each); the
+# configs, metrics, parquet logs and checkpoint evaluations that `lkbench compare` reads are kept.
 # METHODS (comma-separated) limits the learned methods run, e.g. to add one later.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 LKBENCH=${LKBENCH:-.venv/bin/lkbench}
-RUNS=${RUNS:-runs/standard-comparison}
+RUNS=${RUNS:-results/standard/runs}
 METHODS=${METHODS:-blip-fuseppo,ppo-pid,ppo,blip-fuseppo-linear,vl-safe,ddpg}
 COMMON=(--scenarios curved-traffic --budget standard --trials 100
         --eval-scenarios night-rain,fog-worn-markings,dense-traffic --eval-trials 20

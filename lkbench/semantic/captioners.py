@@ -31,6 +31,10 @@ __all__ = [
     "build_captioner",
     "with_captioner",
     "template_phrases",
+    "template_slots",
+    "slot_phrases",
+    "caption_text",
+    "CAPTION_SLOTS",
     "TEMPLATE_VOCABULARY",
     "STRAIGHT_BELOW_1PM",
     "CURVE_GRADES",
@@ -40,15 +44,20 @@ __all__ = [
 
 
 class Captioner(Protocol):
-    """Writes one caption of a frame; ``vocabulary`` turns its captions into token ids."""
+    """Writes one caption of a frame; ``vocabulary`` turns its captions into token ids.
+
+    ``reads_scene``: whether it reads the scene's facts; when False it is given None for ``scene``
+    and the environment builds no facts for it.
+    """
 
     name: str
     vocabulary: Vocabulary
+    reads_scene: bool
 
-    def key(self, image: np.ndarray, scene: SceneFacts) -> Hashable:
+    def key(self, image: np.ndarray, scene: SceneFacts | None) -> Hashable:
         """What the caption depends on, as a cache key: equal keys give equal captions."""
 
-    def caption(self, image: np.ndarray, scene: SceneFacts) -> str:
+    def caption(self, image: np.ndarray, scene: SceneFacts | None) -> str:
         """The caption of this frame (``image`` is ``(H, W, 3)`` uint8 RGB)."""
 
 
@@ -69,42 +78,76 @@ _LANE_POSITIONS = ("left", "middle", "right")
 _TRAFFIC = ("traffic on the left", "traffic on the right", "traffic on both sides")
 
 
-def _road_phrase(scene: SceneFacts) -> str:
-    count = _COUNTS[scene.lanes - 1]
+CAPTION_SLOTS: dict[str, tuple[str, ...]] = {
+    "lanes": _COUNTS,
+    "road": (
+        "straight",
+        *(f"curving {grade} {side}" for _, grade in reversed(CURVE_GRADES) for side in _SIDES),
+    ),
+    "ego_lane": ("none", *_LANE_POSITIONS),
+    "leader": (*(f"car {word} ahead" for _, word in LEADER_NEARNESS), "no car ahead"),
+    "traffic": ("none", *_TRAFFIC),
+    "guardrails": ("none", "guardrails"),
+    "lighting": _LIGHTING,
+    "weather": _WEATHER,
+    "wear": ("none", *(words for _, words in reversed(MARKING_WEAR_WORDS))),
+}
+"""The template grammar as slots, each with its closed list of values (``none``: the phrase is left out).
+
+A caption is one value per slot (:func:`template_slots`) written out by :func:`slot_phrases`; the
+``learned`` captioner predicts the values from the frame, the ``template`` one reads them off the facts.
+"""
+
+
+def template_slots(scene: SceneFacts) -> dict[str, str]:
+    """The value of every slot of :data:`CAPTION_SLOTS` that the scene's facts state."""
     curvature = scene.curvature_ahead_1pm
     if abs(curvature) < STRAIGHT_BELOW_1PM:
-        return f"straight {count} lane road"
-    grade = next(word for limit, word in CURVE_GRADES if abs(curvature) >= limit)
-    return f"{count} lane road curving {grade} {_SIDES[curvature > 0]}"
-
-
-def _lane_phrase(scene: SceneFacts) -> str:
+        road = "straight"
+    else:
+        grade = next(word for limit, word in CURVE_GRADES if abs(curvature) >= limit)
+        road = f"curving {grade} {_SIDES[curvature > 0]}"
     position = 0 if scene.ego_lane == 0 else 2 if scene.ego_lane == scene.lanes - 1 else 1
-    return f"{_LANE_POSITIONS[position]} lane"
+    nearness = next((word for limit, word in LEADER_NEARNESS if scene.leader_gap_m < limit), None)
+    leader = f"car {nearness} ahead" if nearness else "no car ahead"
+    traffic = "none"
+    if scene.cars_left or scene.cars_right:
+        traffic = _TRAFFIC[2 if scene.cars_left and scene.cars_right else 1 if scene.cars_right else 0]
+    return {
+        "lanes": _COUNTS[scene.lanes - 1],
+        "road": road,
+        "ego_lane": _LANE_POSITIONS[position] if scene.lanes > 1 else "none",
+        "leader": leader,
+        "traffic": traffic,
+        "guardrails": "guardrails" if scene.guardrails else "none",
+        "lighting": scene.lighting,
+        "weather": scene.weather,
+        "wear": next((words for limit, words in MARKING_WEAR_WORDS if scene.marking_wear >= limit), "none"),
+    }
 
 
-def _leader_phrase(scene: SceneFacts) -> str:
-    for limit, word in LEADER_NEARNESS:
-        if scene.leader_gap_m < limit:
-            return f"car {word} ahead"
-    return "no car ahead"
+def slot_phrases(slots: dict[str, str]) -> tuple[str, ...]:
+    """The caption's phrases, in order, from one value per slot (``none`` values are left out)."""
+    road = slots["road"]
+    phrases = [f"straight {slots['lanes']} lane road" if road == "straight" else f"{slots['lanes']} lane road {road}"]
+    if slots["ego_lane"] != "none":
+        phrases.append(f"{slots['ego_lane']} lane")
+    phrases.append(slots["leader"])
+    phrases += [slots[name] for name in ("traffic", "guardrails") if slots[name] != "none"]
+    phrases += [slots["lighting"], slots["weather"]]
+    if slots["wear"] != "none":
+        phrases.append(slots["wear"])
+    return tuple(phrases)
 
 
 def template_phrases(scene: SceneFacts) -> tuple[str, ...]:
     """The template caption's phrases, in order; the caption is them joined by ', ' plus '.'."""
-    phrases = [_road_phrase(scene)]
-    if scene.lanes > 1:
-        phrases.append(_lane_phrase(scene))
-    phrases.append(_leader_phrase(scene))
-    if scene.cars_left or scene.cars_right:
-        phrases.append(_TRAFFIC[2 if scene.cars_left and scene.cars_right else 1 if scene.cars_right else 0])
-    if scene.guardrails:
-        phrases.append("guardrails")
-    phrases += [scene.lighting, scene.weather]
-    wear = next((words for limit, words in MARKING_WEAR_WORDS if scene.marking_wear >= limit), None)
-    if wear:
-        phrases.append(wear)
-    return tuple(phrases)
+    return slot_phrases(template_slots(scene))
+
+
+def caption_text(phrases: tuple[str, ...]) -> str:
+    """A caption from its phrases: joined by ', ' and ended with '.'."""
+    return ", ".join(phrases) + "."
 
 
 def _grammar_words() -> set[str]:
@@ -142,12 +185,19 @@ class TemplateCaptioner:
 
     name = "template"
     vocabulary: Vocabulary = TEMPLATE_VOCABULARY
+    reads_scene = True
 
-    def key(self, image: np.ndarray, scene: SceneFacts) -> Hashable:
-        return template_phrases(scene)
+    def key(self, image: np.ndarray, scene: SceneFacts | None) -> Hashable:
+        return template_phrases(_facts(scene))
 
-    def caption(self, image: np.ndarray, scene: SceneFacts) -> str:
-        return ", ".join(template_phrases(scene)) + "."
+    def caption(self, image: np.ndarray, scene: SceneFacts | None) -> str:
+        return caption_text(template_phrases(_facts(scene)))
+
+
+def _facts(scene: SceneFacts | None) -> SceneFacts:
+    if scene is None:
+        raise ValueError("the template captioner writes from the scene's facts: scene is None")
+    return scene
 
 
 # --- BLIP -----------------------------------------------------------------------------------------
@@ -163,6 +213,7 @@ class BlipCaptioner:
     """
 
     name = "blip"
+    reads_scene = False
 
     def __init__(
         self, model: str, prompt: str = "", max_new_tokens: int = 20, device: str = "cpu", source: str = "<dict>"
@@ -181,10 +232,10 @@ class BlipCaptioner:
         self._prompt_ids = prompt_ids
         self._skip = prompt_ids.shape[1] - 1 if prompt_ids is not None else 1
 
-    def key(self, image: np.ndarray, scene: SceneFacts) -> Hashable:
+    def key(self, image: np.ndarray, scene: SceneFacts | None) -> Hashable:
         return image_key(image)
 
-    def caption(self, image: np.ndarray, scene: SceneFacts) -> str:
+    def caption(self, image: np.ndarray, scene: SceneFacts | None) -> str:
         pixels = self._processor(images=image, return_tensors="pt").pixel_values
         pixels = pixels.to(self.device, dtype=self._model.dtype)
         prompt = None if self._prompt_ids is None else self._prompt_ids.clone()  # generate() writes into it
@@ -195,10 +246,17 @@ class BlipCaptioner:
         return self._processor.tokenizer.decode(out[0, self._skip :], skip_special_tokens=True).strip()
 
 
-def build_captioner(settings: Semantic, source: str = "<dict>") -> Captioner:
-    """The captioner a scenario's ``semantic`` section asks for (BLIP weights load here, failing early)."""
+def build_captioner(settings: Semantic, source: str = "<dict>", view: str = "bev") -> Captioner:
+    """The captioner a scenario's ``semantic`` section asks for (weights load here, failing early).
+
+    :param view: the scenario's ``camera.view``, which the ``learned`` captioner's weights must be trained on.
+    """
     if settings.captioner == "template":
         return TemplateCaptioner()
+    if settings.captioner == "learned":
+        from lkbench.semantic.learned import LearnedCaptioner, learned_folder
+
+        return LearnedCaptioner(learned_folder(settings.model), view, source)
     device = resolve_device(settings.device, source)
     return BlipCaptioner(settings.model, settings.prompt, settings.max_new_tokens, device, source)
 

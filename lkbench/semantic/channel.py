@@ -101,20 +101,23 @@ class CadencedStream(Generic[T]):
     :param compute: the value itself, called on a cache miss only.
     :param cache: shared by the streams whose keys mean the same (a frame and its mirror).
     :param mirrored: compute on the left-right mirrored frame and mirrored facts.
+    :param reads_scene: whether ``key`` and ``compute`` read the scene's facts (False: they get None).
     """
 
     def __init__(
         self,
         every_k_steps: int,
         cache: LruCache,
-        key: Callable[[np.ndarray, SceneFacts], Hashable],
-        compute: Callable[[np.ndarray, SceneFacts], T],
+        key: Callable[[np.ndarray, Any], Hashable],  # (frame, SceneFacts, or None without reads_scene)
+        compute: Callable[[np.ndarray, Any], T],
         mirrored: bool = False,
+        reads_scene: bool = True,
     ):
         self.every_k_steps = every_k_steps
         self.cache = cache
         self._key, self._compute = key, compute
         self.mirrored = mirrored
+        self.reads_scene = reads_scene
         self.counts = RefreshCounts()
         self.value: T | None = None
         self.refreshed = False
@@ -132,9 +135,9 @@ class CadencedStream(Generic[T]):
         self.refreshed = self.value is None or measured.step % self.every_k_steps == 0
         if self.value is not None and not self.refreshed:
             return self.value
-        image, scene = measured.image, measured.facts()
+        image, scene = measured.image, measured.facts() if self.reads_scene else None
         if self.mirrored:
-            image, scene = mirror_image(image), scene.mirrored()
+            image, scene = mirror_image(image), None if scene is None else scene.mirrored()
         key = self._key(image, scene)
         value = self.cache.get(key)
         self.counts.requests += 1
@@ -226,24 +229,24 @@ class SemanticSensor:
 
     ``info()`` gives ``caption`` (``caption_mirror`` when mirrored): the caption in force this step.
     ``captions`` lists this episode's ``(step, caption)`` refreshes; ``counts`` all refreshes so far.
+    ``reads_scene`` is the captioner's: only the template captioner makes the environment build facts.
     """
-
-    reads_scene = True
 
     def __init__(
         self, captioner: Captioner, encoding: Encoding, every_k_steps: int, cache: LruCache, mirrored: bool = False
     ):
         self.key = SEMANTIC_MIRROR_KEY if mirrored else SEMANTIC_KEY
         self.captioner = captioner
+        self.reads_scene = captioner.reads_scene
         self.encoding = encoding
         self._space = encoding.space()
         self._stream: CadencedStream[tuple[str, np.ndarray]] = CadencedStream(
-            every_k_steps, cache, captioner.key, self._describe, mirrored
+            every_k_steps, cache, captioner.key, self._describe, mirrored, captioner.reads_scene
         )
         self.caption = ""
         self.captions: list[tuple[int, str]] = []
 
-    def _describe(self, image: np.ndarray, scene: SceneFacts) -> tuple[str, np.ndarray]:
+    def _describe(self, image: np.ndarray, scene: SceneFacts | None) -> tuple[str, np.ndarray]:
         caption = self.captioner.caption(image, scene)
         return caption, self.encoding.encode(caption)
 
@@ -281,7 +284,7 @@ def semantic_sensors(scenario: Scenario | SensorSettings) -> list[Sensor]:
     :raises ModelUnavailableError: when a model or package the settings need is not available offline.
     """
     settings = scenario.semantic
-    captioner = build_captioner(settings, scenario.source)
+    captioner = build_captioner(settings, scenario.source, scenario.camera.view)
     encoding = build_encoding(scenario, captioner)
     cache = LruCache(settings.cache_size)
     streams = [False, True] if settings.mirror else [False]
