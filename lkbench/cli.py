@@ -594,7 +594,15 @@ def _cmd_captioner_train(args) -> int:
         raise UsageError(f"--out: {out} is a file (allowed: a folder, new or to overwrite)")
     torch.set_num_threads(args.threads)
     command = ("lkbench", *sys.argv[1:])
-    card = train_captioner(CaptionerTraining(**given), out, command, log=lambda line: print(line, file=sys.stderr))
+    frames_file = Path(args.frames_file) if args.frames_file else None
+    if frames_file is not None and frames_file.suffix != ".npz":
+        raise UsageError(f"--frames-file: {frames_file} (allowed: a path ending in .npz)")
+    try:
+        card = train_captioner(
+            CaptionerTraining(**given), out, command, lambda line: print(line, file=sys.stderr), frames_file
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     accuracy = card["validation"]
     for slot, value in accuracy["slot_accuracy"].items():
         print(f"{slot:<12} {value:.3f}")
@@ -801,12 +809,15 @@ def build_parser() -> argparse.ArgumentParser:
         "train", help="render labelled frames, train, write weights.pt and card.json into --out"
     )
     train.add_argument("--out", metavar="DIR", required=True, help="folder for the weights and their card")
-    train.add_argument("--frames", type=int, help="rendered training frames, each also mirrored (default 20000)")
-    train.add_argument("--epochs", type=int, help="passes over the training frames (default 12)")
+    train.add_argument("--frames", type=int, help="rendered training frames, each also mirrored (default 16000)")
+    train.add_argument("--epochs", type=int, help="passes over the training frames (default 30)")
     train.add_argument("--batch-size", type=int, help="frames per gradient step (default 128)")
     train.add_argument("--learning-rate", type=float, help="Adam's initial step size, cosine to 0 (default 0.002)")
     train.add_argument("--seed", type=int, help="network, batch order and training episodes (default 0)")
     train.add_argument("--view", choices=["bev", "front"], help="camera view of the frames (default bev)")
+    train.add_argument(
+        "--frames-file", metavar="FILE.npz", help="read the rendered frames from FILE, or render and write them there"
+    )
     train.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     train.set_defaults(func=_cmd_captioner_train)
     return parser

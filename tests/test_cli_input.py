@@ -245,7 +245,7 @@ def test_atomic_writes_follow_the_umask(tmp_path, umask, mode):
         ),
         (
             ["run", "--method", "pid", "--captioner", "nope"],
-            "--captioner: 'nope' is not allowed (allowed: 'template' or 'blip')",
+            "--captioner: 'nope' is not allowed (allowed: 'template', 'blip' or 'learned')",
         ),
         (["run", "--method", "ppo", "--set", "scenario.=1"], "lkbench run: --set: 'scenario.=1' is not key=value"),
         (["run", "--method", "ppo", "--threads", "0"], f"lkbench run: --threads: 0 (allowed: 1..{os.cpu_count()}"),

@@ -34,6 +34,7 @@ from lkbench.semantic.learned import (
     SHIPPED_FOLDER,
     WEIGHTS_FILE,
     LearnedCaptioner,
+    NumpySlotNet,
     build_slot_net,
     write_weights,
 )
@@ -95,6 +96,9 @@ def test_the_shipped_weights_load_and_caption_in_the_grammar(shipped, few_frames
     assert (SHIPPED_FOLDER / WEIGHTS_FILE).stat().st_size < 2_000_000
     for slots in shipped.slots(few_frames.images):
         assert all(slots[name] in values for name, values in CAPTION_SLOTS.items())
+        # Only captions the template can write: no lane on one lane, no middle lane on two.
+        assert (slots["ego_lane"] == "none") == (slots["lanes"] == "one")
+        assert slots["ego_lane"] != "middle" or slots["lanes"] not in ("one", "two")
     caption = shipped.caption(few_frames.images[0])
     assert TEMPLATE_VOCABULARY.decode(TEMPLATE_VOCABULARY.encode(caption, 32)) == caption
     # Frames of any size are resized to the network's input: a 96 px frame captions too.
@@ -104,6 +108,21 @@ def test_the_shipped_weights_load_and_caption_in_the_grammar(shipped, few_frames
 def test_the_shipped_weights_beat_chance_on_frames_they_never_saw(shipped, few_frames):
     accuracy = slot_accuracy(shipped.net, few_frames)["slot_accuracy"]
     assert accuracy["lighting"] >= 0.9 and accuracy["weather"] >= 0.9 and accuracy["lanes"] >= 0.9
+
+
+def test_one_frame_through_numpy_gives_the_torch_networks_logits(few_frames):
+    import torch
+
+    net = build_slot_net().eval()
+    with torch.no_grad():
+        for parameter in net.parameters():  # weights of a trained net's size, not the tiny initial ones
+            parameter.normal_(0.0, 0.2)
+        batch = net(torch.from_numpy(few_frames.images))
+    single = NumpySlotNet({name: tensor.numpy() for name, tensor in net.state_dict().items()})
+    for i, frame in enumerate(few_frames.images):
+        for name, logits in zip(CAPTION_SLOTS, single.logits(frame)):
+            expected = batch[name][i].numpy()
+            assert np.allclose(logits, expected, rtol=1e-4, atol=1e-3 * np.abs(expected).max()), name
 
 
 def test_a_few_epochs_on_a_few_frames_lower_the_loss(few_frames):
@@ -179,6 +198,14 @@ def test_captioner_train_writes_weights_and_a_card_and_refuses_bad_input(tmp_pat
     assert card["training"]["epochs"] == 1 and set(card["validation"]["slot_accuracy"]) == set(CAPTION_SLOTS)
     assert LearnedCaptioner(out).caption(np.zeros((64, 64, 3), np.uint8)).endswith(".")
     assert "exact match" in capsys.readouterr().out
+    # Rendered frames saved once are read back by a second training; other settings are refused.
+    frames = tmp_path / "frames.npz"
+    args = ["captioner", "train", "--out", str(out), "--frames", "12", "--epochs", "1", "--frames-file", str(frames)]
+    assert main(args) == 0 and frames.is_file()
+    assert main(args) == 0 and "read 12 training and 1 validation frames" in capsys.readouterr().err
+    assert main([*args[:-4], "--frames", "24", "--frames-file", str(frames)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--frames-file" in err[0] and "'frames': 12" in err[0]
     for bad, flag in ((["--frames", "0"], "--frames"), (["--learning-rate", "-1"], "--learning-rate")):
         assert main(["captioner", "train", "--out", str(out), *bad]) == 2
         err = capsys.readouterr().err.strip().splitlines()
@@ -193,3 +220,13 @@ def test_bench_captioner_reports_every_condition(tmp_path):
     for condition in result["conditions"].values():
         assert set(condition["slot_accuracy"]) == set(CAPTION_SLOTS) and 0 <= condition["exact_match"] <= 1
     assert result["ms_per_caption"] > 0
+
+
+def test_compare_shows_a_run_with_another_captioner_as_its_own_row():
+    from lkbench.aggregate import shown_method
+
+    learned = {"scenario": {"semantic": {"captioner": "learned"}}}
+    assert shown_method("blip-fuseppo", learned) == "blip-fuseppo (captioner learned)"
+    assert shown_method("blip-fuseppo", {"scenario": {"semantic": {"captioner": "template"}}}) == "blip-fuseppo"
+    assert shown_method("ppo-pid", learned) == "ppo-pid"  # it does not observe the captions
+    assert shown_method("my-policy", learned) == "my-policy"  # an outside policy keeps its user's name

@@ -23,10 +23,11 @@ from typing import Any
 
 import numpy as np
 
+from lkbench.plan import CAMERA_VIEW_M
 from lkbench.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict
 from lkbench.semantic.captioners import CAPTION_SLOTS, template_slots
 from lkbench.semantic.frames import mirror_image
-from lkbench.semantic.learned import INPUT_PX, build_slot_net, network_input, write_weights
+from lkbench.semantic.learned import INPUT_PX, build_slot_net, choose_values, network_input, write_weights
 from lkbench.sensors.scene import SceneFacts
 
 __all__ = [
@@ -44,6 +45,9 @@ __all__ = [
 
 ROADS = ("straight-clear", "curved-clear", "s-curve-guardrails", "loop-360", "paper")
 """Shipped scenarios whose road layouts the frames are drawn on."""
+CAMERA_PX = (64, 96)
+"""Camera sizes the frames are rendered at (the quick and standard budgets', and the scenarios' default), over
+the same ground; the network reads them resized to 64 px. Smaller frames (the smoke budget's 32 px) read poorly."""
 FRAME_STRIDE_STEPS = 4
 """Policy steps between two recorded frames of one episode (0.4 s at 10 Hz)."""
 FRAMES_PER_EPISODE = 12
@@ -97,7 +101,7 @@ def random_scenario(rng: np.random.Generator, conditions: dict[str, Any] | None,
     """A shipped road with random lanes, guardrails, traffic and camera size; ``conditions`` fixed or drawn."""
     while True:
         base = load_scenario(ROADS[int(rng.integers(len(ROADS)))]).to_dict()
-        camera_px = int(rng.choice([64, 96]))
+        camera_px = int(rng.choice(CAMERA_PX))
         if conditions is None:
             wear = float(rng.uniform(0.0, 0.9)) if rng.random() < 0.5 else 0.0
             drawn = {
@@ -124,7 +128,7 @@ def random_scenario(rng: np.random.Generator, conditions: dict[str, Any] | None,
                 "view": view,
                 "width_px": camera_px,
                 "height_px": camera_px,
-                "m_per_px": 28.8 / camera_px,
+                "m_per_px": CAMERA_VIEW_M / camera_px,
             },
         }
         try:
@@ -209,14 +213,14 @@ def condition_frames(count: int, view: str = "bev") -> dict[str, LabelledFrames]
 
 
 def predict(net: Any, images: np.ndarray, batch: int = 512) -> np.ndarray:
-    """(N, slots) predicted value indices of ``images`` (N, INPUT_PX, INPUT_PX, 3)."""
+    """(N, slots) predicted value indices of ``images`` (N, INPUT_PX, INPUT_PX, 3), as the captioner chooses them."""
     import torch
 
     rows = []
     with torch.inference_mode():
         for start in range(0, len(images), batch):
             logits = net(torch.from_numpy(images[start : start + batch]))
-            rows.append(torch.stack([logits[name].argmax(dim=1) for name in CAPTION_SLOTS], dim=1).numpy())
+            rows.append(choose_values([logits[name].numpy() for name in CAPTION_SLOTS]))
     return np.concatenate(rows) if rows else np.zeros((0, len(CAPTION_SLOTS)), np.int64)
 
 
@@ -234,9 +238,9 @@ def slot_accuracy(net: Any, frames: LabelledFrames) -> dict[str, Any]:
 class CaptionerTraining:
     """How ``lkbench captioner train`` trains the learned captioner."""
 
-    frames: int = 20_000
+    frames: int = 16_000
     """Rendered training frames (each also enters mirrored); a tenth more are rendered for validation."""
-    epochs: int = 12
+    epochs: int = 30
     """Passes over the training frames."""
     batch_size: int = 128
     """Frames per gradient step."""
@@ -285,20 +289,28 @@ def fit_slot_net(
     return losses
 
 
-def train_captioner(
-    settings: CaptionerTraining,
-    out: Path,
-    command: tuple[str, ...] = (),
-    log: Callable[[str], None] = print,
-) -> dict[str, Any]:
-    """Render, label, train and write ``out/weights.pt`` and ``out/card.json``; return the card.
-
-    The validation frames are rendered from episode seeds after the training ones (still below
-    :data:`HELD_OUT_SEED_BASE`); the card records their per-slot accuracy.
-    """
-    started = time.time()
+def _rendered_frames(
+    settings: CaptionerTraining, frames_file: Path | None, log: Callable[[str], None]
+) -> tuple[LabelledFrames, LabelledFrames]:
+    """The training and validation frames: read from ``frames_file`` when it exists, else rendered (and
+    written there when given). Validation episodes are seeded after the training ones, below HELD_OUT_SEED_BASE."""
     validation_count = max(1, settings.frames // 10)
+    wanted: dict[str, Any] = {"frames": settings.frames, "seed": settings.seed, "view": settings.view}
+    if frames_file is not None and frames_file.is_file():
+        with np.load(frames_file) as stored:
+            found = {key: stored[key].item() for key in wanted if key in stored}
+            if found != wanted:
+                raise ValueError(
+                    f"--frames-file: {frames_file} holds frames rendered with {found} (allowed: a file rendered with "
+                    f"{wanted}, or a new path to render into)"
+                )
+            log(f"read {settings.frames} training and {validation_count} validation frames from {frames_file}")
+            return (
+                LabelledFrames(stored["train_images"], stored["train_labels"]),
+                LabelledFrames(stored["validation_images"], stored["validation_labels"]),
+            )
     log(f"rendering {settings.frames} training and {validation_count} validation frames ({settings.view} camera)")
+    started = time.time()
     tenth = max(1, settings.frames // 10)
     shown = [0]
 
@@ -309,8 +321,38 @@ def train_captioner(
 
     training = labelled_frames(settings.frames, settings.seed, view=settings.view, progress=rendered)
     validation = labelled_frames(validation_count, settings.seed + 100_000, view=settings.view)
+    if frames_file is not None:
+        frames_file.parent.mkdir(parents=True, exist_ok=True)
+        partial = frames_file.with_name(f".{frames_file.name}.partial.npz")
+        np.savez(
+            partial,
+            train_images=training.images,
+            train_labels=training.labels,
+            validation_images=validation.images,
+            validation_labels=validation.labels,
+            **wanted,
+        )
+        partial.replace(frames_file)
+    return training, validation
+
+
+def train_captioner(
+    settings: CaptionerTraining,
+    out: Path,
+    command: tuple[str, ...] = (),
+    log: Callable[[str], None] = print,
+    frames_file: Path | None = None,
+) -> dict[str, Any]:
+    """Render (or read), label, train and write ``out/weights.pt`` and ``out/card.json``; return the card.
+
+    :param frames_file: an ``.npz`` of rendered frames to read (when it exists and was rendered with these
+        frames, seed and view) or to write, so that retraining need not render again.
+    :raises ValueError: for a ``frames_file`` rendered with other settings.
+    """
+    started = time.time()
+    training, validation = _rendered_frames(settings, frames_file, log)
     data = training.with_mirrors()
-    log(f"rendered in {time.time() - started:.0f} s; training on {len(data)} frames (mirrors included)")
+    log(f"{time.time() - started:.0f} s; training on {len(data)} frames (mirrors included)")
     net = build_slot_net()
 
     def report(epoch: int, loss: float) -> None:
@@ -326,6 +368,7 @@ def train_captioner(
         "training": asdict(settings),
         "data": {
             "roads": list(ROADS),
+            "camera_px": list(CAMERA_PX),
             "training_frames": len(training),
             "training_frames_with_mirrors": len(data),
             "validation_frames": len(validation),

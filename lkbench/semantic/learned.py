@@ -34,6 +34,8 @@ __all__ = [
     "WEIGHTS_FILE",
     "CARD_FILE",
     "LearnedCaptioner",
+    "NumpySlotNet",
+    "choose_values",
     "build_slot_net",
     "network_input",
     "learned_folder",
@@ -57,11 +59,19 @@ def network_input(images: np.ndarray) -> np.ndarray:
     return np.stack([cv2.resize(frame, (INPUT_PX, INPUT_PX), interpolation=cv2.INTER_AREA) for frame in frames])
 
 
+PATCH_PX = 4
+"""The first layer embeds non-overlapping 4 x 4 patches (a stride-4 convolution): 64 px -> 16 x 16."""
+CHANNELS = (32, 64, 64)
+"""Channels after the patch embedding and after each of the two 3 x 3 stride-2 convolutions (16 -> 8 -> 4)."""
+HIDDEN = 128
+
+
 def build_slot_net(slots: dict[str, tuple[str, ...]] = CAPTION_SLOTS) -> Any:
-    """The captioner's network: four strided convolutions, one hidden layer, one classifier head per slot.
+    """The captioner's network (torch, for training and batches): a 4 x 4 patch embedding, two 3 x 3
+    stride-2 convolutions, one hidden layer, one classifier head per slot; ReLU between them.
 
     Its ``forward`` takes ``(N, INPUT_PX, INPUT_PX, 3)`` uint8 frames and returns ``{slot: (N, values) logits}``.
-    About 197,000 parameters: 64 px -> 32 -> 16 -> 8 -> 4 (16, 32, 64, 64 channels) -> 128 -> heads.
+    About 193,000 parameters. :class:`NumpySlotNet` runs the same weights on one frame at a time.
     """
     import torch
     from torch import nn
@@ -69,14 +79,19 @@ def build_slot_net(slots: dict[str, tuple[str, ...]] = CAPTION_SLOTS) -> Any:
     class SlotNet(nn.Module):
         def __init__(self) -> None:
             super().__init__()
-            channels = (3, 16, 32, 64, 64)
-            layers: list[nn.Module] = []
-            for i, (inputs, outputs) in enumerate(zip(channels[:-1], channels[1:])):
-                kernel = 5 if i == 0 else 3
-                layers += [nn.Conv2d(inputs, outputs, kernel, stride=2, padding=kernel // 2), nn.ReLU()]
-            side = INPUT_PX // 2 ** (len(channels) - 1)
-            self.features = nn.Sequential(*layers, nn.Flatten(), nn.Linear(channels[-1] * side * side, 128), nn.ReLU())
-            self.heads = nn.ModuleDict({name: nn.Linear(128, len(values)) for name, values in slots.items()})
+            side = INPUT_PX // PATCH_PX // 4
+            self.features = nn.Sequential(
+                nn.Conv2d(3, CHANNELS[0], PATCH_PX, stride=PATCH_PX),
+                nn.ReLU(),
+                nn.Conv2d(CHANNELS[0], CHANNELS[1], 3, stride=2, padding=1),
+                nn.ReLU(),
+                nn.Conv2d(CHANNELS[1], CHANNELS[2], 3, stride=2, padding=1),
+                nn.ReLU(),
+                nn.Flatten(),
+                nn.Linear(CHANNELS[2] * side * side, HIDDEN),
+                nn.ReLU(),
+            )
+            self.heads = nn.ModuleDict({name: nn.Linear(HIDDEN, len(values)) for name, values in slots.items()})
 
         def forward(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:
             x = frames.permute(0, 3, 1, 2).float() / 255.0
@@ -84,6 +99,76 @@ def build_slot_net(slots: dict[str, tuple[str, ...]] = CAPTION_SLOTS) -> Any:
             return {name: head(hidden) for name, head in self.heads.items()}
 
     return SlotNet()
+
+
+class NumpySlotNet:
+    """The network of :func:`build_slot_net` on one frame in numpy: each layer one matrix product.
+
+    One frame through torch costs ~1-2 ms of per-operator overhead on this CPU; the same arithmetic
+    as a few numpy matrix products takes a fraction of that (``lkbench bench captioner``).
+
+    :param state: the torch network's ``state_dict`` (tensors or arrays).
+    """
+
+    def __init__(self, state: dict[str, Any]):
+        weights = {name: np.asarray(value, dtype=np.float32) for name, value in state.items()}
+        # Convolution kernels (out, in, kh, kw) as (kh * kw * in, out) matrices over NHWC windows.
+        self._patch = weights["features.0.weight"].transpose(2, 3, 1, 0).reshape(-1, CHANNELS[0])
+        self._patch_bias = weights["features.0.bias"]
+        self._convs = [
+            (
+                weights[f"features.{i}.weight"].transpose(2, 3, 1, 0).reshape(-1, weights[f"features.{i}.bias"].size),
+                weights[f"features.{i}.bias"],
+            )
+            for i in (2, 4)
+        ]
+        self._hidden = weights["features.7.weight"].T.copy()
+        self._hidden_bias = weights["features.7.bias"]
+        names = list(CAPTION_SLOTS)
+        self._heads = np.concatenate([weights[f"heads.{name}.weight"] for name in names]).T.copy()
+        self._heads_bias = np.concatenate([weights[f"heads.{name}.bias"] for name in names])
+        self._splits = np.cumsum([len(values) for values in CAPTION_SLOTS.values()])[:-1]
+
+    def logits(self, frame: np.ndarray) -> list[np.ndarray]:
+        """The logits of each slot (in :data:`CAPTION_SLOTS` order) for one ``(INPUT_PX, INPUT_PX, 3)`` uint8 frame."""
+        side = INPUT_PX // PATCH_PX
+        x = frame.astype(np.float32) * np.float32(1 / 255)
+        patches = x.reshape(side, PATCH_PX, side, PATCH_PX, 3).transpose(0, 2, 1, 3, 4).reshape(side * side, -1)
+        h = np.maximum(patches @ self._patch + self._patch_bias, 0).reshape(side, side, -1)
+        for kernel, bias in self._convs:
+            padded = np.zeros((h.shape[0] + 2, h.shape[1] + 2, h.shape[2]), np.float32)  # np.pad costs 20x more
+            padded[1:-1, 1:-1] = h
+            windows = np.lib.stride_tricks.sliding_window_view(padded, (3, 3), axis=(0, 1))[::2, ::2]
+            rows, cols = windows.shape[:2]
+            # (rows, cols, in, 3, 3) -> (rows * cols, 3 * 3 * in): the kernel matrix's (kh, kw, in) order.
+            flat = windows.transpose(0, 1, 3, 4, 2).reshape(rows * cols, -1)
+            h = np.maximum(flat @ kernel + bias, 0).reshape(rows, cols, -1)
+        hidden = np.maximum(h.transpose(2, 0, 1).reshape(-1) @ self._hidden + self._hidden_bias, 0)  # torch's C, H, W
+        return np.split(hidden @ self._heads + self._heads_bias, self._splits)
+
+
+# ego_lane values a road of this many lanes allows (indices into CAPTION_SLOTS["ego_lane"]): the template
+# writes no lane on a one-lane road and no middle lane on a two-lane one.
+_EGO_LANES = CAPTION_SLOTS["ego_lane"]
+_ALLOWED_EGO_LANES = np.array(
+    [
+        [
+            value == "none" if lanes == 0 else value in ("left", "right") or (value == "middle" and lanes > 1)
+            for value in _EGO_LANES
+        ]
+        for lanes in range(len(CAPTION_SLOTS["lanes"]))
+    ]
+)
+
+
+def choose_values(logits: list[np.ndarray]) -> np.ndarray:
+    """(N, slots) value indices from each slot's (N, values) logits: the most likely value of each slot,
+    the ego's lane among those the chosen lane count allows, so every caption is one the template writes."""
+    chosen = np.stack([np.argmax(slot, axis=1) for slot in logits], axis=1)
+    lanes, ego = list(CAPTION_SLOTS).index("lanes"), list(CAPTION_SLOTS).index("ego_lane")
+    allowed = _ALLOWED_EGO_LANES[chosen[:, lanes]]
+    chosen[:, ego] = np.argmax(np.where(allowed, logits[ego], -np.inf), axis=1)
+    return chosen
 
 
 def write_weights(folder: Path, net: Any, card: dict[str, Any]) -> None:
@@ -149,6 +234,7 @@ def read_weights(folder: Path, view: str = "bev", source: str = "<dict>") -> tup
         state = torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True)
         net = build_slot_net()
         net.load_state_dict({name: tensor.float() for name, tensor in state.items()})
+        NumpySlotNet(state)
     except (OSError, RuntimeError, ValueError) as exc:
         raise ModelUnavailableError(
             [
@@ -179,6 +265,7 @@ class LearnedCaptioner:
 
         self.folder = SHIPPED_FOLDER if folder is None else Path(folder)
         self.net, self.card = read_weights(self.folder, view, source)
+        self._single = NumpySlotNet({name: tensor.numpy() for name, tensor in self.net.state_dict().items()})
         self._torch = torch
         self._values = list(CAPTION_SLOTS.values())
 
@@ -186,14 +273,19 @@ class LearnedCaptioner:
         return image_key(image)
 
     def slots(self, images: np.ndarray) -> list[dict[str, str]]:
-        """The predicted value of every slot, for each of ``(N, H, W, 3)`` frames (or one ``(H, W, 3)``)."""
-        frames = self._torch.from_numpy(network_input(images))
-        with self._torch.inference_mode():
-            logits = self.net(frames)
-        chosen = [logits[name].argmax(dim=1).tolist() for name in CAPTION_SLOTS]
+        """The predicted value of every slot, for each of ``(N, H, W, 3)`` frames (or one ``(H, W, 3)``).
+
+        One frame goes through :class:`NumpySlotNet`, a batch through the torch network.
+        """
+        if images.ndim == 3:
+            logits = [row[None] for row in self._single.logits(network_input(images)[0])]
+        else:
+            with self._torch.inference_mode():
+                batch = self.net(self._torch.from_numpy(network_input(images)))
+            logits = [batch[name].numpy() for name in CAPTION_SLOTS]
         return [
-            {name: values[picks[i]] for name, values, picks in zip(CAPTION_SLOTS, self._values, chosen)}
-            for i in range(frames.shape[0])
+            {name: values[int(i)] for name, values, i in zip(CAPTION_SLOTS, self._values, row)}
+            for row in choose_values(logits)
         ]
 
     def caption(self, image: np.ndarray, scene: SceneFacts | None = None) -> str:
