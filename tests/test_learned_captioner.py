@@ -53,8 +53,12 @@ def shipped() -> LearnedCaptioner:
     return LearnedCaptioner()
 
 
-def test_every_slot_combination_writes_a_caption_of_listed_words_that_round_trips():
-    for values in itertools.product(*CAPTION_SLOTS.values()):
+def test_slot_combinations_write_captions_of_listed_words_that_round_trip():
+    # Every value of every slot, in 3,000 random combinations (all 96,768 take half a minute).
+    rng = np.random.default_rng(0)
+    combinations = [[values[int(rng.integers(len(values)))] for values in CAPTION_SLOTS.values()] for _ in range(3000)]
+    assert all({row[i] for row in combinations} == set(v) for i, v in enumerate(CAPTION_SLOTS.values()))
+    for values in combinations:
         caption = caption_text(slot_phrases(dict(zip(CAPTION_SLOTS, values))))
         ids = TEMPLATE_VOCABULARY.encode(caption, 32)
         assert TEMPLATE_VOCABULARY.UNKNOWN not in TEMPLATE_VOCABULARY.tokens(caption) and 1 not in ids
