@@ -9,17 +9,28 @@
 # The run folders live in results/standard/runs/ so that finished ones can be committed as the sweep
 # goes: their models, checkpoints' models and TensorBoard logs are git-ignored (a few MB each); the
 # configs, metrics, parquet logs and checkpoint evaluations that `lkbench compare` reads are kept.
-# METHODS (comma-separated) limits the learned methods run, e.g. to add one later.
+# Beside them, blip-fuseppo with `semantic.captioner: learned` (captions from the camera frame, not from
+# the simulator's truth) x seeds 0-4, in results/standard/runs-learned-captioner (its own folder: the
+# run folders are named by method); `compare` shows it as "blip-fuseppo (captioner learned)".
+# METHODS (comma-separated) limits the learned methods run, e.g. to add one later; LEARNED_CAPTIONER=0
+# leaves the learned-captioner runs out.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 LKBENCH=${LKBENCH:-.venv/bin/lkbench}
 RUNS=${RUNS:-results/standard/runs}
+LEARNED_RUNS=${LEARNED_RUNS:-results/standard/runs-learned-captioner}
 METHODS=${METHODS:-blip-fuseppo,ppo-pid,ppo,blip-fuseppo-linear,vl-safe,ddpg}
 COMMON=(--scenarios curved-traffic --budget standard --trials 100
         --eval-scenarios night-rain,fog-worn-markings,dense-traffic --eval-trials 20
-        --out "$RUNS" --workers "${WORKERS:-2}" --no-compare)
-"$LKBENCH" sweep --methods pid --seeds 0 "${COMMON[@]}"
+        --workers "${WORKERS:-2}" --no-compare)
+"$LKBENCH" sweep --methods pid --seeds 0 --out "$RUNS" "${COMMON[@]}"
 for seed in 0 1 2 3 4; do  # seed by seed: every method has its first seeds early, for a partial compare
-  "$LKBENCH" sweep --methods "$METHODS" --seeds "$seed" "${COMMON[@]}"
+  "$LKBENCH" sweep --methods "$METHODS" --seeds "$seed" --out "$RUNS" "${COMMON[@]}"
+  if [ "${LEARNED_CAPTIONER:-1}" = 1 ]; then
+    "$LKBENCH" sweep --methods blip-fuseppo --seeds "$seed" --set scenario.semantic.captioner=learned \
+      --out "$LEARNED_RUNS" "${COMMON[@]}"
+  fi
 done
-"$LKBENCH" compare "$RUNS" --out results/standard
+FOLDERS=("$RUNS")
+[ -d "$LEARNED_RUNS" ] && FOLDERS+=("$LEARNED_RUNS")
+"$LKBENCH" compare "${FOLDERS[@]}" --out results/standard
