@@ -1,6 +1,7 @@
 """The semantic channel: captions of the camera frame as an observation, and a VLM safety score.
 
-- :mod:`~lkbench.semantic.captioners`: ``template`` (offline, from ground truth) and ``blip``.
+- :mod:`~lkbench.semantic.captioners`: ``template`` (offline, from ground truth), ``blip`` and ``learned``
+  (:mod:`~lkbench.semantic.learned`, offline, from the frame; trained by :mod:`~lkbench.semantic.captioner_training`).
 - :mod:`~lkbench.semantic.channel`: caption -> tokens or embedding, cadence, cache, the sensors.
 - :mod:`~lkbench.semantic.safety`: ``template`` and ``blip-itm`` safety scorers, ``info['safety_p']``.
 - :mod:`~lkbench.semantic.models`: offline loading of BLIP, :class:`ModelUnavailableError`.

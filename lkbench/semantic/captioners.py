@@ -5,6 +5,8 @@
   in a small fixed grammar. It never states the ego's offset in its lane (the PID channel's job).
 - ``blip`` runs transformers' ``BlipForConditionalGeneration`` on the RGB frame: greedy, short,
   and the conditional prompt (if any) is cut from the caption.
+- ``learned`` (:mod:`lkbench.semantic.learned`) predicts the template's slots from the RGB frame
+  alone with a small network shipped in the package, and writes them in the template's words.
 
 Each captioner names a cache key for its input (:meth:`Captioner.key`): the frame's content for
 ``blip``, the template's phrase choices for ``template`` (two scenes that read the same share a key).
