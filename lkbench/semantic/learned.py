@@ -234,7 +234,6 @@ def read_weights(folder: Path, view: str = "bev", source: str = "<dict>") -> tup
         state = torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True)
         net = build_slot_net()
         net.load_state_dict({name: tensor.float() for name, tensor in state.items()})
-        NumpySlotNet(state)
     except (OSError, RuntimeError, ValueError) as exc:
         raise ModelUnavailableError(
             [
