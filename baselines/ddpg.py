@@ -9,6 +9,10 @@ Two pieces of DrQ-v2 (Yarats et al. 2021), DDPG from pixels that trains, are set
   ``action_noise_std`` to it over the run.
 - ``n_steps``: n-step returns in the critic's target (:class:`NStepDictReplayBuffer`).
 
+And one of lkbench's: ``pre_tanh_penalty`` adds the mean squared pre-tanh output to the actor's loss.
+An actor output deep in tanh's flat end (full lock, or a target speed of 0) gets almost none of the
+critic's gradient (``1 - tanh^2``) and stays there; the penalty pulls it back to where it does.
+
 The replay buffer holds every observation twice (``obs`` and ``next_obs``); with camera images
 that is most of a run's memory, so its size is capped by ``buffer_memory_gb`` unless given.
 """
@@ -190,8 +194,14 @@ class PixelDDPG(DDPG):
     parameter once (the encoder with the critic's). Other policies train as stable-baselines3 does.
     """
 
+    def __init__(self, *args: Any, pre_tanh_penalty: float = 0.0, **kwargs: Any):
+        self.pre_tanh_penalty = pre_tanh_penalty
+        super().__init__(*args, **kwargs)
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         if not isinstance(self.policy, CriticEncoderPolicy):
+            if self.pre_tanh_penalty:
+                raise ValueError("pre_tanh_penalty needs encoder: critic")
             super().train(gradient_steps, batch_size)
             return
         policy = self.policy
@@ -202,7 +212,7 @@ class PixelDDPG(DDPG):
         ]
         policy.set_training_mode(True)
         self._update_learning_rate([actor.optimizer, critic.optimizer])
-        actor_losses, critic_losses = [], []
+        actor_losses, critic_losses, pre_tanh_squares = [], [], []
         for _ in range(gradient_steps):
             self._n_updates += 1
             batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -221,7 +231,9 @@ class PixelDDPG(DDPG):
             critic_loss.backward()
             critic.optimizer.step()
             detached = features.detach()
-            actor_loss = -critic.q_networks[0](th.cat([detached, actor.mu(detached)], dim=1)).mean()
+            pre_tanh = actor.mu[:-1](detached)  # the actor's head ends in its tanh
+            actor_q = critic.q_networks[0](th.cat([detached, th.tanh(pre_tanh)], dim=1)).mean()
+            actor_loss = self.pre_tanh_penalty * pre_tanh.pow(2).mean() - actor_q
             actor.optimizer.zero_grad()
             actor_loss.backward()  # also leaves gradients on the critic's head: cleared by its next zero_grad
             actor.optimizer.step()
@@ -229,9 +241,11 @@ class PixelDDPG(DDPG):
             polyak_update(actor_own, target_own, self.tau)
             critic_losses.append(critic_loss.item())
             actor_losses.append(actor_loss.item())
+            pre_tanh_squares.append(pre_tanh.detach().pow(2).mean().item())
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/actor_loss", float(np.mean(actor_losses)))
         self.logger.record("train/critic_loss", float(np.mean(critic_losses)))
+        self.logger.record("train/actor_pre_tanh_square", float(np.mean(pre_tanh_squares)))
 
 
 def build_ddpg(
@@ -267,4 +281,5 @@ def build_ddpg(
         tensorboard_log=tensorboard_log,
         seed=seed,
         device=device,
+        pre_tanh_penalty=settings.pre_tanh_penalty,
     )

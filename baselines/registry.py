@@ -168,6 +168,9 @@ class DDPGSettings(LearnerSettings):
     encoder: Literal["separate", "critic"] = "critic"
     """``separate``: actor and critic train their own image encoder; ``critic``: one encoder, trained by the
     critic's loss only (DrQ-v2's choice; see ``baselines/ddpg.py``)."""
+    pre_tanh_penalty: float = Field(default=0.0, ge=0)
+    """Weight of the mean squared pre-tanh output in the actor's loss (``encoder: critic`` only): keeps the
+    actor out of tanh's flat ends, where the critic's gradient no longer reaches it."""
 
 
 _DDPG_RECIPE = (

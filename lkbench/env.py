@@ -343,6 +343,7 @@ class LaneKeepingEnv(AbstractEnv):
             "offset_m": state.offset_m,
             "speed_kmh": state.speed_kmh,
             "steering_rad": float(self.vehicle.steering_rad),
+            "target_speed_kmh": float(self.vehicle.target_speed_mps * 3.6),
             "heading_error_rad": state.heading_error_rad,
             "lidar_min_m": float(measured.lidar_m.min()),
             "estimated_offset_m": float(measured.lane.offset_m),

@@ -103,7 +103,8 @@ def _kept_rows(path: Path, resume_from: int) -> list[list[str]]:
 
 class _Diagnostics(KVWriter):
     """``diagnostics.csv``: what the learner logs at each update (losses, entropy, KL, explained variance,
-    ...) and, every ``window_steps``, statistics of the steering it applied, one (timestep, name, value) row each.
+    ...) and, every ``window_steps``, statistics of the steering and target speed it applied, one
+    (timestep, name, value) row each.
 
     Plugged into stable-baselines3's logger as one more output format; ``time/`` entries are left out.
     """
@@ -117,6 +118,7 @@ class _Diagnostics(KVWriter):
         self.max_steering_rad = max_steering_rad
         self.window_steps = window_steps
         self.steering_rad: list[float] = []
+        self.target_speed_kmh: list[float] = []
         self.timestep = resume_from
 
     def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
@@ -130,18 +132,23 @@ class _Diagnostics(KVWriter):
 
     def step(self, timestep: int, infos) -> None:
         self.steering_rad.extend(info["steering_rad"] for info in infos)
+        self.target_speed_kmh.extend(info["target_speed_kmh"] for info in infos)
         if len(self.steering_rad) >= self.window_steps:
             steering = np.asarray(self.steering_rad)
             at_bound = np.abs(steering) >= 0.999 * self.max_steering_rad
+            target_speed = np.asarray(self.target_speed_kmh)
             self.writer.writerows(
                 [
                     (timestep, "actions/steering_mean_rad", float(steering.mean())),
                     (timestep, "actions/steering_std_rad", float(steering.std())),
                     (timestep, "actions/steering_at_bound_fraction", float(at_bound.mean())),
+                    (timestep, "actions/target_speed_mean_kmh", float(target_speed.mean())),
+                    # the action's lower bound asks the car to stop: a learner stuck there stalls
+                    (timestep, "actions/target_speed_zero_fraction", float((target_speed < 0.5).mean())),
                 ]
             )
             self.file.flush()
-            self.steering_rad = []
+            self.steering_rad, self.target_speed_kmh = [], []
 
     def close(self) -> None:
         if not self.file.closed:

@@ -135,3 +135,28 @@ def test_the_shared_encoder_update_runs_the_encoder_twice_per_batch_and_learns(m
     assert any(not torch.equal(a, b) for a, b in zip(model.policy.actor.mu.parameters(), mu_before))
     # Soft updates move the target encoder by tau of the way, once per step.
     assert any(not torch.equal(a, b) for a, b in zip(target_encoder.parameters(), target_before))
+
+
+def _saturated_pre_tanh_square(penalty: float) -> float:
+    """Mean squared pre-tanh output after 30 updates from an actor pushed deep into tanh's flat end."""
+    model = _model(encoder="critic", pre_tanh_penalty=penalty, learning_rate=1e-2)
+    model.learn(40)
+    with torch.no_grad():
+        model.policy.actor.mu[-2].bias.fill_(6.0)  # the last linear layer, before the tanh
+    model.train(gradient_steps=30, batch_size=8)
+    return float(model.logger.name_to_value["train/actor_pre_tanh_square"])
+
+
+def test_the_pre_tanh_penalty_pulls_a_saturated_actor_back():
+    torch.manual_seed(0)
+    without = _saturated_pre_tanh_square(0.0)
+    torch.manual_seed(0)
+    with_penalty = _saturated_pre_tanh_square(1.0)
+    # Started at 6^2 = 36: the critic's gradient (through tanh'(6) = 2.5e-5) does not bring it back, the penalty does.
+    assert with_penalty < 36 / 2 and without > 2 * with_penalty
+
+
+def test_the_pre_tanh_penalty_needs_the_critic_trained_encoder():
+    model = _model(encoder="separate", pre_tanh_penalty=0.1)
+    with pytest.raises(ValueError, match="pre_tanh_penalty needs encoder: critic"):
+        model.learn(40)
