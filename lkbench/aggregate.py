@@ -326,11 +326,12 @@ class Aggregate:
 
 
 def _iqm(values: np.ndarray) -> np.ndarray:
-    """Interquartile mean along the last axis (rliable's ``aggregate_iqm``)."""
-    # rliable (scipy, arch) takes ~0.7 s to import: only groups of 4 or more seeds need it.
-    from rliable.metrics import aggregate_iqm
+    """Interquartile mean along the last axis: rliable's ``aggregate_iqm`` (scipy's 25 % ``trim_mean``) of
+    each row, in one vectorised call (row by row it took 40 s for a 5-seed compare's bootstrap)."""
+    # scipy takes ~0.5 s to import: only groups of 4 or more seeds need it.
+    from scipy.stats import trim_mean
 
-    return np.apply_along_axis(aggregate_iqm, -1, values)
+    return np.asarray(trim_mean(values, proportiontocut=0.25, axis=-1))
 
 
 def _two_level(draws: np.ndarray, statistic: Callable[[np.ndarray], np.ndarray], rng) -> np.ndarray:

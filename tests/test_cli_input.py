@@ -191,10 +191,10 @@ def test_an_interrupted_sweep_writes_sweep_json_with_the_states_so_far(tmp_path)
 
 
 def test_validate_refuses_a_road_too_big_to_preview(write_yaml, capsys):
-    arcs = [{"arc": {"radius_m": 50, "angle_deg": 30, "direction": d}} for d in ("left", "right") * 10_000]
+    arcs = [{"arc": {"radius_m": 50, "angle_deg": 30, "direction": d}} for d in ("left", "right") * 1_000]
     path = write_yaml("huge.yaml", {"name": "huge", "road": {"segments": arcs}})
     assert main(["scenario", "validate", str(path)]) == 2
-    _one_error_line(capsys, f"{path}: road.segments: 20000 items (allowed: at most 200)")
+    _one_error_line(capsys, f"{path}: road.segments: 2000 items (allowed: at most 200)")
     long_road = write_yaml("long.yaml", {"name": "long", "road": {"segments": [{"straight": {"length_m": 5000}}] * 3}})
     assert main(["scenario", "preview", str(long_road), "-o", "x.png"]) == 2
     _one_error_line(capsys, "road.segments: the road is 15000 m long (allowed: <= 10000 m")

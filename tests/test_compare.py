@@ -11,7 +11,7 @@ import pytest
 import torch
 import yaml
 
-from lkbench.aggregate import CompareInputError, aggregate, find_run_folders, group_evaluations, read_evaluations
+from lkbench.aggregate import CompareInputError, _iqm, aggregate, find_run_folders, group_evaluations, read_evaluations
 from lkbench.compare import compare
 from lkbench.metrics import compute_metrics
 from lkbench.protocol import EVAL_SEED_BASE
@@ -133,6 +133,17 @@ def test_iqm_from_four_seeds_drops_the_best_and_the_worst(tmp_path):
     agg = aggregate(groups_of(*folders)[0][("ppo", "curved-traffic")])
     assert agg.mean["rmse_m"] == pytest.approx(0.4) and agg.iqm["rmse_m"] == pytest.approx(0.25)
     assert aggregate(groups_of(*folders[:3])[0][("ppo", "curved-traffic")]).iqm is None
+
+
+def test_the_vectorised_iqm_is_rliables_row_by_row():
+    from rliable.metrics import aggregate_iqm
+
+    rng = np.random.default_rng(3)
+    for seeds in (4, 5, 7, 10):
+        rows = rng.normal(size=(50, seeds))
+        rows[0, 1] = np.nan  # rliable (scipy) propagates a missing value
+        expected = np.array([aggregate_iqm(row) for row in rows])
+        np.testing.assert_allclose(_iqm(rows), expected, rtol=1e-12)
 
 
 def test_interval_holds_the_mean_and_shrinks_with_more_trials(tmp_path):

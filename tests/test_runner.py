@@ -12,6 +12,7 @@ import yaml
 
 from baselines.agents import BatchedPolicy
 from baselines.registry import METHODS
+from lkbench.cli import main
 from lkbench.plan import plan_from_folder, plan_run
 from lkbench.protocol import EVAL_BATCH, EVAL_SEED_BASE, load_policy, method_env
 from lkbench.run_folder import RunFolder, RunInputError
@@ -142,40 +143,39 @@ def test_scenario_overrides_are_validated_and_applied():
         plan_run("pid", TINY, seed=0, overrides=["scenario.traffic.vehicles=-1"])
 
 
-def test_cli_run_exit_codes_and_json(tmp_path):
-    def cli(*args):
-        return subprocess.run([sys.executable, "-m", "lkbench.cli", *args], capture_output=True, text=True)
-
-    bad = cli("run", "--method", "nope", "--out", str(tmp_path / "x"))
+def test_cli_run_exit_codes_and_json(tmp_path, capsys):
+    # One real process for the entry point's exit code and stderr; the rest in-process (each process
+    # imports torch and stable-baselines3 again: 3-5 s apiece).
+    bad = subprocess.run(
+        [sys.executable, "-m", "lkbench.cli", "run", "--method", "nope", "--out", str(tmp_path / "x")],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 2 and "is not a method" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "x").exists()
-    ok = cli(
-        "run",
-        "--method",
-        "pid",
-        "--scenario",
-        "straight-clear",
-        "--seed",
-        "1",
-        "--out",
-        str(tmp_path / "pid"),
-        "--json",
-    )
-    assert ok.returncode == 0, ok.stderr
-    assert METRICS <= set(json.loads(ok.stdout))
-    again = cli("run", "--method", "pid", "--scenario", "straight-clear", "--seed", "1", "--out", str(tmp_path / "pid"))
-    assert again.returncode == 2 and "already holds a run (state: complete)" in again.stderr
-    evaluated = cli("eval", str(tmp_path / "pid"), "--trials", "2", "--json")
-    assert evaluated.returncode == 0, evaluated.stderr
-    assert METRICS <= set(json.loads(evaluated.stdout)) and json.loads(evaluated.stdout)["trials"] == 2
-    shown = cli("show", str(tmp_path / "pid"))
-    assert shown.returncode == 0 and "| rmse_m |" in shown.stdout and "pid (seed 1" in shown.stdout
+
+    def cli(*args: str) -> tuple[int, str, str]:
+        code = main(list(args))
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    pid_run = ("run", "--method", "pid", "--scenario", "straight-clear", "--seed", "1", "--out", str(tmp_path / "pid"))
+    code, out, err = cli(*pid_run, "--json")
+    assert code == 0, err
+    assert METRICS <= set(json.loads(out))
+    code, _, err = cli(*pid_run)
+    assert code == 2 and "already holds a run (state: complete)" in err
+    code, out, err = cli("eval", str(tmp_path / "pid"), "--trials", "2", "--json")
+    assert code == 0, err
+    assert METRICS <= set(json.loads(out)) and json.loads(out)["trials"] == 2
+    code, out, _ = cli("show", str(tmp_path / "pid"))
+    assert code == 0 and "| rmse_m |" in out and "pid (seed 1" in out
     (tmp_path / "half").mkdir()
     (tmp_path / "half" / "status.json").write_text('{"state": "running"}')
-    refused = cli("show", str(tmp_path / "half"))
-    assert refused.returncode == 2 and "not a finished run (state: running)" in refused.stderr
-    listing = cli("methods")
-    assert listing.returncode == 0 and all(name in listing.stdout for name in METHODS)
+    code, _, err = cli("show", str(tmp_path / "half"))
+    assert code == 2 and "not a finished run (state: running)" in err
+    code, out, _ = cli("methods")
+    assert code == 0 and all(name in out for name in METHODS)
 
 
 def test_missing_blip_weights_fail_before_anything_is_written(tmp_path):
