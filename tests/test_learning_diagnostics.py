@@ -35,15 +35,21 @@ def _run(tmp_path, name, method="ppo", steps=96, overrides=()):
     return tmp_path / name
 
 
-def test_steering_statistics_of_a_window_are_known_answers(tmp_path):
+def test_action_statistics_of_a_window_are_known_answers(tmp_path):
     diagnostics = _Diagnostics(tmp_path / "diagnostics.csv", max_steering_rad=0.8, window_steps=4)
-    diagnostics.step(2, [{"steering_rad": 0.8}, {"steering_rad": -0.8}])
-    diagnostics.step(4, [{"steering_rad": 0.0}, {"steering_rad": 0.4}])
+    diagnostics.step(
+        2, [{"steering_rad": 0.8, "target_speed_kmh": 0.0}, {"steering_rad": -0.8, "target_speed_kmh": 20.0}]
+    )
+    diagnostics.step(
+        4, [{"steering_rad": 0.0, "target_speed_kmh": 30.0}, {"steering_rad": 0.4, "target_speed_kmh": 10.0}]
+    )
     diagnostics.close()
     rows = pd.read_csv(tmp_path / "diagnostics.csv").set_index("name")["value"]
     assert rows["actions/steering_mean_rad"] == pytest.approx(0.1)
     assert rows["actions/steering_std_rad"] == pytest.approx(np.std([0.8, -0.8, 0.0, 0.4]))
     assert rows["actions/steering_at_bound_fraction"] == pytest.approx(0.5)
+    assert rows["actions/target_speed_mean_kmh"] == pytest.approx(15.0)
+    assert rows["actions/target_speed_zero_fraction"] == pytest.approx(0.25)
 
 
 def test_checkpoints_are_evaluated_once_each_and_listed(tmp_path, monkeypatch):
