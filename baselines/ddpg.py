@@ -10,8 +10,10 @@ Two pieces of DrQ-v2 (Yarats et al. 2021), DDPG from pixels that trains, are set
 - ``n_steps``: n-step returns in the critic's target (:class:`NStepDictReplayBuffer`).
 
 And one of lkbench's: ``pre_tanh_penalty`` adds the mean squared pre-tanh output to the actor's loss.
-An actor output deep in tanh's flat end (full lock, or a target speed of 0) gets almost none of the
-critic's gradient (``1 - tanh^2``) and stays there; the penalty pulls it back to where it does.
+Deep in tanh's flat end (full lock, or a target speed of 0) moving the output barely moves the action
+(``1 - tanh^2``), so the critic's gradient no longer brings it back, and where that gradient points
+outwards (the critic extrapolating past the actions it has seen) Adam drives it further out; the
+penalty pulls it back.
 
 The replay buffer holds every observation twice (``obs`` and ``next_obs``); with camera images
 that is most of a run's memory, so its size is capped by ``buffer_memory_gb`` unless given.
