@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from lkbench.atomic import write_with
 from lkbench.plan import CAMERA_VIEW_M
 from lkbench.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict
 from lkbench.semantic.captioners import CAPTION_SLOTS, template_slots
@@ -322,17 +323,13 @@ def _rendered_frames(
     training = labelled_frames(settings.frames, settings.seed, view=settings.view, progress=rendered)
     validation = labelled_frames(validation_count, settings.seed + 100_000, view=settings.view)
     if frames_file is not None:
-        frames_file.parent.mkdir(parents=True, exist_ok=True)
-        partial = frames_file.with_name(f".{frames_file.name}.partial.npz")
-        np.savez(
-            partial,
-            train_images=training.images,
-            train_labels=training.labels,
-            validation_images=validation.images,
-            validation_labels=validation.labels,
-            **wanted,
-        )
-        partial.replace(frames_file)
+        arrays: dict[str, Any] = {
+            "train_images": training.images,
+            "train_labels": training.labels,
+            "validation_images": validation.images,
+            "validation_labels": validation.labels,
+        }
+        write_with(frames_file, lambda partial: np.savez(partial, **arrays, **wanted))
     return training, validation
 
 
