@@ -161,13 +161,15 @@ _ALLOWED_EGO_LANES = np.array(
 )
 
 
+_LANES_SLOT, _EGO_LANE_SLOT = list(CAPTION_SLOTS).index("lanes"), list(CAPTION_SLOTS).index("ego_lane")
+
+
 def choose_values(logits: list[np.ndarray]) -> np.ndarray:
     """(N, slots) value indices from each slot's (N, values) logits: the most likely value of each slot,
     the ego's lane among those the chosen lane count allows, so every caption is one the template writes."""
     chosen = np.stack([np.argmax(slot, axis=1) for slot in logits], axis=1)
-    lanes, ego = list(CAPTION_SLOTS).index("lanes"), list(CAPTION_SLOTS).index("ego_lane")
-    allowed = _ALLOWED_EGO_LANES[chosen[:, lanes]]
-    chosen[:, ego] = np.argmax(np.where(allowed, logits[ego], -np.inf), axis=1)
+    allowed = _ALLOWED_EGO_LANES[chosen[:, _LANES_SLOT]]
+    chosen[:, _EGO_LANE_SLOT] = np.argmax(np.where(allowed, logits[_EGO_LANE_SLOT], -np.inf), axis=1)
     return chosen
 
 
