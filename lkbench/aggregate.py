@@ -323,6 +323,9 @@ class Aggregate:
     per_seed: dict[str, list[float]]
     iqm: dict[str, float] | None = None
     iqm_ci95: dict[str, tuple[float, float]] | None = None
+    mean_draws: dict[str, np.ndarray] = field(default_factory=dict)
+    """The two-level bootstrap replicates of each interval metric's mean over seeds, (N_BOOT,) each:
+    what ``ci95`` is the percentile interval of, kept for differences between methods."""
 
 
 def _iqm(values: np.ndarray) -> np.ndarray:
@@ -353,12 +356,10 @@ def aggregate(group: Group, n_boot: int = N_BOOT, seed: int = 0) -> Aggregate:
             stacked[k].append(draws[k])
     rng = np.random.default_rng(seed)
     mean = {k: float(np.mean(v)) for k, v in per_seed.items()}
-    ci = {
-        k: percentile_interval(_two_level(np.stack(stacked[k]), lambda x: np.nanmean(x, axis=-1), rng))
-        for k in INTERVAL_METRICS
-    }
+    mean_draws = {k: _two_level(np.stack(stacked[k]), lambda x: np.nanmean(x, axis=-1), rng) for k in INTERVAL_METRICS}
+    ci = {k: percentile_interval(mean_draws[k]) for k in INTERVAL_METRICS}
     iqm = iqm_ci = None
     if len(group.evaluations) >= IQM_MIN_SEEDS:
         iqm = {k: float(_iqm(np.asarray(per_seed[k]))) for k in INTERVAL_METRICS}
         iqm_ci = {k: percentile_interval(_two_level(np.stack(stacked[k]), _iqm, rng)) for k in INTERVAL_METRICS}
-    return Aggregate(group, mean, ci, per_seed, iqm, iqm_ci)
+    return Aggregate(group, mean, ci, per_seed, iqm, iqm_ci, mean_draws)

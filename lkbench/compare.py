@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from baselines.registry import METHODS
-from lkbench import plots, tables
+from lkbench import claims, plots, tables
 from lkbench.aggregate import (
     IQM_MIN_SEEDS,
     N_BOOT,
@@ -124,6 +124,7 @@ def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list
         "",
     ]
 
+    lines += _write_claims(trained_on, home, out, written)
     by_method = {a.group.method: a for a in home}
     learned = [a.group for a in home if a.group.first.steps_trained > 0]
     for name, (methods, what) in FIGURES.items():
@@ -148,6 +149,31 @@ def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list
     written.append(path_safety)
     lines += ["", f"![steering]({path.name})", "", f"![safety]({path_safety.name})", ""]
     return lines
+
+
+def _write_claims(trained_on: str, home: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
+    """The paper's findings checked on this scenario's table (``lkbench.claims``); summary lines."""
+    checks = claims.check_claims(home)
+    if all(c.verdict == "not measured" for c in checks):
+        return ["- The paper's findings not checked: each needs two of its methods in the comparison.", ""]
+    frame = claims.claims_frame(checks)
+    stem = f"claims_{trained_on}"
+    markdown = claims.claims_markdown(checks)
+    _write_text(out / f"{stem}.md", markdown, written)
+    write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
+    written.append(out / f"{stem}.csv")
+    return [
+        f"### The paper's findings on `{trained_on}`",
+        "",
+        "Each: the difference of the two methods' means over seeds (the paper's worse minus its better; "
+        "positive where the paper's direction is measured) with a 95 % interval from the two groups' "
+        "bootstrap replicates. *holds*: the interval is above 0; *reversed*: below 0; *not separated*: it "
+        "holds 0.",
+        "",
+        markdown,
+        f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).",
+        "",
+    ]
 
 
 def _write_sample_efficiency(trained_on: str, learned: list[Group], out: Path, written: list[Path]) -> list[str]:

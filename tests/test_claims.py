@@ -1,0 +1,86 @@
+"""The paper's findings checked by `lkbench compare`: known verdicts on synthetic run folders whose
+trials drive at constant offsets, the interval of a difference, and the summary's section."""
+
+import pandas as pd
+import pytest
+
+from lkbench.aggregate import aggregate
+from lkbench.claims import PAPER_CLAIMS, Claim, check_claims, claims_markdown
+from lkbench.compare import compare
+from tests.test_compare import _markdown_rows, fake_run, groups_of
+
+RMSE = Claim("test", "a beats b", "blip-fuseppo", "vl-safe", "rmse_m")
+
+
+def _home(tmp_path, offsets_by_method):
+    folders = [
+        fake_run(tmp_path, f"{method}-{seed}", method=method, seed=seed, offsets=offsets)
+        for method, by_seed in offsets_by_method.items()
+        for seed, offsets in enumerate(by_seed)
+    ]
+    groups, left = groups_of(*folders)
+    assert left == []
+    return [aggregate(g) for g in groups.values()]
+
+
+def test_a_clear_difference_holds_with_its_interval(tmp_path):
+    home = _home(tmp_path, {"blip-fuseppo": [[0.1, 0.1], [0.12, 0.12]], "vl-safe": [[0.3, 0.3], [0.34, 0.34]]})
+    (check,) = check_claims(home, (RMSE,))
+    assert check.verdict == "holds" and check.seeds == (2, 2)
+    assert check.better_mean == pytest.approx(0.11) and check.worse_mean == pytest.approx(0.32)
+    assert check.difference == pytest.approx(0.21)
+    # Seeds resampled: the difference lies between the extreme pairs of seeds, 0.30 - 0.12 and 0.34 - 0.10.
+    low, high = check.interval
+    assert 0.18 - 1e-9 <= low <= 0.21 <= high <= 0.24 + 1e-9
+
+
+def test_reversed_and_not_separated(tmp_path):
+    reversed_home = _home(tmp_path / "r", {"blip-fuseppo": [[0.3] * 2, [0.3] * 2], "vl-safe": [[0.1] * 2, [0.1] * 2]})
+    assert check_claims(reversed_home, (RMSE,))[0].verdict == "reversed"
+    # Seeds that straddle each other: a difference whose interval holds 0.
+    mixed = _home(tmp_path / "m", {"blip-fuseppo": [[0.1] * 2, [0.3] * 2], "vl-safe": [[0.15] * 2, [0.25] * 2]})
+    (check,) = check_claims(mixed, (RMSE,))
+    assert check.verdict == "not separated" and check.interval[0] < 0 < check.interval[1]
+
+
+def test_a_missing_method_is_not_measured_and_says_which(tmp_path):
+    home = _home(tmp_path, {"blip-fuseppo": [[0.1] * 2]})
+    (check,) = check_claims(home, (RMSE,))
+    assert check.verdict == "not measured" and check.missing == ("vl-safe",)
+    assert "not measured (no vl-safe)" in claims_markdown([check])
+
+
+def test_every_paper_claim_names_a_known_method_and_a_lower_is_better_metric():
+    from baselines.registry import METHODS
+
+    for claim in PAPER_CLAIMS:
+        assert {claim.better, claim.worse} <= set(METHODS) and claim.better != claim.worse
+        assert claim.metric in ("rmse_m", "departure_rate", "steering_std")
+
+
+def test_compare_writes_the_checks_and_the_summary_shows_them(tmp_path):
+    runs = tmp_path / "runs"
+    rmse_by_method = {"blip-fuseppo": 0.1, "ppo-pid": 0.2, "ppo": 0.2, "blip-fuseppo-linear": 0.05, "vl-safe": 0.3}
+    for method, offset in rmse_by_method.items():
+        for seed in range(2):
+            fake_run(runs, f"{method}-{seed}", method=method, seed=seed, offsets=[offset] * 3)
+    report = compare([runs], tmp_path / "out")
+    frame = pd.read_csv(report.out / "claims_curved-traffic.csv")
+    assert len(frame) == len(PAPER_CLAIMS)
+    by_pair = {(r.better, r.worse, r.metric): r.verdict for r in frame.itertuples()}
+    assert by_pair[("blip-fuseppo", "vl-safe", "rmse_m")] == "holds"
+    assert by_pair[("vl-safe", "ddpg", "rmse_m")] == "not measured"
+    assert by_pair[("blip-fuseppo", "ppo-pid", "rmse_m")] == "holds"
+    assert by_pair[("ppo-pid", "ppo", "rmse_m")] == "not separated"  # equal offsets: a difference of 0
+    assert by_pair[("blip-fuseppo", "blip-fuseppo-linear", "rmse_m")] == "reversed"
+    rows = _markdown_rows((report.out / "claims_curved-traffic.md").read_text())
+    assert rows[0][-1] == "holds" and rows[0][3].startswith("+0.200 [")
+    summary = (report.out / "summary.md").read_text()
+    assert "### The paper's findings on `curved-traffic`" in summary and "](claims_curved-traffic.md)" in summary
+
+
+def test_a_comparison_without_two_of_a_claims_methods_checks_none(tmp_path):
+    fake_run(tmp_path / "runs", "ppo-0", method="ppo")
+    report = compare([tmp_path / "runs"], tmp_path / "out")
+    assert not (report.out / "claims_curved-traffic.md").exists()
+    assert "findings not checked" in (report.out / "summary.md").read_text()
