@@ -404,6 +404,7 @@ def _cmd_show(args) -> int:
 
 
 def _cmd_compare(args) -> int:
+    from lkbench.claims import claims_frame
     from lkbench.compare import CompareInputError, compare
 
     try:
@@ -427,6 +428,10 @@ def _cmd_compare(args) -> int:
                         }
                         for a in report.aggregates
                     ],
+                    "claims": {
+                        trained_on: json.loads(claims_frame(checks).to_json(orient="records"))  # NaN -> null
+                        for trained_on, checks in report.claims.items()
+                    },
                     "left_out": [{"what": item.what, "reason": item.reason} for item in report.left_out],
                     "written": [str(p) for p in report.written],
                 }
@@ -440,6 +445,14 @@ def _cmd_compare(args) -> int:
             f"grouped {g.method} on {where}: seeds {g.seeds}, rmse_m {agg.mean['rmse_m']:.3f} "
             f"[{agg.ci95['rmse_m'][0]:.3f}, {agg.ci95['rmse_m'][1]:.3f}]"
         )
+    for trained_on, checks in report.claims.items():
+        for c in checks:
+            if c.verdict != "not measured":
+                print(
+                    f"finding on {trained_on}: {c.claim.better} < {c.claim.worse} in {c.claim.metric} "
+                    f"({c.claim.name}): {c.verdict}, difference {c.difference:+.3f} "
+                    f"[{c.interval[0]:+.3f}, {c.interval[1]:+.3f}]"
+                )
     for item in report.left_out:
         print(f"left out {item.what}: {item.reason}")
     print(f"wrote {len(report.written)} files to {report.out} (start with {report.out / 'summary.md'})")

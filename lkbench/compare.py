@@ -62,6 +62,8 @@ class CompareReport:
     aggregates: list[Aggregate]
     left_out: list[LeftOut]
     written: list[Path] = field(default_factory=list)
+    claims: dict[str, list[claims.ClaimCheck]] = field(default_factory=dict)
+    """The paper's findings checked, per training scenario (where two methods of one were present)."""
 
 
 def _method_order(name: str) -> int:
@@ -94,8 +96,10 @@ def _protocol_line(agg: Aggregate) -> str:
     )
 
 
-def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
-    """Table and figures of the methods evaluated on the scenario they were trained on; summary lines."""
+def _write_home(
+    trained_on: str, home: list[Aggregate], out: Path, written: list[Path], checked: dict[str, list[claims.ClaimCheck]]
+) -> list[str]:
+    """Table, findings and figures of the methods evaluated on the scenario they were trained on; summary lines."""
     lines = [f"## Trained and evaluated on `{trained_on}`", ""]
     lines += [f"- {_protocol_line(a)}" for a in home]
     frame = tables.comparison_frame(home)
@@ -124,7 +128,7 @@ def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list
         "",
     ]
 
-    lines += _write_claims(trained_on, home, out, written)
+    lines += _write_claims(trained_on, home, out, written, checked)
     by_method = {a.group.method: a for a in home}
     learned = [a.group for a in home if a.group.first.steps_trained > 0]
     for name, (methods, what) in FIGURES.items():
@@ -151,11 +155,14 @@ def _write_home(trained_on: str, home: list[Aggregate], out: Path, written: list
     return lines
 
 
-def _write_claims(trained_on: str, home: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
+def _write_claims(
+    trained_on: str, home: list[Aggregate], out: Path, written: list[Path], checked: dict[str, list[claims.ClaimCheck]]
+) -> list[str]:
     """The paper's findings checked on this scenario's table (``lkbench.claims``); summary lines."""
     checks = claims.check_claims(home)
     if all(c.verdict == "not measured" for c in checks):
         return ["- The paper's findings not checked: each needs two of its methods in the comparison.", ""]
+    checked[trained_on] = checks
     frame = claims.claims_frame(checks)
     stem = f"claims_{trained_on}"
     markdown = claims.claims_markdown(checks)
@@ -314,6 +321,7 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
     # summary.md is written last: an interrupted compare leaves none, never an old one beside new tables.
     (out / "summary.md").unlink(missing_ok=True)
     written: list[Path] = []
+    checked: dict[str, list[claims.ClaimCheck]] = {}
 
     lines = [
         "# lkbench comparison",
@@ -326,7 +334,7 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
         mine = [a for a in aggregates if a.group.trained_on == trained_on]
         home = [a for a in mine if a.group.scenario == trained_on]
         if home:
-            lines += _write_home(trained_on, home, out, written)
+            lines += _write_home(trained_on, home, out, written, checked)
         if len({a.group.scenario for a in mine}) > 1:
             lines += _write_generalisation(trained_on, mine, out, written)
     lines += ["## Left out", ""]
@@ -334,7 +342,7 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
     lines += ["", "## Wall time", ""] + _wall_times(aggregates)
     lines += ["", "## Commands that made these runs", "", "```"] + _commands(aggregates) + ["```", ""]
     _write_text(out / "summary.md", "\n".join(lines), written)
-    return CompareReport(out, aggregates, left_out, written)
+    return CompareReport(out, aggregates, left_out, written, checked)
 
 
 def read_run(folder: Path) -> dict:

@@ -1,6 +1,8 @@
 """The paper's findings checked by `lkbench compare`: known verdicts on synthetic run folders whose
 trials drive at constant offsets, the interval of a difference, and the summary's section."""
 
+import json
+
 import pandas as pd
 import pytest
 
@@ -84,3 +86,18 @@ def test_a_comparison_without_two_of_a_claims_methods_checks_none(tmp_path):
     report = compare([tmp_path / "runs"], tmp_path / "out")
     assert not (report.out / "claims_curved-traffic.md").exists()
     assert "findings not checked" in (report.out / "summary.md").read_text()
+
+
+def test_the_cli_prints_each_checked_finding_and_its_json_holds_them(tmp_path, capsys):
+    from lkbench.cli import main
+
+    for method, offset in (("blip-fuseppo", 0.1), ("vl-safe", 0.3)):
+        fake_run(tmp_path / "runs", method, method=method, offsets=[offset] * 3)
+    assert main(["compare", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
+    printed = capsys.readouterr().out
+    assert "finding on curved-traffic: blip-fuseppo < vl-safe in rmse_m (ordering): holds, difference +0.200" in printed
+    assert "ppo-pid" not in printed  # findings without their methods are not printed
+    assert main(["compare", str(tmp_path / "runs"), "--out", str(tmp_path / "out"), "--json"]) == 0
+    checks = json.loads(capsys.readouterr().out)["claims"]["curved-traffic"]
+    assert checks[0]["verdict"] == "holds" and checks[1]["verdict"] == "not measured"
+    assert checks[1]["difference"] is None  # NaN written as null: valid JSON
