@@ -18,7 +18,7 @@ import pandas as pd
 from lkbench.aggregate import Aggregate
 from lkbench.metrics import percentile_interval
 
-__all__ = ["Claim", "ClaimCheck", "PAPER_CLAIMS", "check_claims", "claims_frame", "claims_markdown"]
+__all__ = ["Claim", "ClaimCheck", "PAPER_CLAIMS", "check_claims", "any_measured", "claims_frame", "claims_markdown"]
 
 Verdict = Literal["holds", "reversed", "not separated", "not measured"]
 
@@ -79,6 +79,11 @@ class ClaimCheck:
     missing: tuple[str, ...] = ()
     """Methods the comparison did not hold (verdict ``not measured``)."""
 
+    @property
+    def shown_difference(self) -> str:
+        """The difference and its interval as the summary and the terminal show them."""
+        return f"{self.difference:+.3f} [{self.interval[0]:+.3f}, {self.interval[1]:+.3f}]"
+
 
 def _verdict(low: float, high: float) -> Verdict:
     if low > 0:
@@ -118,6 +123,11 @@ def check_claims(home: list[Aggregate], claims: tuple[Claim, ...] = PAPER_CLAIMS
     return checks
 
 
+def any_measured(checks: list[ClaimCheck]) -> bool:
+    """Whether the comparison held both methods of at least one claim."""
+    return any(c.verdict != "not measured" for c in checks)
+
+
 def claims_frame(checks: list[ClaimCheck]) -> pd.DataFrame:
     """One row per check: the claim's fields, the verdict, the means, the difference and its interval."""
     return pd.DataFrame(
@@ -154,8 +164,8 @@ def claims_markdown(checks: list[ClaimCheck]) -> str:
             lines.append(f"| {claim.name} | {claim.paper} | - | - | - | not measured (no {', '.join(c.missing)}) |")
             continue
         measured = f"{claim.metric}: {claim.better} {c.better_mean:.3f}, {claim.worse} {c.worse_mean:.3f}"
-        interval = f"{c.difference:+.3f} [{c.interval[0]:+.3f}, {c.interval[1]:+.3f}]"
         lines.append(
-            f"| {claim.name} | {claim.paper} | {measured} | {interval} | {c.seeds[0]} / {c.seeds[1]} | {c.verdict} |"
+            f"| {claim.name} | {claim.paper} | {measured} | {c.shown_difference} | {c.seeds[0]} / {c.seeds[1]} "
+            f"| {c.verdict} |"
         )
     return "\n".join(lines) + "\n"

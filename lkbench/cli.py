@@ -450,8 +450,7 @@ def _cmd_compare(args) -> int:
             if c.verdict != "not measured":
                 print(
                     f"finding on {trained_on}: {c.claim.better} < {c.claim.worse} in {c.claim.metric} "
-                    f"({c.claim.name}): {c.verdict}, difference {c.difference:+.3f} "
-                    f"[{c.interval[0]:+.3f}, {c.interval[1]:+.3f}]"
+                    f"({c.claim.name}): {c.verdict}, difference {c.shown_difference}"
                 )
     for item in report.left_out:
         print(f"left out {item.what}: {item.reason}")

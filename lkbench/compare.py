@@ -97,7 +97,7 @@ def _protocol_line(agg: Aggregate) -> str:
 
 
 def _write_home(
-    trained_on: str, home: list[Aggregate], out: Path, written: list[Path], checked: dict[str, list[claims.ClaimCheck]]
+    trained_on: str, home: list[Aggregate], checks: list[claims.ClaimCheck], out: Path, written: list[Path]
 ) -> list[str]:
     """Table, findings and figures of the methods evaluated on the scenario they were trained on; summary lines."""
     lines = [f"## Trained and evaluated on `{trained_on}`", ""]
@@ -128,7 +128,7 @@ def _write_home(
         "",
     ]
 
-    lines += _write_claims(trained_on, home, out, written, checked)
+    lines += _write_claims(trained_on, checks, out, written)
     by_method = {a.group.method: a for a in home}
     learned = [a.group for a in home if a.group.first.steps_trained > 0]
     for name, (methods, what) in FIGURES.items():
@@ -155,14 +155,10 @@ def _write_home(
     return lines
 
 
-def _write_claims(
-    trained_on: str, home: list[Aggregate], out: Path, written: list[Path], checked: dict[str, list[claims.ClaimCheck]]
-) -> list[str]:
+def _write_claims(trained_on: str, checks: list[claims.ClaimCheck], out: Path, written: list[Path]) -> list[str]:
     """The paper's findings checked on this scenario's table (``lkbench.claims``); summary lines."""
-    checks = claims.check_claims(home)
-    if all(c.verdict == "not measured" for c in checks):
+    if not claims.any_measured(checks):
         return ["- The paper's findings not checked: each needs two of its methods in the comparison.", ""]
-    checked[trained_on] = checks
     frame = claims.claims_frame(checks)
     stem = f"claims_{trained_on}"
     markdown = claims.claims_markdown(checks)
@@ -334,7 +330,10 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
         mine = [a for a in aggregates if a.group.trained_on == trained_on]
         home = [a for a in mine if a.group.scenario == trained_on]
         if home:
-            lines += _write_home(trained_on, home, out, written, checked)
+            checks = claims.check_claims(home)
+            if claims.any_measured(checks):
+                checked[trained_on] = checks
+            lines += _write_home(trained_on, home, checks, out, written)
         if len({a.group.scenario for a in mine}) > 1:
             lines += _write_generalisation(trained_on, mine, out, written)
     lines += ["## Left out", ""]
