@@ -28,7 +28,7 @@ from lkbench.plan import CAMERA_VIEW_M
 from lkbench.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict
 from lkbench.semantic.captioners import CAPTION_SLOTS, template_slots
 from lkbench.semantic.frames import mirror_image
-from lkbench.semantic.learned import INPUT_PX, build_slot_net, choose_values, network_input, write_weights
+from lkbench.semantic.learned import INPUT_PX, build_slot_net, network_input, predict, write_weights
 from lkbench.sensors.scene import SceneFacts
 
 __all__ = [
@@ -211,18 +211,6 @@ def condition_frames(count: int, view: str = "bev") -> dict[str, LabelledFrames]
         name: labelled_frames(count, HELD_OUT_SEED_BASE + 10_000 * i, conditions, view)
         for i, (name, conditions) in enumerate(CONDITIONS.items())
     }
-
-
-def predict(net: Any, images: np.ndarray, batch: int = 512) -> np.ndarray:
-    """(N, slots) predicted value indices of ``images`` (N, INPUT_PX, INPUT_PX, 3), as the captioner chooses them."""
-    import torch
-
-    rows = []
-    with torch.inference_mode():
-        for start in range(0, len(images), batch):
-            logits = net(torch.from_numpy(images[start : start + batch]))
-            rows.append(choose_values([logits[name].numpy() for name in CAPTION_SLOTS]))
-    return np.concatenate(rows) if rows else np.zeros((0, len(CAPTION_SLOTS)), np.int64)
 
 
 def slot_accuracy(net: Any, frames: LabelledFrames) -> dict[str, Any]:

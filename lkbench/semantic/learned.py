@@ -173,6 +173,19 @@ def choose_values(logits: list[np.ndarray]) -> np.ndarray:
     return chosen
 
 
+def predict(net: Any, images: np.ndarray, batch: int = 512) -> np.ndarray:
+    """(N, slots) value indices :func:`choose_values` picks from the torch ``net``'s logits on ``images``
+    (N, INPUT_PX, INPUT_PX, 3) of :func:`network_input`, ``batch`` frames per forward pass."""
+    import torch
+
+    rows = []
+    with torch.inference_mode():
+        for start in range(0, len(images), batch):
+            logits = net(torch.from_numpy(images[start : start + batch]))
+            rows.append(choose_values([logits[name].numpy() for name in CAPTION_SLOTS]))
+    return np.concatenate(rows) if rows else np.zeros((0, len(CAPTION_SLOTS)), np.int64)
+
+
 def write_weights(folder: Path, net: Any, card: dict[str, Any]) -> None:
     """Write ``net``'s weights (float16) and ``card`` into ``folder``, each file atomically."""
     import torch
@@ -262,12 +275,9 @@ class LearnedCaptioner:
     reads_scene = False
 
     def __init__(self, folder: Path | str | None = None, view: str = "bev", source: str = "<dict>"):
-        import torch
-
         self.folder = SHIPPED_FOLDER if folder is None else Path(folder)
         self.net, self.card = read_weights(self.folder, view, source)
         self._single = NumpySlotNet({name: tensor.numpy() for name, tensor in self.net.state_dict().items()})
-        self._torch = torch
         self._values = list(CAPTION_SLOTS.values())
 
     def key(self, image: np.ndarray, scene: SceneFacts | None) -> Hashable:
@@ -279,15 +289,10 @@ class LearnedCaptioner:
         One frame goes through :class:`NumpySlotNet`, a batch through the torch network.
         """
         if images.ndim == 3:
-            logits = [row[None] for row in self._single.logits(network_input(images)[0])]
+            chosen = choose_values([row[None] for row in self._single.logits(network_input(images)[0])])
         else:
-            with self._torch.inference_mode():
-                batch = self.net(self._torch.from_numpy(network_input(images)))
-            logits = [batch[name].numpy() for name in CAPTION_SLOTS]
-        return [
-            {name: values[int(i)] for name, values, i in zip(CAPTION_SLOTS, self._values, row)}
-            for row in choose_values(logits)
-        ]
+            chosen = predict(self.net, network_input(images))
+        return [{name: values[int(i)] for name, values, i in zip(CAPTION_SLOTS, self._values, row)} for row in chosen]
 
     def caption(self, image: np.ndarray, scene: SceneFacts | None = None) -> str:
         """The caption of this frame; ``scene`` is never read (the environment passes None)."""
