@@ -300,3 +300,8 @@ class RunFolder:
             return int(last.split(",")[0])
         except (OSError, IndexError, ValueError):
             return 0
+
+    def steps_trained_since_start(self) -> int:
+        """Timesteps this run has trained since it (re)started: a resumed run's earlier ones do not count."""
+        start = int(self.read_status().get("resumed_from_step", 0)) if self.status_path.is_file() else 0
+        return max(self.last_logged_step() - start, 0)

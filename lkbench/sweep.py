@@ -533,8 +533,9 @@ class _Progress:
             state: sum(o.state == state for o in self.outcomes) for state in ("done", "skipped", "failed", "locked")
         }
         elapsed = time.perf_counter() - self.started
-        steps = sum(RunFolder(t.folder).last_logged_step() for t in running)
-        steps += sum(RunFolder(o.folder).last_logged_step() for o in self.outcomes if o.state == "done")
+        # A resumed run's steps from before this sweep are not this sweep's speed.
+        steps = sum(RunFolder(t.folder).steps_trained_since_start() for t in running)
+        steps += sum(RunFolder(o.folder).steps_trained_since_start() for o in self.outcomes if o.state == "done")
         walls = [o.wall_s for o in self.outcomes if o.state == "done"]
         # Queued runs already finished will be skipped in no time: they add nothing to the time left.
         left = self.total - len(self.outcomes) - sum(RunFolder(t.folder).state() == "complete" for t in queued)

@@ -351,3 +351,14 @@ def test_ray_missing_names_the_install_command(monkeypatch):
     with pytest.raises(SweepError, match=r"Ray is not installed \(install it with: pip install 'lkbench\[ray\]'\)"):
         RayBackend(1, None)
     assert RAY_INSTALL == "pip install 'lkbench[ray]'"
+
+
+def test_speed_counts_only_the_steps_trained_since_a_resume(tmp_path):
+    folder = tmp_path / "resumed"
+    folder.mkdir()
+    run = RunFolder(folder)
+    run.train_log_path.write_text("timestep,return\n70000,1.0\n73728,1.0\n75728,1.0\n")
+    run.write_status("running", resumed_from_step=73728)
+    assert run.steps_trained_since_start() == 2000  # not 75,728: those before 73,728 were an earlier session's
+    run.write_status("running")  # a fresh run counts every logged step
+    assert run.steps_trained_since_start() == 75728
