@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from importlib import metadata
 from typing import Any, Literal, get_args
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from baselines.precision import Precision
 from lkbench.scenario import Reward
@@ -168,9 +168,18 @@ class DDPGSettings(LearnerSettings):
     encoder: Literal["separate", "critic"] = "critic"
     """``separate``: actor and critic train their own image encoder; ``critic``: one encoder, trained by the
     critic's loss only (DrQ-v2's choice; see ``baselines/ddpg.py``)."""
-    pre_tanh_penalty: float = Field(default=0.0, ge=0)
+    pre_tanh_penalty: float = Field(default=0.01, ge=0)
     """Weight of the mean squared pre-tanh output in the actor's loss (``encoder: critic`` only): keeps the
     actor out of tanh's flat ends, where the critic's gradient no longer reaches it."""
+
+    @model_validator(mode="after")
+    def _penalty_needs_the_shared_encoder(self) -> DDPGSettings:
+        if self.pre_tanh_penalty and self.encoder != "critic":
+            raise ValueError(
+                f"pre_tanh_penalty ({self.pre_tanh_penalty}) acts in the actor update of encoder: critic only; "
+                "with encoder: separate set pre_tanh_penalty=0"
+            )
+        return self
 
 
 _DDPG_RECIPE = (
@@ -195,6 +204,14 @@ DDPG_DEPARTURES = (
         "passes per update instead of 5; " + _DDPG_RECIPE,
     ),
     Departure("normalize_reward", False, "as for the PPO family; " + _DDPG_RECIPE),
+    Departure(
+        "pre_tanh_penalty",
+        0.0,
+        "without it the actor sank into tanh's flat ends: on seeds 0 and 1 the car crawled at 2.5 km/h for "
+        "20-30k of the first 40k steps and the 20k and 40k checkpoints stalled (a tenth of the route); with it "
+        "every training episode from 10k steps on is driven to the end and those checkpoints complete it "
+        "(docs/learning.md)",
+    ),
 )
 """Defaults of :class:`DDPGSettings` that depart from lkbench's first DDPG (the paper gives none)."""
 

@@ -80,7 +80,7 @@ def test_a_critic_encoder_model_trains_saves_and_loads(tmp_path):
 
 
 def test_separate_encoders_are_stable_baselines3s_default():
-    policy = _model(encoder="separate").policy
+    policy = _model(encoder="separate", pre_tanh_penalty=0.0).policy
     assert type(policy).__name__ == "MultiInputPolicy"
     assert policy.actor.features_extractor is not policy.critic.features_extractor
 
@@ -157,6 +157,10 @@ def test_the_pre_tanh_penalty_pulls_a_saturated_actor_back():
 
 
 def test_the_pre_tanh_penalty_needs_the_critic_trained_encoder():
-    model = _model(encoder="separate", pre_tanh_penalty=0.1)
+    assert DDPGSettings().pre_tanh_penalty == 0.01 and DDPGSettings().encoder == "critic"
+    with pytest.raises(ValueError, match="with encoder: separate set pre_tanh_penalty=0"):
+        DDPGSettings(encoder="separate")  # the default penalty: the settings say what to change
+    model = _model(encoder="separate", pre_tanh_penalty=0.0)
+    model.pre_tanh_penalty = 0.1  # a PixelDDPG built without the settings checks its own
     with pytest.raises(ValueError, match="pre_tanh_penalty needs encoder: critic"):
         model.learn(40)
