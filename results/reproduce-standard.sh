@@ -5,12 +5,16 @@
 # night-rain, fog-worn-markings and dense-traffic; WORKERS runs at a time (default 2), one torch thread
 # each; then `lkbench compare`. It takes hours: on a 2-core Xeon without bf16 a PPO-family run trains
 # at ~14 steps/s beside a DDPG run (~6 steps/s), about 2.5 hours with its evaluations (a DDPG run 4-5);
-# on a 2-core Xeon with AMX a PPO-family run took 35 minutes beside a second run in bf16, and fp32
-# trains ~1.6x slower there.
+# on a 2-core AMD EPYC (fp32) at ~32 steps/s beside a DDPG run (~16 steps/s), about 1 h 10 min with
+# its evaluations; on a 2-core Xeon with AMX a PPO-family run took 35 minutes beside a second run in
+# bf16, and fp32 trains ~1.6x slower there.
 # Rerunnable: finished runs are skipped, interrupted ones resume from their last checkpoint.
 # The run folders live in results/standard/runs/ so that finished ones can be committed as the sweep
-# goes: their models, checkpoints' models and TensorBoard logs are git-ignored (a few MB each); the
-# configs, metrics, parquet logs and checkpoint evaluations that `lkbench compare` reads are kept.
+# goes, without their models (a few MB each): the final models and TensorBoard logs are git-ignored,
+# the checkpoints' models are not (an interrupted run resumes from them, also in a copy of the working
+# tree without its ignored files) and are left out when a finished run is committed:
+#   git add results/standard/runs/NAME ':(exclude)results/standard/runs/NAME/checkpoints/model_*'
+# The configs, metrics, parquet logs and checkpoint evaluations that `lkbench compare` reads are kept.
 # Beside them, blip-fuseppo with `semantic.captioner: learned` (captions from the camera frame, not from
 # the simulator's truth) x seeds 0-4, in results/standard/runs-learned-captioner (its own folder: the
 # run folders are named by method); `compare` shows it as "blip-fuseppo (captioner learned)".
