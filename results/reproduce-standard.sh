@@ -10,10 +10,10 @@
 # bf16, and fp32 trains ~1.6x slower there.
 # Rerunnable: finished runs are skipped, interrupted ones resume from their last checkpoint.
 # The run folders live in results/standard/runs/ so that finished ones can be committed as the sweep
-# goes, without their models (a few MB each): the final models and TensorBoard logs are git-ignored,
-# the checkpoints' models are not (an interrupted run resumes from them, also in a copy of the working
-# tree without its ignored files) and are left out when a finished run is committed:
-#   git add results/standard/runs/NAME ':(exclude)results/standard/runs/NAME/checkpoints/model_*'
+# goes, without their models (a few MB each): the TensorBoard logs are git-ignored, the models are not
+# (an interrupted run resumes or is evaluated from them, also in a copy of the working tree without its
+# ignored files) and are left out when a finished run is committed:
+#   git add results/standard/runs/NAME ':!*.zip' ':!*.pkl'
 # The configs, metrics, parquet logs and checkpoint evaluations that `lkbench compare` reads are kept.
 # Beside them, blip-fuseppo with `semantic.captioner: learned` (captions from the camera frame, not from
 # the simulator's truth) x seeds 0-4, in results/standard/runs-learned-captioner (its own folder: the
