@@ -13,7 +13,7 @@
 # goes, without their models (a few MB each): the TensorBoard logs are git-ignored, the models are not
 # (an interrupted run resumes or is evaluated from them, also in a copy of the working tree without its
 # ignored files) and are left out when a finished run is committed:
-#   git add results/standard/runs/NAME ':!*.zip' ':!*.pkl'
+#   R=results/standard/runs/NAME; git add "$R" ":(exclude)$R/*.zip" ":(exclude)$R/*.pkl"
 # The configs, metrics, parquet logs and checkpoint evaluations that `lkbench compare` reads are kept.
 # Beside them, blip-fuseppo with `semantic.captioner: learned` (captions from the camera frame, not from
 # the simulator's truth) x seeds 0-4, in results/standard/runs-learned-captioner (its own folder: the
