@@ -359,6 +359,6 @@ def test_speed_counts_only_the_steps_trained_since_a_resume(tmp_path):
     run = RunFolder(folder)
     run.train_log_path.write_text("timestep,return\n70000,1.0\n73728,1.0\n75728,1.0\n")
     run.write_status("running", resumed_from_step=73728)
-    assert run.steps_trained_since_start() == 2000  # not 75,728: those before 73,728 were an earlier session's
+    assert run.steps_trained_since_start() == 2000  # not 75,728: those before 73,728 were trained before the resume
     run.write_status("running")  # a fresh run counts every logged step
     assert run.steps_trained_since_start() == 75728
