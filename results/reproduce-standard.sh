@@ -20,8 +20,11 @@
 # run folders are named by method); `compare` shows it as "blip-fuseppo (captioner learned)".
 # The learners train in fp32 (`--set precision=fp32`) on every machine, so that all seeds share one
 # numeric path: `precision: auto` would pick bf16 on a CPU with AMX and fp32 on one without.
-# METHODS (comma-separated) limits the learned methods run, e.g. to add one later; LEARNED_CAPTIONER=0
-# leaves the learned-captioner runs out.
+# METHODS (comma-separated) limits the learned methods run, e.g. to add one later; SEEDS (space-separated)
+# the seeds; LEARNED_CAPTIONER=0 leaves the learned-captioner runs out, LEARNED_CAPTIONER=only runs only
+# them. Two sweeps cannot share a folder, so a core is kept busy by two processes, one per folder:
+#   WORKERS=1 LEARNED_CAPTIONER=only bash results/reproduce-standard.sh &
+#   WORKERS=1 LEARNED_CAPTIONER=0 bash results/reproduce-standard.sh &
 set -euo pipefail
 cd "$(dirname "$0")/.."
 LKBENCH=${LKBENCH:-.venv/bin/lkbench}
@@ -32,13 +35,16 @@ COMMON=(--scenarios curved-traffic --budget standard --trials 100
         --eval-scenarios night-rain,fog-worn-markings,dense-traffic --eval-trials 20
         --workers "${WORKERS:-2}" --no-compare)
 LEARNED=(--set precision=fp32)
-"$LKBENCH" sweep --methods pid --seeds 0 --out "$RUNS" "${COMMON[@]}"
-for seed in 0 1 2 3 4; do  # seed by seed: every method has its first seeds early, for a partial compare
-  if [ "${LEARNED_CAPTIONER:-1}" = 1 ]; then  # first: beside blip-fuseppo it answers "do words from the image help"
+LEARNED_CAPTIONER=${LEARNED_CAPTIONER:-1}
+[ "$LEARNED_CAPTIONER" = only ] || "$LKBENCH" sweep --methods pid --seeds 0 --out "$RUNS" "${COMMON[@]}"
+for seed in ${SEEDS:-0 1 2 3 4}; do  # seed by seed: every method has its first seeds early, for a partial compare
+  if [ "$LEARNED_CAPTIONER" != 0 ]; then  # first: beside blip-fuseppo it answers "do words from the image help"
     "$LKBENCH" sweep --methods blip-fuseppo --seeds "$seed" --set scenario.semantic.captioner=learned \
       "${LEARNED[@]}" --out "$LEARNED_RUNS" "${COMMON[@]}"
   fi
-  "$LKBENCH" sweep --methods "$METHODS" --seeds "$seed" "${LEARNED[@]}" --out "$RUNS" "${COMMON[@]}"
+  if [ "$LEARNED_CAPTIONER" != only ]; then
+    "$LKBENCH" sweep --methods "$METHODS" --seeds "$seed" "${LEARNED[@]}" --out "$RUNS" "${COMMON[@]}"
+  fi
 done
 FOLDERS=("$RUNS")
 [ -d "$LEARNED_RUNS" ] && FOLDERS+=("$LEARNED_RUNS")
