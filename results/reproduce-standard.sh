@@ -6,8 +6,9 @@
 # each; then `lkbench compare`. It takes hours: on a 2-core Xeon without bf16 a PPO-family run trains
 # at ~14 steps/s beside a DDPG run (~6 steps/s), about 2.5 hours with its evaluations (a DDPG run 4-5);
 # on a 2-core AMD EPYC (fp32) at ~32 steps/s beside a DDPG run (~16 steps/s), about 1 h 10 min with
-# its evaluations; on a 2-core Xeon with AMX a PPO-family run took 35 minutes beside a second run in
-# bf16, and fp32 trains ~1.6x slower there.
+# its evaluations; on a slower 2-core AMD EPYC (2.0 GHz, AVX2 without AVX-512) at ~7 steps/s beside a
+# DDPG run (~4 steps/s), about 4 hours (a DDPG run about 7); on a 2-core Xeon with AMX a PPO-family
+# run took 35 minutes beside a second run in bf16, and fp32 trains ~1.6x slower there.
 # Rerunnable: finished runs are skipped, interrupted ones resume from their last checkpoint.
 # The run folders live in results/standard/runs/ so that finished ones can be committed as the sweep
 # goes, without their models (a few MB each): the TensorBoard logs are git-ignored, the models are not
