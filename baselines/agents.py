@@ -14,6 +14,7 @@ import torch
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
+from baselines.ddpg import NStepDictReplayBuffer
 from baselines.ddpg import build_ddpg as build
 from baselines.fuse_ppo import MirrorPPO, policy_kwargs
 from baselines.precision import resolve_precision
@@ -23,7 +24,16 @@ from lkbench.scenario import Scenario
 from lkbench.semantic import semantic_sensors
 from lkbench.sensors.suite import ImageSensor, LidarSensor, PidSensor, Sensor
 
-__all__ = ["training_env", "build_mirror_ppo", "build_vl_safe", "build_ddpg", "BatchedPolicy", "sensors_for"]
+__all__ = [
+    "training_env",
+    "build_mirror_ppo",
+    "build_vl_safe",
+    "build_ddpg",
+    "BatchedPolicy",
+    "sensors_for",
+    "save_replay",
+    "load_replay",
+]
 
 
 def sensors_for(scenario: Scenario, keys: Sequence[str]) -> list[Sensor]:
@@ -100,6 +110,25 @@ def build_vl_safe(env, settings, seed: int, device: str, tensorboard_log: str | 
 def build_ddpg(env, settings, seed: int, device: str, tensorboard_log: str | None, steps: int):
     """stable-baselines3 DDPG over the fused extractor (see :mod:`baselines.ddpg`)."""
     return build(env, settings, seed, device, tensorboard_log, steps)
+
+
+def save_replay(model, folder: Path) -> bool:
+    """Write ``model``'s replay buffer to the new folder ``folder``; False (nothing written) for a
+    learner without one (the PPO family learns from its current rollout only)."""
+    buffer = getattr(model, "replay_buffer", None)
+    if not isinstance(buffer, NStepDictReplayBuffer):
+        return False
+    buffer.save_to(folder)
+    return True
+
+
+def load_replay(model, folder: Path) -> int:
+    """Fill ``model``'s replay buffer from ``folder`` (:func:`save_replay`'s); the transitions read,
+    0 when the folder or the buffer is missing."""
+    buffer = getattr(model, "replay_buffer", None)
+    if not isinstance(buffer, NStepDictReplayBuffer) or not (folder / "replay.json").is_file():
+        return 0
+    return buffer.load_from(folder)
 
 
 class BatchedPolicy:

@@ -16,11 +16,15 @@ outwards (the critic extrapolating past the actions it has seen) Adam drives it 
 penalty pulls it back.
 
 The replay buffer holds every observation twice (``obs`` and ``next_obs``); with camera images
-that is most of a run's memory, so its size is capped by ``buffer_memory_gb`` unless given.
+that is most of a run's memory, so its size is capped by ``buffer_memory_gb`` unless given. A run
+that is asked to stop saves it with its resume point (:meth:`NStepDictReplayBuffer.save_to`), so the
+resumed run learns from the transitions the stopped one had gathered.
 """
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
@@ -78,6 +82,48 @@ class NStepDictReplayBuffer(DictReplayBuffer):
     def __init__(self, *args: Any, n_steps: int = 3, gamma: float = 0.99, **kwargs: Any):
         super().__init__(*args, **kwargs)
         self.n_steps, self.gamma = n_steps, gamma
+
+    _STEP_ARRAYS = ("actions", "rewards", "dones", "timeouts")
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        """Every array of the buffer by file name: observations, next observations and the per-step ones."""
+        arrays = {f"obs.{key}": value for key, value in self.observations.items()}
+        arrays |= {f"next_obs.{key}": value for key, value in self.next_observations.items()}
+        return arrays | {name: getattr(self, name) for name in self._STEP_ARRAYS}
+
+    def save_to(self, folder: Path) -> None:
+        """Write the transitions held (the first ``pos`` rows, or all once full) to the new folder
+        ``folder``: one uncompressed ``.npy`` per array (no copy of gigabytes of images in memory) and
+        ``replay.json`` with the write position, last."""
+        folder.mkdir(parents=True)
+        rows = self.buffer_size if self.full else self.pos
+        for name, array in self._arrays().items():
+            np.save(folder / f"{name}.npy", array[:rows])
+        meta = {"buffer_size": self.buffer_size, "n_envs": self.n_envs, "pos": self.pos, "full": self.full}
+        (folder / "replay.json").write_text(json.dumps(meta), encoding="utf-8")
+
+    def load_from(self, folder: Path) -> int:
+        """Fill this (empty) buffer from a folder that :meth:`save_to` wrote; returns the transitions read.
+
+        The saved run stopped inside an episode, so its newest step is marked as a time-out: it still
+        bootstraps from its next observation, and no n-step return runs on into the first episode of
+        the resumed run that is stored after it.
+        """
+        meta = json.loads((folder / "replay.json").read_text(encoding="utf-8"))
+        if (meta["buffer_size"], meta["n_envs"]) != (self.buffer_size, self.n_envs):
+            raise ValueError(
+                f"{folder}: a replay buffer of {meta['buffer_size']} x {meta['n_envs']} transitions "
+                f"(this run's holds {self.buffer_size} x {self.n_envs})"
+            )
+        rows = self.buffer_size if meta["full"] else meta["pos"]
+        for name, array in self._arrays().items():
+            array[:rows] = np.load(folder / f"{name}.npy", mmap_mode="r")
+        self.pos, self.full = int(meta["pos"]), bool(meta["full"])
+        if rows:
+            newest = (self.pos - 1) % self.buffer_size
+            self.dones[newest] = 1.0
+            self.timeouts[newest] = 1.0
+        return rows * self.n_envs
 
     def _observations(
         self, stored: dict[str, np.ndarray], rows: np.ndarray, envs: np.ndarray, env: VecNormalize | None

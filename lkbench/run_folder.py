@@ -12,6 +12,9 @@ Layout::
     checkpoints/          model_N_steps.zip (+ model_N_steps_vecnormalize.pkl with normalize_reward),
                           eval-N.json, eval_steps-N.parquet, eval_episodes-N.parquet: the model after N steps
                           (a checkpoint or, N = the run's steps, the final model) on the run's scenario
+    resume/               model_N_steps.zip (+ its _vecnormalize.pkl) and, for DDPG, replay/ (its replay
+                          buffer): where a run that was asked to stop (Ctrl-C, SIGTERM) was; removed once
+                          training has ended
     eval.json, eval_steps.parquet, eval_episodes.parquet          on the scenario it was trained on
     eval-NAME.json, eval_steps-NAME.parquet, eval_episodes-NAME.parquet   driven on scenario NAME
 
@@ -29,9 +32,10 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import shutil
 import time
 import traceback
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,6 +56,7 @@ __all__ = [
     "read_json_file",
     "read_yaml_file",
     "exclusive_lock",
+    "normalizer_beside",
 ]
 
 TRAIN_LOG_COLUMNS = ("timestep", "return", "length", "mean_abs_offset_m", "mean_speed_kmh")
@@ -114,6 +119,21 @@ def exclusive_lock(lock_path: Path) -> Iterator[bool]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
+def normalizer_beside(model_path: Path) -> Path:
+    """The reward normaliser's statistics saved with the model ``model_N_steps.zip`` (``normalize_reward``)."""
+    return model_path.with_name(f"{model_path.stem}_vecnormalize.pkl")
+
+
+def _models_by_steps(folder: Path) -> list[tuple[int, Path]]:
+    """``(N, model_N_steps.zip)`` of every such file in ``folder``, fewest steps first."""
+    found = []
+    for path in folder.glob("model_*_steps.zip"):
+        middle = path.stem[len("model_") : -len("_steps")]
+        if middle.isdigit():
+            found.append((int(middle), path))
+    return sorted(found)
+
+
 @dataclass(frozen=True)
 class EvaluationFiles:
     """The three files of one evaluation: ``suffix`` is "" on the run's own scenario, else ``-NAME``."""
@@ -150,6 +170,8 @@ class RunFolder:
         self.diagnostics_path = self.path / "diagnostics.csv"
         self.tensorboard_dir = self.path / "tb"
         self.checkpoints_dir = self.path / "checkpoints"
+        self.resume_dir = self.path / "resume"
+        self.replay_dir = self.resume_dir / "replay"
 
     def __repr__(self) -> str:
         return f"RunFolder({str(self.path)!r})"
@@ -263,12 +285,7 @@ class RunFolder:
 
     def checkpoints(self) -> list[tuple[int, Path]]:
         """``(N, model_N_steps.zip)`` of every checkpoint, oldest first."""
-        found = []
-        for path in self.checkpoints_dir.glob("model_*_steps.zip"):
-            middle = path.stem[len("model_") : -len("_steps")]
-            if middle.isdigit():
-                found.append((int(middle), path))
-        return sorted(found)
+        return _models_by_steps(self.checkpoints_dir)
 
     def checkpoint_evaluation(self, steps: int) -> EvaluationFiles:
         """The files of the evaluation of the model after ``steps`` training steps (a checkpoint or the final model)."""
@@ -281,7 +298,7 @@ class RunFolder:
 
     def normalizer_path(self, steps: int) -> Path:
         """The reward normaliser's running statistics saved with the checkpoint of ``steps`` (``normalize_reward``)."""
-        return self.checkpoints_dir / f"model_{steps}_steps_vecnormalize.pkl"
+        return normalizer_beside(self.checkpoint_path(steps))
 
     def last_checkpoint(self) -> tuple[Path | None, int]:
         """The newest checkpoint and its step count N (None, 0 if none)."""
@@ -290,6 +307,28 @@ class RunFolder:
             return None, 0
         steps, path = found[-1]
         return path, steps
+
+    def resume_point(self) -> tuple[Path | None, int]:
+        """The model a stopped run left in ``resume/`` and its step count N (None, 0 if none)."""
+        found = _models_by_steps(self.resume_dir)
+        return (found[-1][1], found[-1][0]) if found else (None, 0)
+
+    def write_resume_point(self, steps: int, write: Callable[[Path, Path], None]) -> None:
+        """Replace ``resume/`` by a new resume point: ``write(model_path, replay_dir)`` fills a hidden
+        folder beside it, which then takes its place, so a run killed meanwhile keeps the old one."""
+        partial, stale = self.path / ".resume.partial", self.path / ".resume.stale"
+        for leftover in (partial, stale):
+            shutil.rmtree(leftover, ignore_errors=True)
+        partial.mkdir()
+        write(partial / f"model_{steps}_steps.zip", partial / self.replay_dir.name)
+        if self.resume_dir.exists():
+            self.resume_dir.rename(stale)
+        partial.rename(self.resume_dir)
+        shutil.rmtree(stale, ignore_errors=True)
+
+    def drop_resume_point(self) -> None:
+        """Remove ``resume/`` (training has ended: nothing resumes from it)."""
+        shutil.rmtree(self.resume_dir, ignore_errors=True)
 
     def last_logged_step(self) -> int:
         """The latest timestep in ``train.csv`` (a running run's progress; 0 when there is none)."""

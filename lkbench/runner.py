@@ -9,8 +9,11 @@ is in place, then ``complete`` (or ``failed`` / ``interrupted``), so a folder wh
 from __future__ import annotations
 
 import csv
+import logging
 import math
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, cast
@@ -22,17 +25,48 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import KVWriter
 from tqdm import tqdm
 
-from baselines.agents import training_env
+from baselines.agents import load_replay, save_replay, training_env
 from baselines.registry import LearnerSettings
 from lkbench.atomic import write_with, write_yaml
 from lkbench.plan import RunPlan, run_config
 from lkbench.protocol import evaluate, evaluate_checkpoints, load_policy, method_env
-from lkbench.run_folder import DIAGNOSTICS_COLUMNS, TRAIN_LOG_COLUMNS, RunFolder, RunInputError
+from lkbench.run_folder import DIAGNOSTICS_COLUMNS, TRAIN_LOG_COLUMNS, RunFolder, RunInputError, normalizer_beside
 
 __all__ = ["execute_run", "resume_point"]
 
 DIAGNOSTICS_WINDOW_STEPS = 2048
 """Steps per row of steering statistics for learners that do not learn in rollouts (DDPG)."""
+
+_log = logging.getLogger(__name__)
+
+
+class _StopOnSignal:
+    """While training, Ctrl-C (SIGINT) and SIGTERM ask the run to stop at the next step instead of
+    raising wherever they land (inside an update, inside the write of a resume point): the run then
+    saves where it is and raises ``KeyboardInterrupt`` itself. A second Ctrl-C stops at once.
+
+    Signal handlers belong to the main thread; elsewhere signals keep their own handling.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopOnSignal:
+        if threading.current_thread() is threading.main_thread():
+            self.previous = {sig: signal.signal(sig, self._request) for sig in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def _request(self, signum: int, frame: Any) -> None:
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        if not self.requested:
+            _log.info("stop asked: saving a resume point at the next step (Ctrl-C again to stop at once)")
+        self.requested = True
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
 
 
 class _TrainLog:
@@ -156,19 +190,27 @@ class _Diagnostics(KVWriter):
 
 
 def _callback(
-    train_log: _TrainLog, diagnostics: _Diagnostics, folder: RunFolder, every_steps: int, rollout_steps: int | None
+    train_log: _TrainLog,
+    diagnostics: _Diagnostics,
+    folder: RunFolder,
+    every_steps: int,
+    rollout_steps: int | None,
+    stop: _StopOnSignal,
 ):
-    """Feeds the train log and saves a checkpoint each time training passes a multiple of ``every_steps``.
+    """Feeds the train log, saves a checkpoint each time training passes a multiple of ``every_steps``
+    and ends training at the next step once ``stop`` is requested.
 
     With ``rollout_steps`` (on-policy methods, which learn in whole rollouts) ``every_steps`` is a
     multiple of it and checkpoints are saved when the next rollout starts, i.e. after the update on
     the last one: a checkpoint of step N holds what N steps taught, and resuming from it trains the
     same rollouts an uninterrupted run would (a save at the rollout's last step would lose its update).
+    ``resume_steps`` is the step the model stands at: for those methods the start of the rollout
+    being collected (nothing has learnt from its steps yet), else the last step taken.
     """
 
     class RunCallback(BaseCallback):
         def _on_training_start(self) -> None:
-            self.saved_at = self.num_timesteps
+            self.saved_at = self.resume_steps = self.num_timesteps
             self.logger.output_formats.append(diagnostics)
 
         def _checkpoint(self) -> None:
@@ -182,12 +224,16 @@ def _callback(
         def _on_rollout_start(self) -> None:
             if rollout_steps:
                 self._checkpoint()
+                self.resume_steps = self.num_timesteps
 
         def _on_step(self) -> bool:
+            if stop.requested:
+                return False  # an off-policy learner does not store this step: resume_steps stays put
             train_log.step(self.num_timesteps, self.locals["dones"], self.locals["infos"], self.logger)
             diagnostics.step(self.num_timesteps, self.locals["infos"])
             if not rollout_steps:
                 self._checkpoint()
+                self.resume_steps = self.num_timesteps
             return True
 
     return RunCallback()
@@ -203,22 +249,47 @@ def _checkpoint_every(plan: RunPlan) -> tuple[int, int | None]:
 
 
 def resume_point(plan: RunPlan, run: RunFolder) -> tuple[Path | None, int, bool]:
-    """Where an unfinished run goes on: (checkpoint or None, steps trained, whether training has ended).
+    """Where an unfinished run goes on: (model or None, steps trained, whether training has ended).
 
-    ``model.zip`` is written once training has ended: then only the evaluation is left to do.
+    ``model.zip`` is written once training has ended: then only the evaluation is left to do. Else
+    the model is the newer of the last checkpoint and the resume point a stopped run saved.
     """
-    if plan.method.trains and run.model_path.is_file():
+    if not plan.method.trains:
+        return None, 0, False
+    if run.model_path.is_file():
         return None, plan.steps, True
-    checkpoint, steps = run.last_checkpoint() if plan.method.trains else (None, 0)
-    return checkpoint, steps, False
+    checkpoint, checkpoint_steps = run.last_checkpoint()
+    resume, resume_steps = run.resume_point()
+    # At equal steps the resume point wins: it may hold a replay buffer.
+    if resume is not None and resume_steps >= checkpoint_steps:
+        return resume, resume_steps, False
+    return checkpoint, checkpoint_steps, False
+
+
+def _save_resume_point(run: RunFolder, model: Any, steps: int) -> None:
+    """Save ``model`` (set back to ``steps``) with its reward normaliser and replay buffer in ``resume/``."""
+    model.num_timesteps = steps
+    normalizer = model.get_vec_normalize_env()
+
+    def write(model_path: Path, replay_dir: Path) -> None:
+        model.save(model_path)
+        if normalizer is not None:
+            normalizer.save(str(normalizer_beside(model_path)))
+        save_replay(model, replay_dir)
+
+    run.write_resume_point(steps, write)
 
 
 def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bool = False) -> dict[str, Any]:
     """Train (unless classical), evaluate and write the run folder; returns eval metrics (with ``ci95``).
 
-    With ``resume`` the folder is an unfinished run of this plan: training continues from its last
-    checkpoint (the step count, weights and optimiser state; DDPG's replay buffer is not saved and
-    starts empty), or from scratch when it has none.
+    With ``resume`` the folder is an unfinished run of this plan: training continues from the newer of
+    its last checkpoint and its resume point (the step count, weights and optimiser state), or from
+    scratch when it has neither. Only a resume point holds DDPG's replay buffer: from a checkpoint
+    (a run that was killed rather than asked to stop) DDPG goes on with an empty one.
+
+    Asked to stop while training (Ctrl-C, SIGTERM), the run saves a resume point at the step it has
+    reached (see :class:`_StopOnSignal`), marks itself ``interrupted`` and raises ``KeyboardInterrupt``.
     """
     out = Path(out)
     run = RunFolder(out)
@@ -230,7 +301,8 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     else:
         run.create()
     started = time.time()
-    run.write_status("running", started_unix=started, resumed_from_step=done_steps)
+    resumed: dict[str, int] = {"resumed_from_step": done_steps}
+    run.write_status("running", started_unix=started, **resumed)
     if not resume:
         write_yaml(run.config_path, run_config(plan))
     torch.set_num_threads(plan.threads)
@@ -249,7 +321,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                         lambda: method_env(plan.method, plan.scenario), n_envs=plan.n_envs, seed=plan.seed + done_steps
                     ),
                     cast(LearnerSettings, plan.settings),  # a method that trains has a learner's settings
-                    run.normalizer_path(done_steps) if checkpoint is not None else None,
+                    normalizer_beside(checkpoint) if checkpoint is not None else None,
                 )
                 if checkpoint is None:
                     model = plan.method.build_model(
@@ -259,6 +331,9 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                     model = load_policy(
                         plan.method, checkpoint, plan.device, env=vec_env, tensorboard_log=str(run.tensorboard_dir)
                     )
+                    if checkpoint.parent == run.resume_dir and (replayed := load_replay(model, run.replay_dir)):
+                        resumed["replay_transitions_restored"] = replayed
+                        run.write_status("running", started_unix=started, **resumed)
                 train_log = _TrainLog(
                     run.train_log_path, plan.steps, plan.n_envs, show_progress, resume_from=done_steps
                 )
@@ -269,15 +344,25 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                     rollout or DIAGNOSTICS_WINDOW_STEPS,
                     done_steps,
                 )
-                model.learn(
-                    plan.steps - done_steps,
-                    callback=_callback(train_log, diagnostics, run, every, rollout),
-                    tb_log_name="run",
-                    reset_num_timesteps=checkpoint is None,
-                )
-                train_log.close()
-                write_with(run.model_path, lambda tmp: model.save(tmp))
-                vec_env.close()
+                with _StopOnSignal() as stop:
+                    callback = _callback(train_log, diagnostics, run, every, rollout, stop)
+                    model.learn(
+                        plan.steps - done_steps,
+                        callback=callback,
+                        tb_log_name="run",
+                        reset_num_timesteps=checkpoint is None,
+                    )
+                    # A stop asked during the last update came too late to cut training short.
+                    cut_short = stop.requested and model.num_timesteps < plan.steps
+                    if cut_short and callback.resume_steps > done_steps:
+                        _save_resume_point(run, model, callback.resume_steps)
+                if not cut_short:
+                    train_log.close()
+                    write_with(run.model_path, lambda tmp: model.save(tmp))
+                    run.drop_resume_point()
+                    vec_env.close()
+                if stop.requested:
+                    raise KeyboardInterrupt
             else:
                 write_with(run.train_log_path, lambda tmp: tmp.write_text(",".join(TRAIN_LOG_COLUMNS) + "\n"))
                 model = None
@@ -304,7 +389,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                 started_unix=started,
                 finished_unix=finished,
                 wall_s=finished - started,
-                resumed_from_step=done_steps,
+                **resumed,
             )
             return result
     finally:

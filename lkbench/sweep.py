@@ -437,8 +437,9 @@ class LocalBackend:
                 process.kill()
 
 
-WORKER_STOP_S = 30.0
-"""How long an interrupted sweep waits for a worker to mark its run ``interrupted`` before killing it."""
+WORKER_STOP_S = 180.0
+"""How long an interrupted sweep waits for a worker to save its run's resume point (DDPG's holds its
+replay buffer: gigabytes) and mark it ``interrupted`` before killing it."""
 
 
 def _raise_interrupt(signum, frame) -> None:

@@ -9,7 +9,8 @@
 # its evaluations; on a slower 2-core AMD EPYC (2.0 GHz, AVX2 without AVX-512) at ~7 steps/s beside a
 # DDPG run (~4 steps/s), about 4 hours (a DDPG run about 7); on a 2-core Xeon with AMX a PPO-family
 # run took 35 minutes beside a second run in bf16, and fp32 trains ~1.6x slower there.
-# Rerunnable: finished runs are skipped, interrupted ones resume from their last checkpoint.
+# Rerunnable: finished runs are skipped, interrupted ones resume from their last checkpoint or, when
+# they were stopped with SIGTERM or Ctrl-C, from the resume point saved then (DDPG: with its replay buffer).
 # The run folders live in results/standard/runs/ so that finished ones can be committed as the sweep
 # goes, without their models (a few MB each): the TensorBoard logs are git-ignored, the models are not
 # (an interrupted run resumes or is evaluated from them, also in a copy of the working tree without its

@@ -164,3 +164,47 @@ def test_the_pre_tanh_penalty_needs_the_critic_trained_encoder():
     model.pre_tanh_penalty = 0.1  # a PixelDDPG built without the settings checks its own
     with pytest.raises(ValueError, match="pre_tanh_penalty needs encoder: critic"):
         model.learn(40)
+
+
+def test_a_saved_replay_buffer_loads_back_with_its_newest_step_ending_the_episode(tmp_path):
+    from gymnasium import spaces
+
+    space = spaces.Dict({"x": spaces.Box(-10, 10, (2,), np.float32), "image": spaces.Box(0, 255, (1, 2, 2), np.uint8)})
+    action_space = spaces.Box(-1, 1, (1,))
+    saved = NStepDictReplayBuffer(4, space, action_space, n_steps=3, gamma=0.5)
+    for t in range(6):  # wraps round: full, writing at row 2
+        saved.add(
+            {"x": np.full((1, 2), t, np.float32), "image": np.full((1, 1, 2, 2), t, np.uint8)},
+            {"x": np.full((1, 2), t + 0.5, np.float32), "image": np.full((1, 1, 2, 2), t + 1, np.uint8)},
+            np.array([[t / 10]], np.float32),
+            np.array([t + 1.0], np.float32),
+            np.array([0.0], np.float32),
+            [{}],
+        )
+    saved.save_to(tmp_path / "replay")
+    loaded = NStepDictReplayBuffer(4, space, action_space, n_steps=3, gamma=0.5)
+    assert loaded.load_from(tmp_path / "replay") == 4
+    assert (loaded.pos, loaded.full) == (2, True)
+    for key in ("x", "image"):
+        assert np.array_equal(loaded.observations[key], saved.observations[key])
+        assert np.array_equal(loaded.next_observations[key], saved.next_observations[key])
+    assert np.array_equal(loaded.actions, saved.actions) and np.array_equal(loaded.rewards, saved.rewards)
+    # Step 5 (row 1), the newest, now ends its episode as a time-out: it bootstraps, returns stop there.
+    assert loaded.dones[:, 0].tolist() == [0, 1, 0, 0] and loaded.timeouts[:, 0].tolist() == [0, 1, 0, 0]
+    loaded.add(
+        {"x": np.full((1, 2), 9, np.float32), "image": np.zeros((1, 1, 2, 2), np.uint8)},
+        {"x": np.full((1, 2), 9.5, np.float32), "image": np.zeros((1, 1, 2, 2), np.uint8)},
+        np.array([[0.0]], np.float32),
+        np.array([100.0], np.float32),
+        np.array([0.0], np.float32),
+        [{}],
+    )
+    sample = loaded._get_samples(np.array([0, 1]))  # steps 4 and 5, the resumed run's first step after them
+    assert sample.rewards.flatten().tolist() == pytest.approx([5 + 0.5 * 6, 6])
+    assert sample.dones.flatten().tolist() == [0, 0]
+
+    empty = NStepDictReplayBuffer(4, space, action_space)
+    empty.save_to(tmp_path / "empty")
+    assert NStepDictReplayBuffer(4, space, action_space).load_from(tmp_path / "empty") == 0
+    with pytest.raises(ValueError, match=r"replay buffer of 4 x 1 transitions \(this run's holds 8 x 1\)"):
+        NStepDictReplayBuffer(8, space, action_space).load_from(tmp_path / "replay")

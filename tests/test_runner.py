@@ -16,7 +16,7 @@ from lkbench.cli import main
 from lkbench.plan import plan_from_folder, plan_run
 from lkbench.protocol import EVAL_BATCH, EVAL_SEED_BASE, load_policy, method_env
 from lkbench.run_folder import RunFolder, RunInputError
-from lkbench.runner import execute_run
+from lkbench.runner import execute_run, resume_point
 from lkbench.scenario import scenario_from_dict
 
 TINY = scenario_from_dict(
@@ -275,3 +275,92 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypat
     execute_run(plan_from_folder(out), out, show_progress=False, resume=True)
     assert RunFolder(out).state() == "complete"
     assert (out / "model.zip").read_bytes() == model_bytes and (out / "train.csv").read_bytes() == log_bytes
+
+
+def _stop_politely_at(timestep_wanted: int, monkeypatch) -> None:
+    """Send this process SIGTERM once training logs ``timestep_wanted``, as ``kill PID`` would."""
+    import os
+    import signal
+    import threading
+
+    from lkbench import runner
+
+    assert threading.current_thread() is threading.main_thread()  # where the run takes its signals
+    real_step = runner._TrainLog.step
+
+    def step(self, timestep, *args):
+        real_step(self, timestep, *args)
+        if timestep == timestep_wanted:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(runner._TrainLog, "step", step)
+
+
+def test_a_run_asked_to_stop_saves_a_resume_point_at_its_last_rollout_and_goes_on_from_it(tmp_path, monkeypatch):
+    plan = plan_run(
+        "ppo",
+        TINY,
+        steps=96,
+        seed=3,
+        device="cpu",
+        eval_trials=1,
+        overrides=["n_steps=32", "batch_size=32", "n_epochs=1"],
+    )
+    out = tmp_path / "run"
+    _stop_politely_at(80, monkeypatch)
+    with pytest.raises(KeyboardInterrupt):
+        execute_run(plan, out, show_progress=False)
+    monkeypatch.undo()
+    run = RunFolder(out)
+    # The rollout begun at step 64 taught nothing yet: the model stands at 64, as its checkpoint does.
+    assert run.state() == "interrupted" and run.resume_point() == (out / "resume" / "model_64_steps.zip", 64)
+    assert load_policy(METHODS["ppo"], out / "resume" / "model_64_steps.zip").num_timesteps == 64
+    assert not (out / "resume" / "replay").exists()  # PPO keeps no replay buffer
+    execute_run(plan_from_folder(out), out, show_progress=False, resume=True)
+    status = json.loads((out / "status.json").read_text())
+    assert status["state"] == "complete" and status["resumed_from_step"] == 64
+    assert "replay_transitions_restored" not in status
+    assert load_policy(METHODS["ppo"], out / "model.zip").num_timesteps == 96
+    assert not (out / "resume").exists()  # training has ended: nothing resumes from it
+
+
+def test_a_stopped_ddpg_run_resumes_with_its_replay_buffer(tmp_path, monkeypatch):
+    plan = plan_run("ddpg", TINY, steps=200, seed=3, device="cpu", eval_trials=1, overrides=["learning_starts=20"])
+    out = tmp_path / "run"
+    _stop_politely_at(50, monkeypatch)
+    with pytest.raises(KeyboardInterrupt):
+        execute_run(plan, out, show_progress=False)
+    monkeypatch.undo()
+    run = RunFolder(out)
+    # Checkpoints every 40 steps; the stop came in at step 51, whose transition is dropped: 50 kept.
+    assert run.last_checkpoint()[1] == 40 and run.resume_point()[1] == 50
+    assert json.loads((out / "resume" / "replay" / "replay.json").read_text())["pos"] == 50
+    assert len(pd.read_csv(out / "train.csv")) > 0
+    execute_run(plan_from_folder(out), out, show_progress=False, resume=True)
+    status = json.loads((out / "status.json").read_text())
+    assert status["state"] == "complete" and status["resumed_from_step"] == 50
+    assert status["replay_transitions_restored"] == 50
+    # DDPG collects in chunks of train_freq (4) steps: resumed at 50, its last chunk ends at 202.
+    assert load_policy(METHODS["ddpg"], out / "model.zip").num_timesteps == 202
+    assert not (out / "resume").exists()
+
+
+def test_a_stop_that_comes_with_the_last_rollout_keeps_the_trained_model(tmp_path, monkeypatch):
+    plan = plan_run(
+        "ppo",
+        TINY,
+        steps=64,
+        seed=3,
+        device="cpu",
+        eval_trials=1,
+        overrides=["n_steps=32", "batch_size=32", "n_epochs=1"],
+    )
+    out = tmp_path / "run"
+    _stop_politely_at(64, monkeypatch)  # the last step: its rollout's update still runs, training has ended
+    with pytest.raises(KeyboardInterrupt):
+        execute_run(plan, out, show_progress=False)
+    monkeypatch.undo()
+    assert RunFolder(out).state() == "interrupted" and not (out / "resume").exists()
+    assert load_policy(METHODS["ppo"], out / "model.zip").num_timesteps == 64
+    _, steps, trained = resume_point(plan, RunFolder(out))
+    assert (steps, trained) == (64, True)  # resuming only evaluates
