@@ -225,18 +225,23 @@ def test_eval_rewrites_its_own_evaluation_and_puts_another_scenario_beside_it(tm
         evaluate_run(out, trials=0)
 
 
-def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypatch):
-    from lkbench import runner
-
-    plan = plan_run(
+def _tiny_ppo_plan(steps: int):
+    """PPO on TINY in rollouts of 32 steps, one evaluation trial: the resume tests' run."""
+    return plan_run(
         "ppo",
         TINY,
-        steps=96,
+        steps=steps,
         seed=3,
         device="cpu",
         eval_trials=1,
         overrides=["n_steps=32", "batch_size=32", "n_epochs=1"],
     )
+
+
+def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypatch):
+    from lkbench import runner
+
+    plan = _tiny_ppo_plan(steps=96)
     out = tmp_path / "run"
     real_step = runner._TrainLog.step
 
@@ -277,8 +282,9 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, monkeypat
     assert (out / "model.zip").read_bytes() == model_bytes and (out / "train.csv").read_bytes() == log_bytes
 
 
-def _stop_politely_at(timestep_wanted: int, monkeypatch) -> None:
-    """Send this process SIGTERM once training logs ``timestep_wanted``, as ``kill PID`` would."""
+def _run_stopped_at(plan, out, timestep_wanted: int, monkeypatch) -> RunFolder:
+    """Run ``plan`` into ``out`` and send this process SIGTERM once training logs ``timestep_wanted``,
+    as ``kill PID`` would; the run must end by raising KeyboardInterrupt."""
     import os
     import signal
     import threading
@@ -294,24 +300,16 @@ def _stop_politely_at(timestep_wanted: int, monkeypatch) -> None:
             os.kill(os.getpid(), signal.SIGTERM)
 
     monkeypatch.setattr(runner._TrainLog, "step", step)
-
-
-def test_a_run_asked_to_stop_saves_a_resume_point_at_its_last_rollout_and_goes_on_from_it(tmp_path, monkeypatch):
-    plan = plan_run(
-        "ppo",
-        TINY,
-        steps=96,
-        seed=3,
-        device="cpu",
-        eval_trials=1,
-        overrides=["n_steps=32", "batch_size=32", "n_epochs=1"],
-    )
-    out = tmp_path / "run"
-    _stop_politely_at(80, monkeypatch)
     with pytest.raises(KeyboardInterrupt):
         execute_run(plan, out, show_progress=False)
     monkeypatch.undo()
-    run = RunFolder(out)
+    return RunFolder(out)
+
+
+def test_a_run_asked_to_stop_saves_a_resume_point_at_its_last_rollout_and_goes_on_from_it(tmp_path, monkeypatch):
+    plan = _tiny_ppo_plan(steps=96)
+    out = tmp_path / "run"
+    run = _run_stopped_at(plan, out, 80, monkeypatch)
     # The rollout begun at step 64 taught nothing yet: the model stands at 64, as its checkpoint does.
     assert run.state() == "interrupted" and run.resume_point() == (out / "resume" / "model_64_steps.zip", 64)
     assert load_policy(METHODS["ppo"], out / "resume" / "model_64_steps.zip").num_timesteps == 64
@@ -327,11 +325,7 @@ def test_a_run_asked_to_stop_saves_a_resume_point_at_its_last_rollout_and_goes_o
 def test_a_stopped_ddpg_run_resumes_with_its_replay_buffer(tmp_path, monkeypatch):
     plan = plan_run("ddpg", TINY, steps=200, seed=3, device="cpu", eval_trials=1, overrides=["learning_starts=20"])
     out = tmp_path / "run"
-    _stop_politely_at(50, monkeypatch)
-    with pytest.raises(KeyboardInterrupt):
-        execute_run(plan, out, show_progress=False)
-    monkeypatch.undo()
-    run = RunFolder(out)
+    run = _run_stopped_at(plan, out, 50, monkeypatch)
     # Checkpoints every 40 steps; the stop came in at step 51, whose transition is dropped: 50 kept.
     assert run.last_checkpoint()[1] == 40 and run.resume_point()[1] == 50
     assert json.loads((out / "resume" / "replay" / "replay.json").read_text())["pos"] == 50
@@ -346,21 +340,11 @@ def test_a_stopped_ddpg_run_resumes_with_its_replay_buffer(tmp_path, monkeypatch
 
 
 def test_a_stop_that_comes_with_the_last_rollout_keeps_the_trained_model(tmp_path, monkeypatch):
-    plan = plan_run(
-        "ppo",
-        TINY,
-        steps=64,
-        seed=3,
-        device="cpu",
-        eval_trials=1,
-        overrides=["n_steps=32", "batch_size=32", "n_epochs=1"],
-    )
+    plan = _tiny_ppo_plan(steps=64)
     out = tmp_path / "run"
-    _stop_politely_at(64, monkeypatch)  # the last step: its rollout's update still runs, training has ended
-    with pytest.raises(KeyboardInterrupt):
-        execute_run(plan, out, show_progress=False)
-    monkeypatch.undo()
-    assert RunFolder(out).state() == "interrupted" and not (out / "resume").exists()
+    # The last step: its rollout's update still runs and training has ended.
+    run = _run_stopped_at(plan, out, 64, monkeypatch)
+    assert run.state() == "interrupted" and not (out / "resume").exists()
     assert load_policy(METHODS["ppo"], out / "model.zip").num_timesteps == 64
-    _, steps, trained = resume_point(plan, RunFolder(out))
+    _, steps, trained = resume_point(plan, run)
     assert (steps, trained) == (64, True)  # resuming only evaluates
