@@ -126,7 +126,7 @@ def load_replay(model, folder: Path) -> int:
     """Fill ``model``'s replay buffer from ``folder`` (:func:`save_replay`'s); the transitions read,
     0 when the folder or the buffer is missing."""
     buffer = getattr(model, "replay_buffer", None)
-    if not isinstance(buffer, NStepDictReplayBuffer) or not (folder / "replay.json").is_file():
+    if not isinstance(buffer, NStepDictReplayBuffer) or not folder.is_dir():
         return 0
     return buffer.load_from(folder)
 

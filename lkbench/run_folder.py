@@ -134,6 +134,15 @@ def _models_by_steps(folder: Path) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
+def _newest_model(folder: Path) -> tuple[Path | None, int]:
+    """The ``model_N_steps.zip`` in ``folder`` with the most steps, and N (None, 0 if none)."""
+    found = _models_by_steps(folder)
+    if not found:
+        return None, 0
+    steps, path = found[-1]
+    return path, steps
+
+
 @dataclass(frozen=True)
 class EvaluationFiles:
     """The three files of one evaluation: ``suffix`` is "" on the run's own scenario, else ``-NAME``."""
@@ -296,22 +305,13 @@ class RunFolder:
         results = [read_json_file(path) for path in self.checkpoints_dir.glob("eval-*.json")]
         return sorted(results, key=lambda result: result["steps_trained"])
 
-    def normalizer_path(self, steps: int) -> Path:
-        """The reward normaliser's running statistics saved with the checkpoint of ``steps`` (``normalize_reward``)."""
-        return normalizer_beside(self.checkpoint_path(steps))
-
     def last_checkpoint(self) -> tuple[Path | None, int]:
         """The newest checkpoint and its step count N (None, 0 if none)."""
-        found = self.checkpoints()
-        if not found:
-            return None, 0
-        steps, path = found[-1]
-        return path, steps
+        return _newest_model(self.checkpoints_dir)
 
     def resume_point(self) -> tuple[Path | None, int]:
         """The model a stopped run left in ``resume/`` and its step count N (None, 0 if none)."""
-        found = _models_by_steps(self.resume_dir)
-        return (found[-1][1], found[-1][0]) if found else (None, 0)
+        return _newest_model(self.resume_dir)
 
     def write_resume_point(self, steps: int, write: Callable[[Path, Path], None]) -> None:
         """Replace ``resume/`` by a new resume point: ``write(model_path, replay_dir)`` fills a hidden

@@ -215,10 +215,7 @@ def _callback(
 
         def _checkpoint(self) -> None:
             if self.num_timesteps // every_steps > self.saved_at // every_steps:
-                normalizer = self.model.get_vec_normalize_env()
-                if normalizer is not None:
-                    write_with(folder.normalizer_path(self.num_timesteps), lambda tmp: normalizer.save(str(tmp)))
-                write_with(folder.checkpoint_path(self.num_timesteps), lambda tmp: self.model.save(tmp))
+                _save_model(self.model, folder.checkpoint_path(self.num_timesteps))
                 self.saved_at = self.num_timesteps
 
         def _on_rollout_start(self) -> None:
@@ -266,15 +263,20 @@ def resume_point(plan: RunPlan, run: RunFolder) -> tuple[Path | None, int, bool]
     return checkpoint, checkpoint_steps, False
 
 
+def _save_model(model: Any, model_path: Path) -> None:
+    """``model`` at ``model_path`` and, with ``normalize_reward``, its reward normaliser beside it."""
+    normalizer = model.get_vec_normalize_env()
+    if normalizer is not None:
+        write_with(normalizer_beside(model_path), lambda tmp: normalizer.save(str(tmp)))
+    write_with(model_path, lambda tmp: model.save(tmp))
+
+
 def _save_resume_point(run: RunFolder, model: Any, steps: int) -> None:
     """Save ``model`` (set back to ``steps``) with its reward normaliser and replay buffer in ``resume/``."""
     model.num_timesteps = steps
-    normalizer = model.get_vec_normalize_env()
 
     def write(model_path: Path, replay_dir: Path) -> None:
-        model.save(model_path)
-        if normalizer is not None:
-            normalizer.save(str(normalizer_beside(model_path)))
+        _save_model(model, model_path)
         save_replay(model, replay_dir)
 
     run.write_resume_point(steps, write)

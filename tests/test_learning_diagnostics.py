@@ -14,7 +14,7 @@ import torch
 from lkbench import protocol
 from lkbench.compare import compare
 from lkbench.plan import plan_from_folder, plan_run
-from lkbench.run_folder import RunFolder, RunInputError
+from lkbench.run_folder import RunFolder, RunInputError, normalizer_beside
 from lkbench.runner import _Diagnostics, execute_run
 from lkbench.tables import sample_efficiency_frame
 from tests.test_runner import TINY
@@ -122,7 +122,7 @@ def test_a_resumed_run_keeps_its_reward_statistics(tmp_path):
     def vec_env():
         return make_vec_env(lambda: protocol.method_env(plan.method, plan.scenario), n_envs=1, seed=0)
 
-    saved = RunFolder(out).normalizer_path(32)
+    saved = normalizer_beside(RunFolder(out).checkpoint_path(32))
     resumed = training_env(vec_env(), plan.settings, saved)
     assert isinstance(resumed, VecNormalize)
     assert resumed.ret_rms.count == VecNormalize.load(str(saved), vec_env()).ret_rms.count > 1
