@@ -11,14 +11,13 @@ import argparse
 import json
 import logging
 import os
-import signal
 import sys
-import threading
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from lkbench.scenario import InputProblems, ScenarioError, load_scenario, shipped_scenarios
+from lkbench.stopping import sigterm_interrupts
 
 __all__ = ["main"]
 
@@ -855,11 +854,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``lkbench`` console script."""
     args = build_parser().parse_args(argv)
     _show_library_log()
-    # A polite kill (SIGTERM) ends a command as Ctrl-C does: runs marked interrupted, workers stopped.
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _interrupt) if in_main_thread else None
     try:
-        return args.func(args)
+        # A polite kill (SIGTERM) ends a command as Ctrl-C does: runs marked interrupted, workers stopped.
+        with sigterm_interrupts():
+            return args.func(args)
     except InputProblems as exc:
         for line in exc.problems:
             print(line, file=sys.stderr)
@@ -875,13 +873,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         # the printing is cut short. Point stdout at nothing so the interpreter's final flush is quiet.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    finally:
-        if in_main_thread:
-            signal.signal(signal.SIGTERM, previous)
-
-
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

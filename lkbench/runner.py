@@ -11,9 +11,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any, cast
@@ -31,6 +29,7 @@ from lkbench.atomic import write_with, write_yaml
 from lkbench.plan import RunPlan, run_config
 from lkbench.protocol import evaluate, evaluate_checkpoints, load_policy, method_env
 from lkbench.run_folder import DIAGNOSTICS_COLUMNS, TRAIN_LOG_COLUMNS, RunFolder, RunInputError, normalizer_beside
+from lkbench.stopping import StopAtNextStep
 
 __all__ = ["execute_run", "resume_point"]
 
@@ -38,35 +37,6 @@ DIAGNOSTICS_WINDOW_STEPS = 2048
 """Steps per row of steering statistics for learners that do not learn in rollouts (DDPG)."""
 
 _log = logging.getLogger(__name__)
-
-
-class _StopOnSignal:
-    """While training, Ctrl-C (SIGINT) and SIGTERM ask the run to stop at the next step instead of
-    raising wherever they land (inside an update, inside the write of a resume point): the run then
-    saves where it is and raises ``KeyboardInterrupt`` itself. A second Ctrl-C stops at once.
-
-    Signal handlers belong to the main thread; elsewhere signals keep their own handling.
-    """
-
-    def __init__(self) -> None:
-        self.requested = False
-        self.previous: dict[int, Any] = {}
-
-    def __enter__(self) -> _StopOnSignal:
-        if threading.current_thread() is threading.main_thread():
-            self.previous = {sig: signal.signal(sig, self._request) for sig in (signal.SIGINT, signal.SIGTERM)}
-        return self
-
-    def _request(self, signum: int, frame: Any) -> None:
-        if self.requested and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        if not self.requested:
-            _log.info("stop asked: saving a resume point at the next step (Ctrl-C again to stop at once)")
-        self.requested = True
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
 
 
 class _TrainLog:
@@ -195,7 +165,7 @@ def _callback(
     folder: RunFolder,
     every_steps: int,
     rollout_steps: int | None,
-    stop: _StopOnSignal,
+    stop: StopAtNextStep,
 ):
     """Feeds the train log, saves a checkpoint each time training passes a multiple of ``every_steps``
     and ends training at the next step once ``stop`` is requested.
@@ -291,7 +261,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     (a run that was killed rather than asked to stop) DDPG goes on with an empty one.
 
     Asked to stop while training (Ctrl-C, SIGTERM), the run saves a resume point at the step it has
-    reached (see :class:`_StopOnSignal`), marks itself ``interrupted`` and raises ``KeyboardInterrupt``.
+    reached (see :class:`StopAtNextStep`), marks itself ``interrupted`` and raises ``KeyboardInterrupt``.
     """
     out = Path(out)
     run = RunFolder(out)
@@ -346,7 +316,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                     rollout or DIAGNOSTICS_WINDOW_STEPS,
                     done_steps,
                 )
-                with _StopOnSignal() as stop:
+                with StopAtNextStep() as stop:
                     callback = _callback(train_log, diagnostics, run, every, rollout, stop)
                     model.learn(
                         plan.steps - done_steps,

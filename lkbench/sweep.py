@@ -15,7 +15,6 @@ import logging
 import multiprocessing
 import os
 import shutil
-import signal
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -33,6 +32,7 @@ from lkbench.policies import ALLOWED_SPECS, default_name, is_factory
 from lkbench.protocol import EVAL_SEED_BASE
 from lkbench.run_folder import RunFolder, exclusive_lock, read_json_file
 from lkbench.scenario import SCENARIO_DIR, InputProblems, format_errors, load_scenario
+from lkbench.stopping import interrupt_once_on_stop
 
 __all__ = [
     "SweepSpec",
@@ -409,7 +409,7 @@ class LocalBackend:
 
     def __init__(self, workers: int):
         self.pool = ProcessPoolExecutor(
-            max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_stop_on_sigterm
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=interrupt_once_on_stop
         )
 
     def submit(self, task: Task):
@@ -440,15 +440,6 @@ class LocalBackend:
 WORKER_STOP_S = 180.0
 """How long an interrupted sweep waits for a worker to save its run's resume point (DDPG's holds its
 replay buffer: gigabytes) and mark it ``interrupted`` before killing it."""
-
-
-def _raise_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
-
-
-def _stop_on_sigterm() -> None:
-    """Worker set-up: SIGTERM interrupts the run as Ctrl-C does (a background job may ignore SIGINT)."""
-    signal.signal(signal.SIGTERM, _raise_interrupt)
 
 
 RAY_LEAN_ENVIRONMENT = {

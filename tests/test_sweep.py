@@ -224,7 +224,10 @@ def test_two_sweeps_on_one_folder_refuse_and_a_locked_run_is_not_touched(tmp_pat
     assert resumed.returncode == 2 and "is being run by another process" in resumed.stderr
 
 
-def test_a_sweep_killed_halfway_finishes_on_rerun_without_redoing_finished_runs(tmp_path, scenarios):
+def _sweep_killed_at_first_checkpoint(tmp_path, how: signal.Signals) -> tuple[list[str], int]:
+    """Start a pid + ppo sweep in a session of its own, send its process group ``how`` once ppo has
+    written a checkpoint (``kill -SIG -PGID``: the sweep and its worker both get it); the sweep's
+    arguments and exit code."""
     args = [
         "--methods",
         "pid,ppo",
@@ -248,8 +251,26 @@ def test_a_sweep_killed_halfway_finishes_on_rerun_without_redoing_finished_runs(
     deadline = time.time() + 120
     while not list((ppo / "checkpoints").glob("model_*_steps.zip")) and time.time() < deadline:
         time.sleep(0.1)
-    os.killpg(process.pid, signal.SIGKILL)
-    process.wait()
+    os.killpg(process.pid, how)
+    return args, process.wait(timeout=300)
+
+
+def test_a_sweep_stopped_by_sigterm_marks_its_run_interrupted_and_goes_on_from_it(tmp_path, scenarios):
+    args, returncode = _sweep_killed_at_first_checkpoint(tmp_path, signal.SIGTERM)
+    assert returncode == 130
+    assert json.loads((tmp_path / "out" / "sweep.json").read_text())["state"] == "interrupted"
+    ppo = RunFolder(tmp_path / "out" / "tiny__ppo__seed0")
+    assert ppo.state() == "interrupted"  # the worker's second SIGTERM (from the sweep) cut nothing short
+    stopped_at = max(ppo.last_checkpoint()[1], ppo.resume_point()[1])
+    rerun = cli(*args)
+    assert rerun.returncode == 0, rerun.stderr
+    assert "1 done, 1 skipped, 0 failed" in rerun.stdout
+    assert json.loads(ppo.status_path.read_text())["resumed_from_step"] == stopped_at > 0
+
+
+def test_a_sweep_killed_halfway_finishes_on_rerun_without_redoing_finished_runs(tmp_path, scenarios):
+    args, _ = _sweep_killed_at_first_checkpoint(tmp_path, signal.SIGKILL)
+    ppo = tmp_path / "out" / "tiny__ppo__seed0"
     assert RunFolder(tmp_path / "out" / "tiny__pid__seed0").state() == "complete"
     assert (
         RunFolder(ppo).state() == "running" and not (ppo / "model.zip").exists()
