@@ -90,6 +90,7 @@ class Evaluation:
     target_speed_kmh: float
     metrics: dict
     command: tuple[str, ...] = ()
+    """The command that reruns the run (see :func:`rerun_command`); empty when none was recorded."""
     machine: str = "not recorded"
     wall_s: float = float("nan")
     outside: bool = False
@@ -198,7 +199,7 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                         lane_width_m=float(data["lane_width_m"]),
                         target_speed_kmh=float(data["target_speed_kmh"]),
                         metrics={k: float(data[k]) for k in METRIC_KEYS},
-                        command=tuple(config.get("command") or ()),
+                        command=rerun_command(config),
                         machine=_machine(config.get("machine")),
                         wall_s=float(data.get("wall_s", "nan")),
                         outside="policy" in config,
@@ -209,6 +210,17 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
             except (TypeError, ValueError) as exc:
                 left_out.append(LeftOut(str(path), f"a value is not as lkbench wrote it ({exc})"))
     return evaluations, left_out
+
+
+def rerun_command(config: dict) -> tuple[str, ...]:
+    """The command a run folder's ``config.yaml`` recorded, with the learner's precision pinned when
+    the command left it to ``auto``: ``auto`` picks bf16 on a CPU with AMX and fp32 elsewhere, so the
+    bare command would train another run on another machine."""
+    command = tuple(config.get("command") or ())
+    precision = (config.get("method_settings") or {}).get("precision")
+    if command[1:2] != ("run",) or precision is None or any(part.startswith("precision=") for part in command):
+        return command
+    return (*command, "--set", f"precision={precision}")
 
 
 def shown_method(method: str, config: dict) -> str:

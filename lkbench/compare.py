@@ -339,7 +339,9 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
     lines += ["## Left out", ""]
     lines += [f"- `{item.what}`: {item.reason}" for item in left_out] or ["Nothing: every evaluation found was used."]
     lines += ["", "## Wall time", ""] + _wall_times(aggregates)
-    lines += ["", "## Commands that made these runs", "", "```"] + _commands(aggregates) + ["```", ""]
+    lines += ["", "## Commands that rerun these runs", ""]
+    lines += ["Each as recorded, with the precision pinned where `auto` chose it (it depends on the CPU).", ""]
+    lines += ["```", *_commands(aggregates), "```", ""]
     _write_text(out / "summary.md", "\n".join(lines), written)
     return CompareReport(out, aggregates, left_out, written, checked)
 

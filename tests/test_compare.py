@@ -11,7 +11,15 @@ import pytest
 import torch
 import yaml
 
-from lkbench.aggregate import CompareInputError, _iqm, aggregate, find_run_folders, group_evaluations, read_evaluations
+from lkbench.aggregate import (
+    CompareInputError,
+    _iqm,
+    aggregate,
+    find_run_folders,
+    group_evaluations,
+    read_evaluations,
+    rerun_command,
+)
 from lkbench.compare import compare
 from lkbench.metrics import compute_metrics
 from lkbench.protocol import EVAL_SEED_BASE
@@ -290,6 +298,20 @@ def test_every_figure_is_written_and_the_summary_links_them(tmp_path):
     assert "budget `quick`, 8192 training steps, seeds [0, 1], 2 trials" in summary
     assert "lkbench eval" in summary and "lkbench run --method ddpg" in summary
     assert not list(report.out.glob("*.tmp*"))
+
+
+def test_the_rerun_command_pins_the_precision_that_auto_chose():
+    run = ("lkbench", "run", "--method", "ppo", "--seed", "0")
+    assert rerun_command({"command": list(run), "method_settings": {"precision": "fp32"}}) == (
+        *run,
+        "--set",
+        "precision=fp32",
+    )
+    pinned = (*run, "--set", "precision=bf16")
+    assert rerun_command({"command": list(pinned), "method_settings": {"precision": "bf16"}}) == pinned
+    classical = ("lkbench", "run", "--method", "pid")
+    assert rerun_command({"command": list(classical), "method_settings": {"lookahead_m": 8.0}}) == classical
+    assert rerun_command({}) == ()
 
 
 def test_cli_compare_json_and_exit_codes(tmp_path):
