@@ -54,9 +54,11 @@ def sigterm_interrupts() -> Iterator[None]:
 
 def interrupt_once_on_stop() -> None:
     """For the rest of the process, the first SIGINT or SIGTERM interrupts and later ones are ignored
-    (a sweep's worker: Ctrl-C in a terminal reaches it, then the sweep's SIGTERM)."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _interrupt_once)
+    (a sweep's worker: Ctrl-C in a terminal reaches it, then the sweep's SIGTERM). A SIGINT that the
+    process was started ignoring (a background job's) stays ignored."""
+    signal.signal(signal.SIGTERM, _interrupt_once)
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, _interrupt_once)
 
 
 class StopAtNextStep:

@@ -39,10 +39,11 @@ def test_while_training_stop_requests_only_ask_and_a_later_sigterm_is_ignored():
         signal.raise_signal(signal.SIGTERM)  # after training: the stop is already under way
 
 
-def test_a_second_ctrl_c_while_training_stops_at_once():
+def test_a_second_ctrl_c_while_training_stops_at_once_and_the_handlers_come_back():
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN in a background job
     with pytest.raises(KeyboardInterrupt), StopAtNextStep() as stop:
         signal.raise_signal(signal.SIGINT)
         assert stop.requested
         signal.raise_signal(signal.SIGINT)
         pytest.fail("the second Ctrl-C must interrupt")
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
