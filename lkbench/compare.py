@@ -263,23 +263,40 @@ def _wall_times(aggs: list[Aggregate]) -> list[str]:
         for e in agg.group.evaluations:
             if e.suffix:
                 elsewhere[e.folder] = elsewhere.get(e.folder, 0.0) + e.wall_s
-    lines = []
+    lines, untimed = [], 0
     for agg in aggs:
         if agg.group.scenario != agg.group.trained_on:
             continue
-        walls = [e.run.read_status().get("wall_s", float("nan")) for e in agg.group.evaluations]
-        others = [elsewhere.get(e.folder, 0.0) for e in agg.group.evaluations]
+        timed = [(e, wall) for e in agg.group.evaluations if (wall := e.run.wall_s()) is not None]
+        untimed += len(agg.group.evaluations) - len(timed)
+        if not timed:
+            lines.append(f"| {agg.group.method} | {len(agg.group.evaluations)} | 0 | - | - | - |")
+            continue
+        walls = [wall for _, wall in timed]
+        others = [elsewhere.get(e.folder, 0.0) for e, _ in timed]
         lines.append(
-            f"| {agg.group.method} | {len(walls)} | {np.nanmean(walls):.0f} | {np.mean(others):.0f} | "
-            f"{np.nansum(walls) + sum(others):.0f} |"
+            f"| {agg.group.method} | {len(agg.group.evaluations)} | {len(timed)} | {np.mean(walls):.0f} | "
+            f"{np.mean(others):.0f} | {sum(walls) + sum(others):.0f} |"
         )
     machines = sorted({e.machine for a in aggs for e in a.group.evaluations})
+    note = (
+        [
+            "",
+            f"{untimed} run(s) not timed: an older lkbench resumed them and kept only the time of their last part.",
+        ]
+        if untimed
+        else []
+    )
     return (
         [
-            "| method | runs | mean s per run: train + evaluation | mean s per run: other scenarios | total s |",
-            "|---|---|---|---|---|",
+            "Over every part of a run that was stopped and resumed; the means and totals are those of the timed runs.",
+            "",
+            "| method | runs | timed | mean s per run: train + evaluation | mean s per run: other scenarios "
+            "| total s |",
+            "|---|---|---|---|---|---|",
         ]
         + lines
+        + note
         + ["", "Runs made on: " + "; ".join(machines) + "."]
     )
 

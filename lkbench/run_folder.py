@@ -3,7 +3,8 @@
 Layout::
 
     config.yaml           the resolved scenario, method settings, seed, versions, command
-    status.json           {"state": running | complete | failed | interrupted, ...}
+    status.json           {"state": running | complete | failed | interrupted, ...}; a resumed run's
+                          earlier_wall_s: the time its earlier parts took (wall_s of a complete run counts it)
     model.zip             the trained model (written once training has ended); an outside policy's model file
     vecnormalize.pkl      an outside policy's VecNormalize statistics, when it was given them
     train.csv             one row per training episode (TRAIN_LOG_COLUMNS)
@@ -202,13 +203,14 @@ class RunFolder:
         write_json(self.status_path, {"state": state, **fields})
 
     @contextmanager
-    def marking_failures(self, started_unix: float) -> Iterator[None]:
+    def marking_failures(self, started_unix: float, **fields: Any) -> Iterator[None]:
         """Work on the folder; if the work raises, ``status.json`` says ``interrupted`` (Ctrl-C, SIGTERM)
-        or ``failed`` (with the error and traceback) before the exception goes on."""
+        or ``failed`` (with the error and traceback) before the exception goes on; ``fields`` (what a
+        resumed run carries on, such as ``resumed_from_step``) go into either."""
         try:
             yield
         except KeyboardInterrupt:
-            self.write_status("interrupted", started_unix=started_unix, stopped_unix=time.time())
+            self.write_status("interrupted", started_unix=started_unix, stopped_unix=time.time(), **fields)
             raise
         except Exception as exc:
             self.write_status(
@@ -216,8 +218,27 @@ class RunFolder:
                 started_unix=started_unix,
                 error=f"{type(exc).__name__}: {exc}",
                 traceback=traceback.format_exc(),
+                **fields,
             )
             raise
+
+    def earlier_wall_s(self) -> float | None:
+        """Seconds the unfinished run in this folder has worked so far, over all its parts, read before
+        it is resumed: a part ends when it was stopped or, killed, at the folder's newest write. None
+        where a part's time was not recorded (a run resumed by an lkbench that kept no time)."""
+        status = self.read_status() if self.status_path.is_file() else {}
+        if "started_unix" not in status or (status.get("resumed_from_step") and "earlier_wall_s" not in status):
+            return None
+        ended = status.get("stopped_unix") or max(p.stat().st_mtime for p in self.path.rglob("*") if p.is_file())
+        return float(status.get("earlier_wall_s", 0.0)) + max(0.0, ended - status["started_unix"])
+
+    def wall_s(self) -> float | None:
+        """Seconds a complete run took over all its parts; None where an older lkbench resumed it and
+        kept only its last part's time."""
+        status = self.read_status()
+        if status.get("resumed_from_step") and "earlier_wall_s" not in status:
+            return None
+        return float(status["wall_s"]) if "wall_s" in status else None
 
     def require_folder(self) -> None:
         if not self.path.is_dir():

@@ -266,14 +266,19 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     out = Path(out)
     run = RunFolder(out)
     checkpoint, done_steps, trained = None, 0, False
+    earlier_wall_s: float | None = 0.0
     if resume:
         if run.state() == "complete":
             raise RunInputError(f"--resume: {out} is already complete (allowed: an unfinished run folder)")
         checkpoint, done_steps, trained = resume_point(plan, run)
+        earlier_wall_s = run.earlier_wall_s()
     else:
         run.create()
     started = time.time()
-    resumed: dict[str, int] = {"resumed_from_step": done_steps}
+    # What every status of this part carries on: where it resumed and, when known, how long it has worked.
+    resumed: dict[str, float] = {"resumed_from_step": done_steps}
+    if earlier_wall_s is not None:
+        resumed["earlier_wall_s"] = earlier_wall_s
     run.write_status("running", started_unix=started, **resumed)
     if not resume:
         write_yaml(run.config_path, run_config(plan))
@@ -283,7 +288,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     train_log: _TrainLog | None = None
     diagnostics: _Diagnostics | None = None
     try:
-        with run.marking_failures(started):
+        with run.marking_failures(started, **resumed):
             if trained:
                 model = load_policy(plan.method, run.model_path, plan.device)
             elif plan.method.trains:
@@ -360,7 +365,7 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                 "complete",
                 started_unix=started,
                 finished_unix=finished,
-                wall_s=finished - started,
+                wall_s=finished - started + (earlier_wall_s or 0.0),
                 **resumed,
             )
             return result

@@ -300,6 +300,16 @@ def test_every_figure_is_written_and_the_summary_links_them(tmp_path):
     assert not list(report.out.glob("*.tmp*"))
 
 
+def test_the_wall_time_table_leaves_out_runs_whose_earlier_parts_went_untimed(tmp_path):
+    fake_run(tmp_path / "runs", "a", seed=0)
+    fake_run(tmp_path / "runs", "b", seed=1)
+    resumed_by_older_lkbench = {"state": "complete", "wall_s": 3.0, "resumed_from_step": 4096}
+    (tmp_path / "runs" / "b" / "status.json").write_text(json.dumps(resumed_by_older_lkbench))
+    summary = (compare([tmp_path / "runs"], tmp_path / "out").out / "summary.md").read_text()
+    assert "| ppo | 2 | 1 | 12 | 0 | 12 |" in summary
+    assert "1 run(s) not timed: an older lkbench resumed them" in summary
+
+
 def test_the_rerun_command_pins_the_precision_that_auto_chose():
     run = ("lkbench", "run", "--method", "ppo", "--seed", "0")
     assert rerun_command({"command": list(run), "method_settings": {"precision": "fp32"}}) == (

@@ -1,6 +1,7 @@
 """`lkbench run`: every method trains briefly, writes the contract's run folder, reloads and predicts the same."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -314,9 +315,18 @@ def test_a_run_asked_to_stop_saves_a_resume_point_at_its_last_rollout_and_goes_o
     assert run.state() == "interrupted" and run.resume_point() == (out / "resume" / "model_64_steps.zip", 64)
     assert load_policy(METHODS["ppo"], out / "resume" / "model_64_steps.zip").num_timesteps == 64
     assert not (out / "resume" / "replay").exists()  # PPO keeps no replay buffer
+    stopped = run.read_status()
     execute_run(plan_from_folder(out), out, show_progress=False, resume=True)
     status = json.loads((out / "status.json").read_text())
     assert status["state"] == "complete" and status["resumed_from_step"] == 64
+    # Its time counts both parts: the first one's, from start to stop, and this one's.
+    first_part_s = stopped["stopped_unix"] - stopped["started_unix"]
+    assert status["earlier_wall_s"] == pytest.approx(first_part_s) and first_part_s > 0
+    assert (
+        run.wall_s()
+        == status["wall_s"]
+        == pytest.approx(first_part_s + status["finished_unix"] - status["started_unix"])
+    )
     assert "replay_transitions_restored" not in status
     assert load_policy(METHODS["ppo"], out / "model.zip").num_timesteps == 96
     assert not (out / "resume").exists()  # training has ended: nothing resumes from it
@@ -348,3 +358,30 @@ def test_a_stop_that_comes_with_the_last_rollout_keeps_the_trained_model(tmp_pat
     assert load_policy(METHODS["ppo"], out / "model.zip").num_timesteps == 64
     _, steps, trained = resume_point(plan, run)
     assert (steps, trained) == (64, True)  # resuming only evaluates
+
+
+def test_a_runs_time_adds_up_its_parts_and_is_unknown_where_a_part_went_unrecorded(tmp_path):
+    run = RunFolder(tmp_path / "run")
+    run.path.mkdir()
+
+    def status(**fields):
+        run.status_path.write_text(json.dumps(fields))
+
+    status(state="interrupted", started_unix=1000.0, stopped_unix=1060.0, resumed_from_step=64, earlier_wall_s=40.0)
+    assert run.earlier_wall_s() == 100.0
+    # Killed: the part ended at the folder's newest write.
+    status(state="running", started_unix=1000.0, resumed_from_step=0)
+    log = run.path / "train.csv"
+    log.write_text("timestep\n")
+    os.utime(log, (1030.0, 1030.0))
+    os.utime(run.status_path, (1000.0, 1000.0))
+    assert run.earlier_wall_s() == 30.0
+    # An older lkbench resumed it and kept no time of its earlier parts.
+    status(state="interrupted", started_unix=1000.0, stopped_unix=1060.0, resumed_from_step=64)
+    assert run.earlier_wall_s() is None
+    status(state="complete", wall_s=500.0, resumed_from_step=64)
+    assert run.wall_s() is None
+    status(state="complete", wall_s=500.0, resumed_from_step=64, earlier_wall_s=200.0)
+    assert run.wall_s() == 500.0
+    status(state="complete", wall_s=500.0, resumed_from_step=0)
+    assert run.wall_s() == 500.0
