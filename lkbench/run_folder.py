@@ -227,10 +227,17 @@ class RunFolder:
         it is resumed: a part ends when it was stopped or, killed, at the folder's newest write. None
         where a part's time was not recorded (a run resumed by an lkbench that kept no time)."""
         status = self.read_status() if self.status_path.is_file() else {}
-        if "started_unix" not in status or (status.get("resumed_from_step") and "earlier_wall_s" not in status):
+        if "started_unix" not in status or ("earlier_wall_s" not in status and not self._first_part(status)):
             return None
         ended = status.get("stopped_unix") or max(p.stat().st_mtime for p in self.path.rglob("*") if p.is_file())
         return float(status.get("earlier_wall_s", 0.0)) + max(0.0, ended - status["started_unix"])
+
+    def _first_part(self, status: dict[str, Any]) -> bool:
+        """Whether the part that wrote ``status`` (one of an lkbench that kept no ``earlier_wall_s``) was
+        the run's first: it started from nothing and wrote ``config.yaml``, which resumed parts keep."""
+        return not status.get("resumed_from_step") and (
+            self.config_path.is_file() and self.config_path.stat().st_mtime >= status["started_unix"] - 1.0
+        )
 
     def wall_s(self) -> float | None:
         """Seconds a complete run took over all its parts; None where an older lkbench resumed it and

@@ -370,13 +370,19 @@ def test_a_runs_time_adds_up_its_parts_and_is_unknown_where_a_part_went_unrecord
     status(state="interrupted", started_unix=1000.0, stopped_unix=1060.0, resumed_from_step=64, earlier_wall_s=40.0)
     assert run.earlier_wall_s() == 100.0
     # Killed: the part ended at the folder's newest write.
-    status(state="running", started_unix=1000.0, resumed_from_step=0)
+    status(state="running", started_unix=1000.0, resumed_from_step=0, earlier_wall_s=0.0)
     log = run.path / "train.csv"
     log.write_text("timestep\n")
     os.utime(log, (1030.0, 1030.0))
     os.utime(run.status_path, (1000.0, 1000.0))
     assert run.earlier_wall_s() == 30.0
-    # An older lkbench resumed it and kept no time of its earlier parts.
+    # An older lkbench kept no time of earlier parts: known only for the first part, which wrote config.yaml.
+    status(state="interrupted", started_unix=1000.0, stopped_unix=1060.0)
+    run.config_path.write_text("seed: 0\n")
+    os.utime(run.config_path, (1000.2, 1000.2))
+    assert run.earlier_wall_s() == 60.0
+    os.utime(run.config_path, (900.0, 900.0))  # written by an earlier part: this one was resumed
+    assert run.earlier_wall_s() is None
     status(state="interrupted", started_unix=1000.0, stopped_unix=1060.0, resumed_from_step=64)
     assert run.earlier_wall_s() is None
     status(state="complete", wall_s=500.0, resumed_from_step=64)
