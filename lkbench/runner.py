@@ -9,7 +9,6 @@ is in place, then ``complete`` (or ``failed`` / ``interrupted``), so a folder wh
 from __future__ import annotations
 
 import csv
-import logging
 import math
 import sys
 import time
@@ -35,8 +34,6 @@ __all__ = ["execute_run", "resume_point"]
 
 DIAGNOSTICS_WINDOW_STEPS = 2048
 """Steps per row of steering statistics for learners that do not learn in rollouts (DDPG)."""
-
-_log = logging.getLogger(__name__)
 
 
 class _TrainLog:
