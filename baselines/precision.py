@@ -7,19 +7,23 @@ the optimiser state stay fp32, and so do the weights (autocast casts copies). So
 one precision loads and runs in the other: only :func:`set_precision` changes.
 
 ``auto`` is bf16 where the device computes it natively (a CPU with AVX512-BF16 or AMX, a CUDA GPU
-with bf16 support) and fp32 elsewhere; pick ``fp32`` for results that repeat bit for bit on any CPU.
+with bf16 support) and fp32 elsewhere. ``fp32`` repeats bit for bit on one machine; where the kernels
+use another instruction set (:func:`kernel_isa`: AVX2 against AVX-512, say) its sums run in another
+order and the last bits differ from the first update on (``lkbench bench determinism``). bf16's
+kernels differ between CPU generations even where the instruction set's name is the same.
 """
 
 from __future__ import annotations
 
 import logging
+import platform
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal, get_args
 
 if TYPE_CHECKING:
     from torch import nn
 
-__all__ = ["PRECISIONS", "Precision", "native_bf16", "resolve_precision", "set_precision"]
+__all__ = ["PRECISIONS", "Precision", "cpu_model", "kernel_isa", "native_bf16", "resolve_precision", "set_precision"]
 
 log = logging.getLogger(__name__)
 
@@ -29,12 +33,31 @@ PRECISIONS: tuple[str, ...] = get_args(Precision)
 _CPU_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 
 
-def _cpu_flags() -> set[str]:
+def _cpuinfo(field: str) -> list[str]:
+    """The values of ``field`` in Linux's ``/proc/cpuinfo``, one per core; none elsewhere."""
     try:
         text = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
     except OSError:
-        return set()
-    return {flag for line in text.splitlines() if line.startswith("flags") for flag in line.split(":", 1)[1].split()}
+        return []
+    return [line.split(":", 1)[1].strip() for line in text.splitlines() if line.split(":", 1)[0].strip() == field]
+
+
+def _cpu_flags() -> set[str]:
+    return {flag for flags in _cpuinfo("flags") for flag in flags.split()}
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``AMD EPYC``, ``Intel(R) Xeon(R) Platinum ...``), or its architecture
+    where the system does not say."""
+    return next(iter(_cpuinfo("model name")), "") or platform.processor() or platform.machine()
+
+
+def kernel_isa() -> str:
+    """The instruction set torch's CPU kernels dispatch to here: ``AVX512``, ``AVX2`` or ``DEFAULT``.
+    fp32 results cannot repeat bit for bit between CPUs where it differs."""
+    import torch
+
+    return str(torch.backends.cpu.get_cpu_capability())
 
 
 def native_bf16(device: str) -> bool:

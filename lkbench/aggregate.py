@@ -16,7 +16,7 @@ from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 import pandas as pd
@@ -91,7 +91,10 @@ class Evaluation:
     metrics: dict
     command: tuple[str, ...] = ()
     """The command that reruns the run (see :func:`rerun_command`); empty when none was recorded."""
-    machine: str = "not recorded"
+    machines: tuple[str, ...] = ()
+    """Where the run's parts worked (:func:`_machine_text` of each); only its first part's where
+    ``machines_known`` is false (a run that an older lkbench resumed)."""
+    machines_known: bool = True
     wall_s: float = float("nan")
     outside: bool = False
     """An outside policy's (``lkbench eval --policy``): trained, if at all, outside lkbench."""
@@ -141,12 +144,19 @@ def find_run_folders(paths: Iterable[Path]) -> tuple[list[Path], list[LeftOut]]:
     return folders, left_out
 
 
-def _machine(recorded: dict | None) -> str:
+def _machine_text(recorded: Any) -> str:
+    """One machine record (``config.yaml``'s ``machine``) as a line of text."""
     if not recorded:
         return "not recorded"
+    kernels = (
+        f"{recorded['kernels']} kernels{', native bf16' if recorded.get('native_bf16') else ''}, "
+        if "kernels" in recorded
+        else ""
+    )
+    gpu = f", {recorded['gpu']}" if "gpu" in recorded else ""
     return (
-        f"{recorded['platform']}, {recorded['processor']}, {recorded['cpus']} CPUs, "
-        f"{recorded['torch_threads']} torch thread(s)"
+        f"{recorded['processor']}, {kernels}{recorded['cpus']} CPUs, {recorded['torch_threads']} torch thread(s)"
+        f"{gpu}, {recorded['platform']}"
     )
 
 
@@ -161,6 +171,8 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
         except RunInputError as exc:
             left_out.append(LeftOut(str(folder), str(exc)))
             continue
+        parts = run.machines()
+        recorded_machines: list[Any] = parts if parts is not None else [config.get("machine")]
         for files in run.evaluations():
             path, suffix = files.json_path, files.suffix
             try:
@@ -200,7 +212,8 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                         target_speed_kmh=float(data["target_speed_kmh"]),
                         metrics={k: float(data[k]) for k in METRIC_KEYS},
                         command=rerun_command(config),
-                        machine=_machine(config.get("machine")),
+                        machines=tuple(map(_machine_text, recorded_machines)),
+                        machines_known=parts is not None,
                         wall_s=float(data.get("wall_s", "nan")),
                         outside="policy" in config,
                     )

@@ -542,7 +542,7 @@ def _cmd_bench(args) -> int:
     _check_cores("--threads", args.threads)
     if args.device not in ("cpu", "cuda"):
         raise UsageError(f"--device: {args.device!r} (allowed: cpu, cuda)")
-    if args.what in ("train", "eval", "sweep") and not method.trains:
+    if args.what in ("train", "eval", "sweep", "determinism") and not method.trains:
         raise UsageError(f"--method: {method.name} does not train (allowed: a method that trains, e.g. blip-fuseppo)")
     from lkbench.device import resolve_device
     from lkbench.run_folder import RunInputError
@@ -787,9 +787,13 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.set_defaults(func=_cmd_sweep)
 
     bench = commands.add_parser("bench", help="measure speeds, side by side in one run")
-    bench.add_argument("what", choices=["env", "lane-detector", "train", "eval", "semantic", "captioner", "sweep"])
     bench.add_argument(
-        "--method", default="blip-fuseppo", help="the method `bench train`, `bench eval` and `bench sweep` use"
+        "what", choices=["env", "lane-detector", "train", "eval", "semantic", "captioner", "sweep", "determinism"]
+    )
+    bench.add_argument(
+        "--method",
+        default="blip-fuseppo",
+        help="the method `bench train`, `bench eval`, `bench sweep` and `bench determinism` use",
     )
     bench.add_argument("--scenario", default="curved-traffic", metavar="FILE")
     bench.add_argument("--seconds", type=float, default=5.0, help="time spent on each measured side")

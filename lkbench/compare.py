@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import shlex
 import time
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -278,7 +279,6 @@ def _wall_times(aggs: list[Aggregate]) -> list[str]:
             f"| {agg.group.method} | {len(agg.group.evaluations)} | {len(timed)} | {np.mean(walls):.0f} | "
             f"{np.mean(others):.0f} | {sum(walls) + sum(others):.0f} |"
         )
-    machines = sorted({e.machine for a in aggs for e in a.group.evaluations})
     note = (
         [
             "",
@@ -297,7 +297,27 @@ def _wall_times(aggs: list[Aggregate]) -> list[str]:
         ]
         + lines
         + note
-        + ["", "Runs made on: " + "; ".join(machines) + "."]
+        + [""]
+        + _machines(aggs)
+    )
+
+
+def _machines(aggs: list[Aggregate]) -> list[str]:
+    """Each machine the runs worked on and how many did: fp32 runs cannot repeat bit for bit on a CPU
+    whose kernels use another instruction set."""
+    runs = {e.folder: e for agg in aggs for e in agg.group.evaluations}
+    counts = Counter(machine for e in runs.values() for machine in e.machines)
+    moved = sum(len(e.machines) > 1 for e in runs.values())
+    partly = sum(not e.machines_known for e in runs.values())
+    return (
+        ["Machines the runs worked on (a run stopped and resumed on another counts on each):", ""]
+        + [f"- {machine}: {n} run(s)" for machine, n in sorted(counts.items())]
+        + (["", f"{moved} run(s) worked on more than one machine."] if moved else [])
+        + (
+            ["", f"{partly} run(s) resumed by an older lkbench: only the machine of their first part is recorded."]
+            if partly
+            else []
+        )
     )
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from baselines.precision import resolve_precision
+from baselines.precision import cpu_model, kernel_isa, native_bf16, resolve_precision
 from baselines.registry import LearnerSettings, Method, get_method
 from lkbench.device import resolve_device
 from lkbench.protocol import CHECKPOINT_TRIALS, EVAL_SEED_BASE, TORCH_THREADS, checked_trials
@@ -33,6 +33,7 @@ __all__ = [
     "run_config",
     "budget_scenario",
     "provenance",
+    "machine_record",
     "evaluation_record",
 ]
 
@@ -285,18 +286,29 @@ def evaluation_record(trials: int, checkpoint_trials: int = 0) -> dict[str, Any]
     }
 
 
-def provenance(command: tuple[str, ...], threads: int) -> dict[str, Any]:
-    """What ``config.yaml`` records of how and where a run was made: the command, versions, machine."""
-    return {
-        "command": list(command),
-        "versions": _versions(),
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(),
-            "cpus": os.cpu_count(),
-            "torch_threads": threads,
-        },
+def machine_record(threads: int, device: str = "cpu") -> dict[str, Any]:
+    """Where a part of a run works: the CPU and the instruction set of torch's kernels on it (fp32
+    cannot repeat bit for bit where that differs), whether it computes bf16 natively, its cores,
+    the part's torch threads and, on a GPU, the GPU."""
+    record: dict[str, Any] = {
+        "platform": platform.platform(),
+        "processor": cpu_model(),
+        "kernels": kernel_isa(),
+        "native_bf16": native_bf16("cpu"),
+        "cpus": os.cpu_count(),
+        "torch_threads": threads,
     }
+    if device == "cuda":
+        import torch
+
+        record["gpu"] = torch.cuda.get_device_name()
+    return record
+
+
+def provenance(command: tuple[str, ...], threads: int, device: str = "cpu") -> dict[str, Any]:
+    """What ``config.yaml`` records of how and where a run was made: the command, versions, machine
+    (its first part's: ``status.json`` lists every part's)."""
+    return {"command": list(command), "versions": _versions(), "machine": machine_record(threads, device)}
 
 
 def run_config(plan: RunPlan) -> dict[str, Any]:
@@ -314,7 +326,7 @@ def run_config(plan: RunPlan) -> dict[str, Any]:
         "evaluation": evaluation_record(plan.eval_trials, plan.budget.checkpoint_trials if plan.method.trains else 0),
         "scenario_source": plan.scenario.source,
         "scenario": plan.scenario.to_dict(),
-        **provenance(plan.command, plan.threads),
+        **provenance(plan.command, plan.threads, plan.device),
     }
 
 

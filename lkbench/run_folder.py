@@ -4,7 +4,8 @@ Layout::
 
     config.yaml           the resolved scenario, method settings, seed, versions, command
     status.json           {"state": running | complete | failed | interrupted, ...}; a resumed run's
-                          earlier_wall_s: the time its earlier parts took (wall_s of a complete run counts it)
+                          earlier_wall_s: the time its earlier parts took (wall_s of a complete run counts it);
+                          machines: where its parts worked, each machine once, in the order first used
     model.zip             the trained model (written once training has ended); an outside policy's model file
     vecnormalize.pkl      an outside policy's VecNormalize statistics, when it was given them
     train.csv             one row per training episode (TRAIN_LOG_COLUMNS)
@@ -238,6 +239,18 @@ class RunFolder:
         return not status.get("resumed_from_step") and (
             self.config_path.is_file() and self.config_path.stat().st_mtime >= status["started_unix"] - 1.0
         )
+
+    def machines(self) -> list[dict[str, Any]] | None:
+        """The machines (``config.yaml``'s ``machine`` records) the run's parts have worked on so far,
+        each once, in the order first used; None where a part's was not recorded (a run that an lkbench
+        older than ``machines`` resumed: only ``config.yaml``'s, its first part's, is known)."""
+        status = self.read_status() if self.status_path.is_file() else {}
+        if "machines" in status:
+            return list(status["machines"])
+        if "started_unix" not in status or not self._first_part(status):
+            return None
+        machine = read_yaml_file(self.config_path).get("machine")
+        return [machine] if machine else None
 
     def wall_s(self) -> float | None:
         """Seconds a complete run took over all its parts; None where an older lkbench resumed it and

@@ -25,7 +25,7 @@ from tqdm import tqdm
 from baselines.agents import load_replay, save_replay, training_env
 from baselines.registry import LearnerSettings
 from lkbench.atomic import write_with, write_yaml
-from lkbench.plan import RunPlan, run_config
+from lkbench.plan import RunPlan, machine_record, run_config
 from lkbench.protocol import evaluate, evaluate_checkpoints, load_policy, method_env
 from lkbench.run_folder import DIAGNOSTICS_COLUMNS, TRAIN_LOG_COLUMNS, RunFolder, RunInputError, normalizer_beside
 from lkbench.stopping import StopAtNextStep
@@ -264,18 +264,23 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
     run = RunFolder(out)
     checkpoint, done_steps, trained = None, 0, False
     earlier_wall_s: float | None = 0.0
+    machines: list[dict[str, Any]] | None = []
     if resume:
         if run.state() == "complete":
             raise RunInputError(f"--resume: {out} is already complete (allowed: an unfinished run folder)")
         checkpoint, done_steps, trained = resume_point(plan, run)
-        earlier_wall_s = run.earlier_wall_s()
+        earlier_wall_s, machines = run.earlier_wall_s(), run.machines()
     else:
         run.create()
     started = time.time()
-    # What every status of this part carries on: where it resumed and, when known, how long it has worked.
-    resumed: dict[str, float] = {"resumed_from_step": done_steps}
+    # What every status of this part carries on: where it resumed and, when known, how long it has
+    # worked and on which machines (a run resumed on another CPU kind is not one that repeats bit for bit).
+    resumed: dict[str, Any] = {"resumed_from_step": done_steps}
     if earlier_wall_s is not None:
         resumed["earlier_wall_s"] = earlier_wall_s
+    if machines is not None:
+        here = machine_record(plan.threads, plan.device)
+        resumed["machines"] = machines if here in machines else [*machines, here]
     run.write_status("running", started_unix=started, **resumed)
     if not resume:
         write_yaml(run.config_path, run_config(plan))

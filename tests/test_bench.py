@@ -1,10 +1,14 @@
-"""`lkbench bench env --highway-env`: highway-env's own environment bare and under lkbench's sensor wrappers."""
+"""`lkbench bench env --highway-env`: highway-env's own environment bare and under lkbench's sensor wrappers;
+`lkbench bench determinism`: whether fp32 updates repeat, here and under lesser kernels."""
 
 import json
 
 import pytest
 
+from baselines.precision import kernel_isa
+from lkbench.bench import KERNEL_CAPS, bench_determinism
 from lkbench.cli import main
+from lkbench.scenario import load_scenario
 
 
 def test_bench_env_times_a_highway_env_environment_beside_its_wrapped_copies(capsys, monkeypatch):
@@ -17,3 +21,14 @@ def test_bench_env_times_a_highway_env_environment_beside_its_wrapped_copies(cap
         assert result[f"{side}_step_ms"] > 0
     assert result["wrapped_over_bare_time"] == pytest.approx(result["wrapped_step_ms"] / result["bare_step_ms"])
     assert result["extra_over_bare_time"] == pytest.approx(result["wrapped_over_bare_time"] - 1.0)
+
+
+def test_bench_determinism_repeats_here_and_caps_the_kernels_of_each_lesser_instruction_set():
+    result = bench_determinism(load_scenario("curved-traffic"), "ppo", "smoke", steps=2)
+    assert result["kernels"] == kernel_isa() and result["repeats_bit_for_bit"] is True
+    assert len(result["fingerprint"]) == 16 and result["max_abs_weight_change_last"] > 0
+    names = [name for name, _, _, _ in KERNEL_CAPS]
+    lesser = KERNEL_CAPS[names.index(kernel_isa()) + 1 :]
+    for name, kind, _, _ in lesser:  # each side's process ran under its cap
+        assert result[f"as_{kind}_kernels"] == name and result[f"as_{kind}_diff_last"] >= 0
+    assert sum("fingerprint" in key for key in result) == 1 + len(lesser)

@@ -235,6 +235,7 @@ def test_atomic_writes_follow_the_umask(tmp_path, umask, mode):
         (["bench", "env", "--seconds", "0"], "lkbench bench: --seconds: 0 (allowed: > 0)"),
         (["bench", "train", "--method", "nope"], "lkbench bench: --method: 'nope' is not a method"),
         (["bench", "train", "--method", "pid"], "lkbench bench: --method: pid does not train"),
+        (["bench", "determinism", "--method", "pid"], "lkbench bench: --method: pid does not train"),
         (
             ["drive", "--episodes", "1", "--video", "out.txt"],
             "lkbench drive: --video: out.txt (allowed: a file ending in .mp4)",

@@ -308,6 +308,8 @@ def _run_stopped_at(plan, out, timestep_wanted: int, monkeypatch) -> RunFolder:
 
 
 def test_a_run_asked_to_stop_saves_a_resume_point_at_its_last_rollout_and_goes_on_from_it(tmp_path, monkeypatch):
+    from lkbench import runner
+
     plan = _tiny_ppo_plan(steps=96)
     out = tmp_path / "run"
     run = _run_stopped_at(plan, out, 80, monkeypatch)
@@ -316,9 +318,15 @@ def test_a_run_asked_to_stop_saves_a_resume_point_at_its_last_rollout_and_goes_o
     assert load_policy(METHODS["ppo"], out / "resume" / "model_64_steps.zip").num_timesteps == 64
     assert not (out / "resume" / "replay").exists()  # PPO keeps no replay buffer
     stopped = run.read_status()
+    here = yaml.safe_load(run.config_path.read_text())["machine"]
+    assert stopped["machines"] == [here] and here["kernels"] and here["cpus"] == os.cpu_count()
+    # Resumed on another machine: the run lists both, in the order they worked on it.
+    elsewhere = {**here, "processor": "another CPU", "kernels": "DEFAULT"}
+    monkeypatch.setattr(runner, "machine_record", lambda threads, device: elsewhere)
     execute_run(plan_from_folder(out), out, show_progress=False, resume=True)
     status = json.loads((out / "status.json").read_text())
     assert status["state"] == "complete" and status["resumed_from_step"] == 64
+    assert run.machines() == status["machines"] == [here, elsewhere]
     # Its time counts both parts: the first one's, from start to stop, and this one's.
     first_part_s = stopped["stopped_unix"] - stopped["started_unix"]
     assert status["earlier_wall_s"] == pytest.approx(first_part_s) and first_part_s > 0
@@ -391,3 +399,26 @@ def test_a_runs_time_adds_up_its_parts_and_is_unknown_where_a_part_went_unrecord
     assert run.wall_s() == 500.0
     status(state="complete", wall_s=500.0, resumed_from_step=0)
     assert run.wall_s() == 500.0
+
+
+def test_a_runs_machines_are_its_statuss_or_for_a_first_part_its_configs(tmp_path):
+    run = RunFolder(tmp_path / "run")
+    run.path.mkdir()
+    first, second = {"processor": "A"}, {"processor": "B"}
+    run.config_path.write_text(yaml.safe_dump({"machine": first}))
+    os.utime(run.config_path, (1000.2, 1000.2))
+
+    def status(**fields):
+        run.status_path.write_text(json.dumps(fields))
+
+    status(state="complete", started_unix=1000.0, resumed_from_step=64, machines=[first, second])
+    assert run.machines() == [first, second]
+    # An older lkbench recorded no machines: config.yaml's is the first part's, so the whole story
+    # only for a run that was never resumed.
+    status(state="interrupted", started_unix=1000.0, stopped_unix=1060.0)
+    assert run.machines() == [first]
+    status(state="complete", started_unix=1000.0, resumed_from_step=64, earlier_wall_s=10.0)
+    assert run.machines() is None
+    os.utime(run.config_path, (900.0, 900.0))  # written by an earlier part: this one was resumed
+    status(state="interrupted", started_unix=1000.0, stopped_unix=1060.0)
+    assert run.machines() is None
