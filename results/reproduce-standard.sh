@@ -21,7 +21,8 @@
 # the simulator's truth) x seeds 0-4, in results/standard/runs-learned-captioner (its own folder: the
 # run folders are named by method); `compare` shows it as "blip-fuseppo (captioner learned)".
 # The learners train in fp32 (`--set precision=fp32`) on every machine, so that all seeds share one
-# numeric path: `precision: auto` would pick bf16 on a CPU with AMX and fp32 on one without.
+# precision: `precision: auto` would pick bf16 on a CPU with AMX and fp32 on one without. (fp32's last
+# bits still differ between CPU kinds: `lkbench bench determinism`; the summary lists the machines.)
 # METHODS (comma-separated) limits the learned methods run, e.g. to add one later; SEEDS (space-separated)
 # the seeds; LEARNED_CAPTIONER=0 leaves the learned-captioner runs out, LEARNED_CAPTIONER=only runs only
 # them. Two sweeps cannot share a folder, so a core is kept busy by two processes, one per folder:
