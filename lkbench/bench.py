@@ -424,21 +424,13 @@ def _capped_updates(space: gym.spaces.Dict, steps: int, aten: str, onednn: str) 
     import multiprocessing
     import os
     import queue
+    from unittest import mock
 
     context = multiprocessing.get_context("spawn")
     results = context.Queue()
-    caps = {"ATEN_CPU_CAPABILITY": aten, "ONEDNN_MAX_CPU_ISA": onednn}
-    saved = {name: os.environ.get(name) for name in caps}
-    try:
-        os.environ.update(caps)
-        process = context.Process(target=_fingerprint_side, args=(space, steps, results))
-        process.start()
-    finally:
-        for name, saved_value in saved.items():
-            if saved_value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = saved_value
+    process = context.Process(target=_fingerprint_side, args=(space, steps, results))
+    with mock.patch.dict(os.environ, {"ATEN_CPU_CAPABILITY": aten, "ONEDNN_MAX_CPU_ISA": onednn}):
+        process.start()  # a spawned process starts with the environment of this moment
     while True:
         try:
             found = results.get(timeout=1.0)
