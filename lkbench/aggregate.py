@@ -95,6 +95,9 @@ class Evaluation:
     """Where the run's parts worked (:func:`_machine_text` of each); only its first part's where
     ``machines_known`` is false (a run that an older lkbench resumed)."""
     machines_known: bool = True
+    machines_detailed: bool = True
+    """False where a part's record names no CPU model (an older lkbench's): whether two records
+    are two machines is then not known."""
     wall_s: float = float("nan")
     outside: bool = False
     """An outside policy's (``lkbench eval --policy``): trained, if at all, outside lkbench."""
@@ -144,10 +147,17 @@ def find_run_folders(paths: Iterable[Path]) -> tuple[list[Path], list[LeftOut]]:
     return folders, left_out
 
 
+def _detailed(recorded: Any) -> bool:
+    """Whether a machine record names the CPU model and its kernels' instruction set (older lkbench
+    versions recorded only the architecture as the processor)."""
+    return bool(recorded) and "kernels" in recorded
+
+
 def _machine_text(recorded: Any) -> str:
     """One machine record (``config.yaml``'s ``machine``) as a line of text."""
     if not recorded:
         return "not recorded"
+    processor = recorded["processor"] if _detailed(recorded) else f"{recorded['processor']} (CPU model not recorded)"
     kernels = (
         f"{recorded['kernels']} kernels{', native bf16' if recorded.get('native_bf16') else ''}, "
         if "kernels" in recorded
@@ -155,7 +165,7 @@ def _machine_text(recorded: Any) -> str:
     )
     gpu = f", {recorded['gpu']}" if "gpu" in recorded else ""
     return (
-        f"{recorded['processor']}, {kernels}{recorded['cpus']} CPUs, {recorded['torch_threads']} torch thread(s)"
+        f"{processor}, {kernels}{recorded['cpus']} CPUs, {recorded['torch_threads']} torch thread(s)"
         f"{gpu}, {recorded['platform']}"
     )
 
@@ -214,6 +224,7 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                         command=rerun_command(config),
                         machines=tuple(map(_machine_text, recorded_machines)),
                         machines_known=parts is not None,
+                        machines_detailed=all(map(_detailed, recorded_machines)),
                         wall_s=float(data.get("wall_s", "nan")),
                         outside="policy" in config,
                     )

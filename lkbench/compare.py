@@ -307,12 +307,22 @@ def _machines(aggs: list[Aggregate]) -> list[str]:
     whose kernels use another instruction set."""
     runs = {e.folder: e for agg in aggs for e in agg.group.evaluations}
     counts = Counter(machine for e in runs.values() for machine in e.machines)
-    moved = sum(len(e.machines) > 1 for e in runs.values())
+    moved = sum(len(e.machines) > 1 and e.machines_detailed for e in runs.values())
+    perhaps_moved = sum(len(e.machines) > 1 and not e.machines_detailed for e in runs.values())
     partly = sum(not e.machines_known for e in runs.values())
     return (
         ["Machines the runs worked on (a run stopped and resumed on another counts on each):", ""]
         + [f"- {machine}: {n} run(s)" for machine, n in sorted(counts.items())]
         + (["", f"{moved} run(s) worked on more than one machine."] if moved else [])
+        + (
+            [
+                "",
+                f"{perhaps_moved} run(s) resumed after a part whose record names no CPU model:"
+                " whether they moved to another machine is not known.",
+            ]
+            if perhaps_moved
+            else []
+        )
         + (
             ["", f"{partly} run(s) resumed by an older lkbench: only the machine of their first part is recorded."]
             if partly

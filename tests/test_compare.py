@@ -310,20 +310,23 @@ def test_the_wall_time_table_leaves_out_runs_whose_earlier_parts_went_untimed(tm
     assert "1 run(s) not timed: an older lkbench resumed them" in summary
 
 
-def test_the_summary_counts_the_runs_on_each_machine_and_those_whose_parts_went_unrecorded(tmp_path):
+def test_the_summary_counts_the_runs_on_each_machine_and_those_whose_parts_went_unrecorded_or_undetailed(tmp_path):
     amd = {"platform": "Linux", "processor": "AMD EPYC", "kernels": "AVX2", "cpus": 2, "torch_threads": 1}
     xeon = {**amd, "processor": "Intel Xeon", "kernels": "AVX512", "native_bf16": True}
-    for seed, machines in enumerate(([amd], [amd, xeon])):
+    archless = {"platform": "Linux", "processor": "x86_64", "cpus": 2, "torch_threads": 1}  # an older record
+    for seed, machines in enumerate(([amd], [amd, xeon], [archless, amd])):
         folder = fake_run(tmp_path / "runs", f"r{seed}", seed=seed)
         (folder / "status.json").write_text(json.dumps({"state": "complete", "wall_s": 1.0, "machines": machines}))
-    older = fake_run(tmp_path / "runs", "r2", seed=2)  # resumed by an lkbench that kept no machines
+    older = fake_run(tmp_path / "runs", "r3", seed=3)  # resumed by an lkbench that kept no machines
     (older / "status.json").write_text(json.dumps({"state": "complete", "wall_s": 1.0, "resumed_from_step": 64}))
     config = yaml.safe_load((older / "config.yaml").read_text())
     (older / "config.yaml").write_text(yaml.safe_dump({**config, "machine": xeon}))
     summary = (compare([tmp_path / "runs"], tmp_path / "out").out / "summary.md").read_text()
-    assert "- AMD EPYC, AVX2 kernels, 2 CPUs, 1 torch thread(s), Linux: 2 run(s)" in summary
+    assert "- AMD EPYC, AVX2 kernels, 2 CPUs, 1 torch thread(s), Linux: 3 run(s)" in summary
+    assert "- x86_64 (CPU model not recorded), 2 CPUs, 1 torch thread(s), Linux: 1 run(s)" in summary
     assert "- Intel Xeon, AVX512 kernels, native bf16, 2 CPUs, 1 torch thread(s), Linux: 2 run(s)" in summary
     assert "1 run(s) worked on more than one machine." in summary
+    assert "1 run(s) resumed after a part whose record names no CPU model: whether they moved" in summary
     assert "1 run(s) resumed by an older lkbench: only the machine of their first part is recorded." in summary
 
 
