@@ -160,7 +160,7 @@ def _machine_text(recorded: Any) -> str:
     processor = recorded["processor"] if _detailed(recorded) else f"{recorded['processor']} (CPU model not recorded)"
     kernels = (
         f"{recorded['kernels']} kernels{', native bf16' if recorded.get('native_bf16') else ''}, "
-        if "kernels" in recorded
+        if _detailed(recorded)
         else ""
     )
     gpu = f", {recorded['gpu']}" if "gpu" in recorded else ""
