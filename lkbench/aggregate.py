@@ -23,8 +23,9 @@ import pandas as pd
 import pyarrow.parquet as pq
 
 from baselines.registry import UnknownMethod, get_method
-from lkbench.metrics import METRIC_KEYS, bootstrap_draws, percentile_interval
+from lkbench.metrics import METRIC_KEYS, bootstrap_draws, compute_metrics, percentile_interval
 from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError, read_json_file, read_yaml_file
+from lkbench.termination import EndReason
 
 __all__ = [
     "Evaluation",
@@ -46,18 +47,22 @@ IQM_MIN_SEEDS = 4
 INTERVAL_METRICS = tuple(k for k in METRIC_KEYS if k not in ("episodes", "steps"))
 
 
-REQUIRED_KEYS = frozenset(METRIC_KEYS) | {
-    "method",
-    "seed",
-    "budget",
-    "steps_trained",
-    "scenario",
-    "trials",
-    "eval_seed_base",
-    "lane_width_m",
-    "target_speed_kmh",
-}
-"""Keys an ``eval*.json`` needs to be compared (``trained_on`` defaults to ``scenario``)."""
+REQUIRED_KEYS = frozenset(
+    {
+        "method",
+        "seed",
+        "budget",
+        "steps_trained",
+        "scenario",
+        "trials",
+        "eval_seed_base",
+        "lane_width_m",
+        "target_speed_kmh",
+    }
+)
+"""Keys an ``eval*.json`` needs to be compared (``trained_on`` defaults to ``scenario``). Its metrics are
+not read: compare computes them again from the evaluation's logs (as the run did), so that an ``eval.json``
+of an older lkbench, without the metrics added since, is compared on all of them."""
 
 
 class CompareInputError(ValueError):
@@ -88,7 +93,6 @@ class Evaluation:
     eval_seed_base: int
     lane_width_m: float
     target_speed_kmh: float
-    metrics: dict
     command: tuple[str, ...] = ()
     """The command that reruns the run (see :func:`rerun_command`); empty when none was recorded."""
     machines: tuple[str, ...] = ()
@@ -220,7 +224,6 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                         eval_seed_base=int(data["eval_seed_base"]),
                         lane_width_m=float(data["lane_width_m"]),
                         target_speed_kmh=float(data["target_speed_kmh"]),
-                        metrics={k: float(data[k]) for k in METRIC_KEYS},
                         command=rerun_command(config),
                         machines=tuple(map(_machine_text, recorded_machines)),
                         machines_known=parts is not None,
@@ -362,6 +365,8 @@ class Aggregate:
     mean_draws: dict[str, np.ndarray] = field(default_factory=dict)
     """The two-level bootstrap replicates of each interval metric's mean over seeds, (N_BOOT,) each:
     what ``ci95`` is the percentile interval of, kept for differences between methods."""
+    end_reasons: dict[str, float] = field(default_factory=dict)
+    """The share of trials that ended for each :class:`EndReason` (every one, in its order), mean over seeds."""
 
 
 def _iqm(values: np.ndarray) -> np.ndarray:
@@ -383,10 +388,14 @@ def _two_level(draws: np.ndarray, statistic: Callable[[np.ndarray], np.ndarray],
 
 def aggregate(group: Group, n_boot: int = N_BOOT, seed: int = 0) -> Aggregate:
     """Mean over seeds with a 95 % two-level bootstrap interval; IQM (rliable) from IQM_MIN_SEEDS seeds."""
-    per_seed = {k: [float(e.metrics[k]) for e in group.evaluations] for k in METRIC_KEYS}
+    per_seed: dict[str, list[float]] = {k: [] for k in METRIC_KEYS}
     stacked: dict[str, list[np.ndarray]] = {k: [] for k in INTERVAL_METRICS}
+    shares = []
     for i, e in enumerate(group.evaluations):
         steps, episodes = e.logs()
+        for k, value in compute_metrics(steps, episodes, e.lane_width_m, e.target_speed_kmh).items():
+            per_seed[k].append(value)
+        shares.append(episodes["end_reason"].value_counts(normalize=True))
         draws = bootstrap_draws(steps, episodes, e.lane_width_m, e.target_speed_kmh, n_boot, seed=seed + i)
         for k in INTERVAL_METRICS:
             stacked[k].append(draws[k])
@@ -398,4 +407,5 @@ def aggregate(group: Group, n_boot: int = N_BOOT, seed: int = 0) -> Aggregate:
     if len(group.evaluations) >= IQM_MIN_SEEDS:
         iqm = {k: float(_iqm(np.asarray(per_seed[k]))) for k in INTERVAL_METRICS}
         iqm_ci = {k: percentile_interval(_two_level(np.stack(stacked[k]), _iqm, rng)) for k in INTERVAL_METRICS}
-    return Aggregate(group, mean, ci, per_seed, iqm, iqm_ci, mean_draws)
+    ends = pd.concat(shares, axis=1).reindex(list(EndReason)).fillna(0.0).mean(axis=1)
+    return Aggregate(group, mean, ci, per_seed, iqm, iqm_ci, mean_draws, {str(r): float(ends[r]) for r in EndReason})

@@ -44,7 +44,8 @@ PAPER_CLAIMS = (
     Claim("ordering", "VL-SAFE tracks the lane better than DDPG", "vl-safe", "ddpg", "rmse_m"),
     Claim("VLM ablation", "the caption tokens lower the tracking error", "blip-fuseppo", "ppo-pid", "rmse_m"),
     Claim("PID ablation", "the PID feature lowers the tracking error", "ppo-pid", "ppo", "rmse_m"),
-    Claim("PID ablation", "the PID feature prevents collapsed behaviour", "ppo-pid", "ppo", "departure_rate"),
+    # "abrupt policy failures" (the paper): every trial that ends in a failure, not only by departing
+    Claim("PID ablation", "the PID feature prevents collapsed behaviour", "ppo-pid", "ppo", "failure_rate"),
     Claim(
         "reward ablation",
         "the non-linear reward gives lower lateral deviation than the linear one",

@@ -2,8 +2,9 @@
 
 Per scenario a model was trained on: the comparison table (Markdown, CSV, LaTeX), training curves
 of the paper's three methods, the PID and reward ablations, steering box plots, safety bars; where
-models were also driven on other scenarios, the generalisation matrix and its heat map. Every file
-is written atomically; what was left out is listed with the reason in the summary.
+models were also driven on other scenarios, the generalisation matrix and its heat map; how the
+trials ended (the share of each end reason) on every scenario. Every file is written atomically;
+what was left out is listed with the reason in the summary.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from lkbench.aggregate import (
     read_evaluations,
 )
 from lkbench.atomic import write_with
-from lkbench.metrics import METRIC_KEYS
+from lkbench.metrics import ADDED_METRIC_KEYS, METRIC_KEYS
 from lkbench.run_folder import RunFolder, RunInputError, read_json_file
 
 __all__ = ["compare", "CompareReport", "CompareInputError", "read_run", "metrics_table", "FIGURES"]
@@ -233,13 +234,34 @@ def _write_generalisation(trained_on: str, aggs: list[Aggregate], out: Path, wri
     return [
         f"## Generalisation: trained on `{trained_on}`",
         "",
-        f"RMSE / departure rate, mean over seeds (trials per scenario: {trials}); the models keep the sensing, "
-        "reward and termination settings they were trained with.",
+        f"RMSE / departure rate / failure rate, mean over seeds (trials per scenario: {trials}); the models keep "
+        "the sensing, reward and termination settings they were trained with.",
         "",
         matrix,
         f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).",
         "",
         f"![generalisation]({stem}.png)",
+        "",
+    ]
+
+
+def _write_end_reasons(trained_on: str, aggs: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
+    frame = tables.end_reasons_frame(aggs)
+    stem = f"end_reasons_{trained_on}"
+    write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
+    written.append(out / f"{stem}.csv")
+    markdown = tables.end_reasons_markdown(frame)
+    _write_text(out / f"{stem}.md", markdown, written)
+    return [
+        f"## How the trials end: trained on `{trained_on}`",
+        "",
+        "The share of trials that each end reason ended, mean over seeds. A failure ends the trial with the "
+        "reward's failure penalty; `departure_rate` counts only `lane_departure` and `off_road`, "
+        "`collision_rate` only `collision`; the failure rate [95 % interval] counts them all. The others end a "
+        "trial that was still driving (`duration`: its time ran out; `end_of_road`).",
+        "",
+        markdown,
+        f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).",
         "",
     ]
 
@@ -383,6 +405,7 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
             lines += _write_home(trained_on, home, checks, out, written)
         if len({a.group.scenario for a in mine}) > 1:
             lines += _write_generalisation(trained_on, mine, out, written)
+        lines += _write_end_reasons(trained_on, mine, out, written)
     lines += ["## Left out", ""]
     lines += [f"- `{item.what}`: {item.reason}" for item in left_out] or ["Nothing: every evaluation found was used."]
     lines += ["", "## Wall time", ""] + _wall_times(aggregates)
@@ -399,7 +422,8 @@ def read_run(folder: Path) -> dict:
     run.require_complete()
     path = run.evaluation().json_path
     data = read_json_file(path)
-    missing = [key for key in ("method", "seed", "budget", "steps_trained", *METRIC_KEYS) if key not in data]
+    required = ("method", "seed", "budget", "steps_trained", *(k for k in METRIC_KEYS if k not in ADDED_METRIC_KEYS))
+    missing = [key for key in required if key not in data]
     if missing:
         raise RunInputError(
             f"{path}: missing {', '.join(missing)} (allowed: the file as lkbench wrote it; "
@@ -409,7 +433,8 @@ def read_run(folder: Path) -> dict:
 
 
 def metrics_table(folders: list[Path]) -> str:
-    """A Markdown table: one column per run (method, seed, budget, steps, precision), one row per metric."""
+    """A Markdown table: one column per run (method, seed, budget, steps, precision), one row per metric
+    (``-`` for a metric that the lkbench which wrote an ``eval.json`` did not have yet)."""
     runs = [read_run(folder) for folder in folders]
     header = ["metric"] + [
         f"{r['method']} (seed {r['seed']}, {r['budget']}, {r['steps_trained']} steps"
@@ -420,6 +445,9 @@ def metrics_table(folders: list[Path]) -> str:
     for key in METRIC_KEYS:
         cells = []
         for r in runs:
+            if key not in r:
+                cells.append("-")
+                continue
             value, ci = r[key], r.get("ci95", {}).get(key)
             text = f"{value:.4g}" if isinstance(value, float) else str(value)
             cells.append(f"{text} [{ci[0]:.3g}, {ci[1]:.3g}]" if ci else text)

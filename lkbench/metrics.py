@@ -1,9 +1,12 @@
 """The evaluation metrics from per-step and per-episode logs, with bootstrap intervals.
 
 Step quantities (offsets, speeds, steering) are pooled over every step of every trial; rates and
-completion are per episode. Both the point estimates and the bootstrap go through the same
-per-trial sufficient statistics (counts, sums, sums of squares, maxima), so a bootstrap resample of
-whole trials is a row of draw counts, and the sums of all resamples are one matrix product.
+completion are per episode. ``failure_rate`` counts every trial that ended in a failure
+(:data:`lkbench.termination.FAILURES`): beside departures and collisions, a LiDAR-proximity end
+(closing on the car ahead) and a stall, which the two narrower rates do not show. Both the point
+estimates and the bootstrap go through the same per-trial sufficient statistics (counts, sums, sums
+of squares, maxima), so a bootstrap resample of whole trials is a row of draw counts, and the sums
+of all resamples are one matrix product.
 """
 
 from __future__ import annotations
@@ -11,8 +14,11 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from lkbench.termination import FAILURES
+
 __all__ = [
     "METRIC_KEYS",
+    "ADDED_METRIC_KEYS",
     "STEP_COLUMNS",
     "EPISODE_COLUMNS",
     "compute_metrics",
@@ -31,22 +37,26 @@ METRIC_KEYS = (
     "max_abs_offset_m",
     "departure_rate",
     "collision_rate",
+    "failure_rate",
     "mean_speed_kmh",
     "speed_rmse_kmh",
     "steering_std",
     "completion",
 )
 """The metric names (of every ``--json`` output and ``eval.json``), in their order."""
+ADDED_METRIC_KEYS = ("failure_rate",)
+"""Metric names that an ``eval.json`` written by an older lkbench lacks; its logs hold what they need."""
 
 STEP_COLUMNS = ("trial", "t", "offset_m", "speed_kmh", "steering", "reward", "lidar_min_m")
 """Columns a per-step log must have (``caption`` is optional); ``steering`` is in radians."""
-EPISODE_COLUMNS = ("trial", "departed", "collided", "completion", "steps")
-"""Columns a per-episode log must have; ``completion`` is the fraction of route or time achieved."""
+EPISODE_COLUMNS = ("trial", "departed", "collided", "completion", "steps", "end_reason")
+"""Columns a per-episode log must have; ``completion`` is the fraction of route or time achieved,
+``end_reason`` a :class:`lkbench.termination.EndReason` value."""
 
 # Per-trial sums, one column each: step sums then episode flags. Offsets and steering are also
 # summed shifted by their pooled mean (d*), so that the standard deviations avoid cancellation.
 _STEP_SUMS = ("count", "offset2", "abs_offset", "doffset", "doffset2", "speed", "dspeed2", "dsteering", "dsteering2")
-_EPISODE_SUMS = ("departed", "collided", "completion")
+_EPISODE_SUMS = ("departed", "collided", "failed", "completion")
 _SUMS = _STEP_SUMS + _EPISODE_SUMS
 _COL = {name: i for i, name in enumerate(_SUMS)}
 
@@ -91,8 +101,9 @@ def _trial_stats(steps: pd.DataFrame, episodes: pd.DataFrame, target_speed_kmh: 
     sums = np.zeros((len(trials), len(_SUMS)))
     for name, values in per_step.items():
         sums[:, _COL[name]] = np.bincount(row_of, weights=values, minlength=len(trials))
-    for name in _EPISODE_SUMS:
+    for name in ("departed", "collided", "completion"):
         sums[:, _COL[name]] = episodes[name].to_numpy(dtype=float)
+    sums[:, _COL["failed"]] = episodes["end_reason"].isin(FAILURES).to_numpy(dtype=float)
     max_abs = np.zeros(len(trials))
     np.maximum.at(max_abs, row_of, np.abs(offset))
     return sums, max_abs
@@ -118,6 +129,7 @@ def _metrics_from_totals(
         "max_abs_offset_m": max_abs_offset_m,
         "departure_rate": t["departed"] / episodes,
         "collision_rate": t["collided"] / episodes,
+        "failure_rate": t["failed"] / episodes,
         "mean_speed_kmh": mean["speed"],
         "speed_rmse_kmh": np.sqrt(mean["dspeed2"]),
         "steering_std": np.sqrt(np.maximum(mean["dsteering2"] - mean["dsteering"] ** 2, 0.0)),

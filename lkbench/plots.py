@@ -98,8 +98,13 @@ def steering_boxes(steering_deg: dict[str, np.ndarray], path: Path, title: str) 
 
 
 def safety_bars(aggregates: list[Aggregate], path: Path, title: str) -> None:
-    """Grouped bars per method: collision rate, departure rate, completion, with 95 % intervals."""
-    keys = {"collision_rate": "collision rate", "departure_rate": "departure rate", "completion": "completion"}
+    """Grouped bars per method: collision, departure and failure rates, completion, with 95 % intervals."""
+    keys = {
+        "collision_rate": "collision rate",
+        "departure_rate": "departure rate",
+        "failure_rate": "failure rate (any failure end)",
+        "completion": "completion",
+    }
     methods = [a.group.method for a in aggregates]
     width = 0.8 / len(keys)
     fig, ax = plt.subplots(figsize=(1.2 * len(methods) + 4, 4.5))
@@ -130,9 +135,16 @@ def safety_bars(aggregates: list[Aggregate], path: Path, title: str) -> None:
 def generalisation_heatmap(
     frame: pd.DataFrame, methods: list[str], scenarios: list[str], path: Path, title: str
 ) -> None:
-    """Two heat maps (RMSE, departure rate): a row per method, a column per evaluation scenario, annotated."""
-    panels = {"rmse_m": ("RMSE (m)", "{:.3f}"), "departure_rate": ("departure rate", "{:.2f}")}
-    fig, axes = plt.subplots(1, 2, figsize=(2 * (1.6 * len(scenarios) + 2.5), 0.5 * len(methods) + 2.5))
+    """Heat maps of RMSE, departure and failure rates: a row per method, a column per evaluation scenario, annotated."""
+    panels = {
+        "rmse_m": ("RMSE (m)", "{:.3f}"),
+        "departure_rate": ("departure rate", "{:.2f}"),
+        "failure_rate": ("failure rate", "{:.2f}"),
+    }
+    rates = ("departure_rate", "failure_rate")
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(len(panels) * (1.6 * len(scenarios) + 2.5), 0.5 * len(methods) + 2.5)
+    )
     for ax, (key, (label, fmt)) in zip(axes, panels.items()):
         values = np.full((len(methods), len(scenarios)), np.nan)
         for r in frame.itertuples():
@@ -141,8 +153,8 @@ def generalisation_heatmap(
             values,
             cmap="viridis_r",
             aspect="auto",
-            vmin=0 if key == "departure_rate" else None,
-            vmax=1 if key == "departure_rate" else None,
+            vmin=0 if key in rates else None,
+            vmax=1 if key in rates else None,
         )
         for (i, j), v in np.ndenumerate(values):
             ax.text(

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from lkbench.aggregate import Aggregate
+from lkbench.termination import FAILURES, EndReason
 
 __all__ = [
     "TABLE_METRICS",
@@ -23,6 +24,8 @@ __all__ = [
     "to_latex",
     "generalisation_frame",
     "generalisation_markdown",
+    "end_reasons_frame",
+    "end_reasons_markdown",
     "MATRIX_METRICS",
     "sample_efficiency_frame",
     "SAMPLE_EFFICIENCY_METRICS",
@@ -34,6 +37,7 @@ TABLE_METRICS = {
     "nrmse": ("nRMSE", "{:.4f}"),
     "collision_rate": ("Collision rate", "{:.2f}"),
     "departure_rate": ("Departure rate", "{:.2f}"),
+    "failure_rate": ("Failure rate", "{:.2f}"),
     "completion": ("Completion", "{:.2f}"),
     "speed_rmse_kmh": ("Speed RMSE (km/h)", "{:.1f}"),
 }
@@ -46,7 +50,7 @@ PAPER_REPORTED = {
 }
 """The paper's Table (100 trials, its own simulator): reported figures, not measured by lkbench."""
 PAPER_LABEL = "reported by the paper, not measured here"
-MATRIX_METRICS = {"rmse_m": "RMSE (m)", "departure_rate": "departure rate"}
+MATRIX_METRICS = {"rmse_m": "RMSE (m)", "departure_rate": "departure rate", "failure_rate": "failure rate"}
 
 
 def comparison_frame(aggregates: list[Aggregate], with_paper: bool = True) -> pd.DataFrame:
@@ -134,7 +138,7 @@ def to_latex(frame: pd.DataFrame, caption: str, label: str) -> str:
 
 
 def generalisation_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
-    """Long format: one row per (method, evaluated-on scenario) with RMSE and departure rate and intervals."""
+    """Long format: one row per (method, evaluated-on scenario) with :data:`MATRIX_METRICS` and intervals."""
     rows = []
     for agg in aggregates:
         g = agg.group
@@ -155,7 +159,7 @@ def generalisation_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
 def generalisation_markdown(
     frame: pd.DataFrame, scenarios: list[str], methods: list[str], trained_on: str | None = None
 ) -> str:
-    """Method x scenario Markdown matrix; each cell ``RMSE m / departure rate``."""
+    """Method x scenario Markdown matrix; each cell ``RMSE m / departure rate / failure rate``."""
     header = ["Method"] + [f"{s} (trained on)" if s == trained_on else s for s in scenarios]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for method in methods:
@@ -166,7 +170,35 @@ def generalisation_markdown(
                 cells.append("-")
             else:
                 r = hit.iloc[0]
-                cells.append(f"{r['rmse_m']:.3f} m / {r['departure_rate']:.2f}")
+                cells.append(f"{r['rmse_m']:.3f} m / {r['departure_rate']:.2f} / {r['failure_rate']:.2f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def end_reasons_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
+    """One row per (method, evaluated-on scenario): the share of trials ended by each :class:`EndReason`
+    (mean over seeds) and the failure rate with its 95 % interval."""
+    rows = []
+    for agg in aggregates:
+        g = agg.group
+        row = {"method": g.method, "scenario": g.scenario, "seeds": len(g.evaluations), "trials": g.first.trials}
+        row.update(agg.end_reasons)
+        row["failure_rate"] = agg.mean["failure_rate"]
+        row["failure_rate_low"], row["failure_rate_high"] = agg.ci95["failure_rate"]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def end_reasons_markdown(frame: pd.DataFrame) -> str:
+    """The end-reason shares as Markdown, failures first; ``-`` where no trial ended so."""
+    reasons = [r for r in EndReason if r in FAILURES] + [r for r in EndReason if r not in FAILURES]
+    header = ["Method", "Evaluated on", "Seeds", "Trials"]
+    header += [f"{r} (failure)" if r in FAILURES else str(r) for r in reasons] + ["Failure rate"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for _, row in frame.iterrows():
+        cells = [str(row["method"]), str(row["scenario"]), str(int(row["seeds"])), str(int(row["trials"]))]
+        cells += [f"{row[r]:.2f}" if row[r] > 0 else "-" for r in reasons]
+        cells.append(_cell(row, "failure_rate", "{:.2f}"))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

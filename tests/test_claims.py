@@ -57,7 +57,7 @@ def test_every_paper_claim_names_a_known_method_and_a_lower_is_better_metric():
 
     for claim in PAPER_CLAIMS:
         assert {claim.better, claim.worse} <= set(METHODS) and claim.better != claim.worse
-        assert claim.metric in ("rmse_m", "departure_rate", "steering_std")
+        assert claim.metric in ("rmse_m", "failure_rate", "steering_std")
 
 
 def test_compare_writes_the_checks_and_the_summary_shows_them(tmp_path):

@@ -43,8 +43,10 @@ def fake_run(
     seed_base=EVAL_SEED_BASE,
     state="complete",
     suffix="",
+    ends=None,
 ):
-    """A run folder (or one more evaluation in it) whose trial i drives at constant offset ``offsets[i]``."""
+    """A run folder (or one more evaluation in it) whose trial i drives at constant offset ``offsets[i]``
+    and ends by ``ends[i]`` (default: ``lane_departure`` where it departed, else ``duration``)."""
     folder = root / name
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "status.json").write_text(json.dumps({"state": state, "wall_s": 12.0}))
@@ -86,7 +88,7 @@ def fake_run(
             "departed": departed,
             "collided": False,
             "completion": [0.5 if d else 1.0 for d in departed],
-            "end_reason": ["lane_departure" if d else "time_limit" for d in departed],
+            "end_reason": ends or ["lane_departure" if d else "duration" for d in departed],
         }
     )
     steps_log.to_parquet(folder / f"eval_steps{suffix}.parquet")
@@ -216,6 +218,26 @@ def test_an_evaluation_from_an_older_lkbench_is_left_out_with_the_command_that_r
     assert f"without lane_width_m: rerun `lkbench eval {old} --scenario night-rain`" in left[0].reason
 
 
+def test_failures_that_no_narrower_rate_counts_show_in_the_failure_rate_and_the_end_reasons(tmp_path):
+    a = fake_run(
+        tmp_path / "runs", "a", seed=0, offsets=[0.1] * 4, ends=["lidar_proximity", "stalled", "duration", "duration"]
+    )
+    fake_run(tmp_path / "runs", "b", seed=1, offsets=[0.1] * 4, departed=[True, False, False, False])
+    older = json.loads((a / "eval.json").read_text())
+    del older["failure_rate"]  # an eval.json from before the metric: compare reads the logs, not the file
+    (a / "eval.json").write_text(json.dumps(older))
+    report = compare([tmp_path / "runs"], tmp_path / "out")
+    (agg,) = report.aggregates
+    assert agg.per_seed["failure_rate"] == pytest.approx([0.5, 0.25]) and agg.mean["departure_rate"] == 0.125
+    assert agg.end_reasons["lidar_proximity"] == 0.125 and agg.end_reasons["lane_departure"] == 0.125
+    assert agg.end_reasons["duration"] == pytest.approx(0.625) and sum(agg.end_reasons.values()) == pytest.approx(1)
+    (row,) = _markdown_rows((report.out / "end_reasons_curved-traffic.md").read_text())
+    assert row[:4] == ["ppo", "curved-traffic", "2", "4"] and row[4:6] == ["-", "-"]  # no collision, no off-road
+    assert row[6:9] == ["0.12", "0.12", "0.12"] and row[9] == "0.62" and row[11].startswith("0.38 [")
+    summary = (report.out / "summary.md").read_text()
+    assert "## How the trials end: trained on `curved-traffic`" in summary and "| Failure rate |" in summary
+
+
 def test_bad_paths_and_nothing_to_compare_are_input_errors(tmp_path):
     with pytest.raises(CompareInputError, match="no such folder"):
         compare([tmp_path / "missing"], tmp_path / "out")
@@ -278,7 +300,7 @@ def test_every_table_format_parses_back_to_the_aggregates(tmp_path):
     assert cells[3][0] == "ppo" and cells[3][3].startswith("0.125") and "blip-fuseppo-linear" in tex
 
     matrix = _markdown_rows((out / "generalisation_curved-traffic.md").read_text())
-    assert matrix[0] == ["blip-fuseppo", "0.125 m / 0.00", "0.400 m / 0.50"] and matrix[-1][-1] == "-"
+    assert matrix[0] == ["blip-fuseppo", "0.125 m / 0.00 / 0.00", "0.400 m / 0.50 / 0.50"] and matrix[-1][-1] == "-"
     general = pd.read_csv(out / "generalisation_curved-traffic.csv")
     assert set(general.scenario) == {"curved-traffic", "night-rain"} and len(general) == 13
 

@@ -32,13 +32,17 @@ def make_logs(
         ignore_index=True,
     )
     n = len(offsets_by_trial)
+    departed = list(episode_columns.get("departed", [False] * n))
+    collided = list(episode_columns.get("collided", [False] * n))
+    ends = ["lane_departure" if d else "collision" if c else "duration" for d, c in zip(departed, collided)]
     episodes = pd.DataFrame(
         {
             "trial": np.arange(n),
-            "departed": episode_columns.get("departed", [False] * n),
-            "collided": episode_columns.get("collided", [False] * n),
+            "departed": departed,
+            "collided": collided,
             "completion": episode_columns.get("completion", [1.0] * n),
             "steps": [len(o) for o in offsets_by_trial],
+            "end_reason": episode_columns.get("end_reason", ends),
         }
     )
     return steps, episodes
@@ -80,6 +84,18 @@ def test_rates_and_completion_are_per_episode():
     assert m["departure_rate"] == pytest.approx(0.25)
     assert m["collision_rate"] == pytest.approx(0.5)
     assert m["completion"] == pytest.approx(0.5)
+    assert m["failure_rate"] == pytest.approx(0.75)  # one departure and two collisions
+
+
+def test_failure_rate_counts_every_failure_end_and_no_truncation():
+    # A LiDAR-proximity end and a stall are failures that neither departure_rate nor collision_rate counts.
+    ends = ["lidar_proximity", "stalled", "duration", "end_of_road", "off_road"]
+    steps, episodes = make_logs([np.zeros(5)] * 5, end_reason=ends, departed=[False, False, False, False, True])
+    m = compute_metrics(steps, episodes, LANE_M, TARGET_KMH)
+    assert m["failure_rate"] == pytest.approx(3 / 5)
+    assert m["departure_rate"] == pytest.approx(1 / 5) and m["collision_rate"] == 0.0
+    low, high = bootstrap_ci(steps, episodes, LANE_M, TARGET_KMH, n_boot=500)["failure_rate"]
+    assert 0.0 <= low < 3 / 5 < high <= 1.0
 
 
 def test_keys_order_and_json_ready():
@@ -109,7 +125,8 @@ def test_bootstrap_contains_the_estimate_and_shrinks_with_more_trials():
     ci_many = bootstrap_ci(*many, LANE_M, TARGET_KMH, n_boot=500)
     point = compute_metrics(*many, LANE_M, TARGET_KMH)
     assert set(ci_many) == set(METRIC_KEYS) - {"episodes", "steps"}
-    for key in ("rmse_m", "std_m", "nrmse", "mean_abs_offset_m", "max_abs_offset_m", "departure_rate", "completion"):
+    metrics = ("rmse_m", "std_m", "nrmse", "mean_abs_offset_m", "max_abs_offset_m", "departure_rate", "failure_rate")
+    for key in (*metrics, "completion"):
         low, high = ci_many[key]
         assert low <= point[key] <= high, key
     for key in ("rmse_m", "std_m", "mean_abs_offset_m", "departure_rate", "completion"):
@@ -131,6 +148,8 @@ def test_missing_columns_and_empty_logs_are_errors():
         compute_metrics(steps.drop(columns="offset_m"), episodes, LANE_M, TARGET_KMH)
     with pytest.raises(ValueError, match=r"episode log: missing column\(s\) departed, collided"):
         compute_metrics(steps, episodes.drop(columns=["departed", "collided"]), LANE_M, TARGET_KMH)
+    with pytest.raises(ValueError, match=r"episode log: missing column\(s\) end_reason"):
+        compute_metrics(steps, episodes.drop(columns="end_reason"), LANE_M, TARGET_KMH)
     with pytest.raises(ValueError, match="step log: no rows"):
         compute_metrics(steps.iloc[:0], episodes, LANE_M, TARGET_KMH)
     with pytest.raises(ValueError, match="episode log: no rows"):

@@ -54,6 +54,7 @@ METRICS = {
     "max_abs_offset_m",
     "departure_rate",
     "collision_rate",
+    "failure_rate",
     "mean_speed_kmh",
     "speed_rmse_kmh",
     "steering_std",
