@@ -1,7 +1,7 @@
 """The paper's fused multimodal feature extractor for stable-baselines3's ``MultiInputPolicy``.
 
-One branch per observation key, concatenated and mapped to 128 features (the authors' network,
-``../shared/reference/authors-code.md``):
+One branch per observation key, concatenated and mapped to 128 features (the authors' network, as
+their published code builds it):
 
 - ``image`` uint8 ``(C, H, W)``: Conv(C->32, k3 s2 p1), Conv(32->64, k3 s2 p1), Conv(64->64, k3 s2
   p1), ReLU after each, flatten: ``64 * ceil(H/8) * ceil(W/8)`` features (any image size);

@@ -1,7 +1,7 @@
 """BLIP-FusePPO's learner: PPO over the fused extractor, with mirror augmentation done right.
 
-The authors mirrored by running an extra environment "phase" that ignored the agent's action (see
-``../shared/reference/authors-code.md``). Here the mirrored data is made inside the training data:
+The authors' code mirrored by running an extra environment "phase" that ignored the agent's action.
+Here the mirrored data is made inside the training data:
 after each rollout, every collected transition ``(s, a)`` gets a twin ``(mirror(s), mirror(a))``
 (:mod:`baselines.augmentation`). Lane keeping is left-right symmetric, so the twin's reward, and
 hence its GAE advantage and lambda-return, are those of the original. The twin's old
