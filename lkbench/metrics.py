@@ -56,7 +56,8 @@ EPISODE_COLUMNS = ("trial", "departed", "collided", "completion", "steps", "end_
 # Per-trial sums, one column each: step sums then episode flags. Offsets and steering are also
 # summed shifted by their pooled mean (d*), so that the standard deviations avoid cancellation.
 _STEP_SUMS = ("count", "offset2", "abs_offset", "doffset", "doffset2", "speed", "dspeed2", "dsteering", "dsteering2")
-_EPISODE_SUMS = ("departed", "collided", "failed", "completion")
+_LOGGED_EPISODE_SUMS = ("departed", "collided", "completion")  # read as logged; "failed" from end_reason
+_EPISODE_SUMS = (*_LOGGED_EPISODE_SUMS, "failed")
 _SUMS = _STEP_SUMS + _EPISODE_SUMS
 _COL = {name: i for i, name in enumerate(_SUMS)}
 
@@ -101,7 +102,7 @@ def _trial_stats(steps: pd.DataFrame, episodes: pd.DataFrame, target_speed_kmh: 
     sums = np.zeros((len(trials), len(_SUMS)))
     for name, values in per_step.items():
         sums[:, _COL[name]] = np.bincount(row_of, weights=values, minlength=len(trials))
-    for name in ("departed", "collided", "completion"):
+    for name in _LOGGED_EPISODE_SUMS:
         sums[:, _COL[name]] = episodes[name].to_numpy(dtype=float)
     sums[:, _COL["failed"]] = episodes["end_reason"].isin(FAILURES).to_numpy(dtype=float)
     max_abs = np.zeros(len(trials))
