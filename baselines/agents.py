@@ -122,13 +122,13 @@ def save_replay(model, folder: Path) -> bool:
     return True
 
 
-def load_replay(model, folder: Path) -> int:
-    """Fill ``model``'s replay buffer from ``folder`` (:func:`save_replay`'s); the transitions read,
-    0 when the folder or the buffer is missing."""
+def load_replay(model, folder: Path | None) -> int | None:
+    """Fill ``model``'s replay buffer from ``folder`` (:func:`save_replay`'s; None: there is none to
+    read); the transitions read, 0 when there are none, None for a learner without a replay buffer."""
     buffer = getattr(model, "replay_buffer", None)
-    if not isinstance(buffer, NStepDictReplayBuffer) or not folder.is_dir():
-        return 0
-    return buffer.load_from(folder)
+    if not isinstance(buffer, NStepDictReplayBuffer):
+        return None
+    return buffer.load_from(folder) if folder is not None and folder.is_dir() else 0
 
 
 class BatchedPolicy:

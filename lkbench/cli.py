@@ -194,7 +194,7 @@ def _cmd_run(args) -> int:
 
     from baselines.registry import UnknownMethod
     from lkbench.plan import plan_run
-    from lkbench.run_folder import RunInputError
+    from lkbench.run_folder import RunFolder, RunInputError
 
     if args.resume:
         return _resume_run(args)
@@ -224,7 +224,12 @@ def _cmd_run(args) -> int:
         args.out or f"runs/{plan.scenario.name}__{plan.method.name}__{plan.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     )
     try:
-        result = execute_run(plan, out, show_progress=not args.json)
+        # Under the folder's lock, as a sweep or `run --resume` works on it: a sweep that reaches this
+        # folder meanwhile sees it taken instead of resuming a "running" run it thinks has died.
+        with RunFolder(out).lock() as mine:
+            if not mine:
+                raise RunInputError(f"--out: {out} is being run by another process (a sweep); wait for it")
+            result = execute_run(plan, out, show_progress=not args.json)
     except RunInputError as exc:
         raise UsageError(str(exc)) from None
     metrics = {k: v for k, v in result.items() if k != "ci95"}

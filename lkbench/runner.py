@@ -310,9 +310,18 @@ def execute_run(plan: RunPlan, out: Path, show_progress: bool = True, resume: bo
                     model = load_policy(
                         plan.method, checkpoint, plan.device, env=vec_env, tensorboard_log=str(run.tensorboard_dir)
                     )
-                    if checkpoint.parent == run.resume_dir and (replayed := load_replay(model, run.replay_dir)):
+                    from_resume_point = checkpoint.parent == run.resume_dir
+                    replayed = load_replay(model, run.replay_dir if from_resume_point else None)
+                    if replayed is not None:  # an off-policy learner: say how much of its replay came back
                         resumed["replay_transitions_restored"] = replayed
                         run.write_status("running", started_unix=started, **resumed)
+                        if from_resume_point and not run.replay_dir.is_dir():
+                            # A copy of the folder without its ignored files, say: not the run it was.
+                            print(
+                                f"{out}: the resume point has no replay buffer ({run.replay_dir} is missing); "
+                                "training goes on with an empty one",
+                                file=sys.stderr,
+                            )
                 train_log = _TrainLog(
                     run.train_log_path, plan.steps, plan.n_envs, show_progress, resume_from=done_steps
                 )

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -356,6 +357,17 @@ def test_a_stopped_ddpg_run_resumes_with_its_replay_buffer(tmp_path, monkeypatch
     # DDPG collects in chunks of train_freq (4) steps: resumed at 50, its last chunk ends at 202.
     assert load_policy(METHODS["ddpg"], out / "model.zip").num_timesteps == 202
     assert not (out / "resume").exists()
+
+
+def test_a_ddpg_resume_point_without_its_replay_buffer_says_so(tmp_path, monkeypatch, capsys):
+    plan = plan_run("ddpg", TINY, steps=120, seed=3, device="cpu", eval_trials=1, overrides=["learning_starts=20"])
+    out = tmp_path / "run"
+    run = _run_stopped_at(plan, out, 50, monkeypatch)
+    shutil.rmtree(out / "resume" / "replay")  # as in a copy of the folder without its ignored files
+    capsys.readouterr()
+    execute_run(plan_from_folder(out), out, show_progress=False, resume=True)
+    assert "the resume point has no replay buffer" in capsys.readouterr().err
+    assert run.read_status()["replay_transitions_restored"] == 0
 
 
 def test_a_stop_that_comes_with_the_last_rollout_keeps_the_trained_model(tmp_path, monkeypatch):

@@ -222,6 +222,17 @@ def test_two_sweeps_on_one_folder_refuse_and_a_locked_run_is_not_touched(tmp_pat
             [sys.executable, "-m", "lkbench.cli", "run", "--resume", task.folder], capture_output=True, text=True
         )
     assert resumed.returncode == 2 and "is being run by another process" in resumed.stderr
+    # A fresh run takes the lock too, so a sweep meanwhile sees its folder taken, and refuses a taken one.
+    fresh = str(tmp_path / "out" / "fresh")
+    with RunFolder(fresh).lock():
+        command = ["run", "--method", "pid", "--scenario", task.scenario, "--out", fresh]
+        started = subprocess.run(
+            [sys.executable, "-m", "lkbench.cli", *command],
+            capture_output=True,
+            text=True,
+        )
+    assert started.returncode == 2 and f"--out: {fresh} is being run by another process" in started.stderr
+    assert not os.path.exists(fresh)
 
 
 def _sweep_killed_at_first_checkpoint(tmp_path, how: signal.Signals) -> tuple[list[str], int]:
