@@ -291,14 +291,24 @@ class RunFolder:
             probe.write_bytes(b"")
             probe.unlink()
         except OSError as exc:
-            raise RunInputError(
-                f"--out: cannot create or write {out} ({exc.strerror or exc}) (allowed: a folder you can write)"
-            ) from None
+            raise self._unwritable(exc) from None
+
+    def _unwritable(self, exc: OSError) -> RunInputError:
+        return RunInputError(
+            f"--out: cannot create or write {self.path} ({exc.strerror or exc}) (allowed: a folder you can write)"
+        )
 
     def lock(self):
-        """The lock the folder is worked on under (``PARENT/.locks/NAME.lock``), by sweeps and ``run --resume``."""
+        """The lock the folder is worked on under (``PARENT/.locks/NAME.lock``), by sweeps, ``run`` and
+        ``run --resume``; :class:`RunInputError` where that file cannot be made."""
         resolved = self.path.resolve()
-        return exclusive_lock(resolved.parent / ".locks" / f"{resolved.name}.lock")
+        lock_path = resolved.parent / ".locks" / f"{resolved.name}.lock"
+        try:
+            lock_path.parent.mkdir(parents=True, exist_ok=True)
+            lock_path.touch()
+        except OSError as exc:
+            raise self._unwritable(exc) from None
+        return exclusive_lock(lock_path)
 
     # --- config -----------------------------------------------------------------------------
     def read_config(self) -> tuple[dict[str, Any], Method]:
