@@ -226,9 +226,7 @@ def _cmd_run(args) -> int:
     try:
         # Under the folder's lock, as a sweep or `run --resume` works on it: a sweep that reaches this
         # folder meanwhile sees it taken instead of resuming a "running" run it thinks has died.
-        with RunFolder(out).lock() as mine:
-            if not mine:
-                raise RunInputError(f"--out: {out} is being run by another process (a sweep); wait for it")
+        with RunFolder(out).claimed("--out"):
             result = execute_run(plan, out, show_progress=not args.json)
     except RunInputError as exc:
         raise UsageError(str(exc)) from None
@@ -255,9 +253,7 @@ def _resume_run(args) -> int:
     try:
         plan = plan_from_folder(out)
         _, steps, trained = resume_point(plan, run)
-        with run.lock() as mine:
-            if not mine:
-                raise RunInputError(f"--resume: {out} is being run by another process (a sweep); wait for it")
+        with run.claimed("--resume"):
             if not args.json and run.state() != "complete":
                 doing = "evaluating (training had ended)" if trained else f"from step {steps} of {plan.steps}"
                 print(f"resuming {out}: {doing}", file=sys.stderr)

@@ -310,6 +310,15 @@ class RunFolder:
             raise self._unwritable(exc) from None
         return exclusive_lock(lock_path)
 
+    @contextmanager
+    def claimed(self, flag: str) -> Iterator[None]:
+        """Hold :meth:`lock` for a command given the folder by ``flag`` (``--out``, ``--resume``);
+        :class:`RunInputError` when another process holds it."""
+        with self.lock() as mine:
+            if not mine:
+                raise RunInputError(f"{flag}: {self.path} is being run by another process (a sweep); wait for it")
+            yield
+
     # --- config -----------------------------------------------------------------------------
     def read_config(self) -> tuple[dict[str, Any], Method]:
         """``config.yaml`` and the method it names (for an outside policy's folder, the row it is evaluated
