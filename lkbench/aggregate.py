@@ -365,6 +365,9 @@ class Aggregate:
     mean_draws: dict[str, np.ndarray] = field(default_factory=dict)
     """The two-level bootstrap replicates of each interval metric's mean over seeds, (N_BOOT,) each:
     what ``ci95`` is the percentile interval of, kept for differences between methods."""
+    iqm_draws: dict[str, np.ndarray] = field(default_factory=dict)
+    """The same replicates of the IQM over seeds (what ``iqm_ci95`` is the interval of); empty below
+    IQM_MIN_SEEDS seeds."""
     end_reasons: dict[str, float] = field(default_factory=dict)
     """The share of trials that ended for each :class:`EndReason` (every one, in its order), mean over seeds."""
 
@@ -404,8 +407,11 @@ def aggregate(group: Group, n_boot: int = N_BOOT, seed: int = 0) -> Aggregate:
     mean_draws = {k: _two_level(np.stack(stacked[k]), lambda x: np.nanmean(x, axis=-1), rng) for k in INTERVAL_METRICS}
     ci = {k: percentile_interval(mean_draws[k]) for k in INTERVAL_METRICS}
     iqm = iqm_ci = None
+    iqm_draws: dict[str, np.ndarray] = {}
     if len(group.evaluations) >= IQM_MIN_SEEDS:
         iqm = {k: float(_iqm(np.asarray(per_seed[k]))) for k in INTERVAL_METRICS}
-        iqm_ci = {k: percentile_interval(_two_level(np.stack(stacked[k]), _iqm, rng)) for k in INTERVAL_METRICS}
+        iqm_draws = {k: _two_level(np.stack(stacked[k]), _iqm, rng) for k in INTERVAL_METRICS}
+        iqm_ci = {k: percentile_interval(iqm_draws[k]) for k in INTERVAL_METRICS}
     ends = pd.concat(shares, axis=1).reindex(list(EndReason)).fillna(0.0).mean(axis=1)
-    return Aggregate(group, mean, ci, per_seed, iqm, iqm_ci, mean_draws, {str(r): float(ends[r]) for r in EndReason})
+    end_shares = {str(r): float(ends[r]) for r in EndReason}
+    return Aggregate(group, mean, ci, per_seed, iqm, iqm_ci, mean_draws, iqm_draws, end_shares)

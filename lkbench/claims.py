@@ -6,11 +6,15 @@ seeds, with a 95 % interval from the two groups' own two-level bootstrap replica
 trials within each seed), drawn independently: training seeds of different methods are separate
 runs. A claim *holds* where the whole interval is above 0, is *reversed* where it is below 0, and
 the two methods are *not separated* where it holds 0.
+
+Where both methods have enough seeds for an IQM (rliable's interquartile mean over seeds), the same
+check runs on the difference of the two IQMs, from their IQM replicates: a check that one outlying
+seed does not carry the verdict.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import pandas as pd
@@ -79,11 +83,27 @@ class ClaimCheck:
     """Training seeds of (better, worse)."""
     missing: tuple[str, ...] = ()
     """Methods the comparison did not hold (verdict ``not measured``)."""
+    better_iqm: float = float("nan")
+    worse_iqm: float = float("nan")
+    iqm_difference: float = float("nan")
+    """``worse_iqm - better_iqm``."""
+    iqm_interval: tuple[float, float] = (float("nan"), float("nan"))
+    iqm_verdict: Verdict | None = None
+    """The verdict on the IQM difference; None where a method has fewer than IQM_MIN_SEEDS seeds."""
 
     @property
     def shown_difference(self) -> str:
         """The difference and its interval as the summary and the terminal show them."""
-        return f"{self.difference:+.3f} [{self.interval[0]:+.3f}, {self.interval[1]:+.3f}]"
+        return _shown(self.difference, self.interval)
+
+    @property
+    def shown_iqm_difference(self) -> str:
+        """The IQM difference and its interval, or ``-`` where it was not computed."""
+        return "-" if self.iqm_verdict is None else _shown(self.iqm_difference, self.iqm_interval)
+
+
+def _shown(difference: float, interval: tuple[float, float]) -> str:
+    return f"{difference:+.3f} [{interval[0]:+.3f}, {interval[1]:+.3f}]"
 
 
 def _verdict(low: float, high: float) -> Verdict:
@@ -110,18 +130,32 @@ def check_claims(home: list[Aggregate], claims: tuple[Claim, ...] = PAPER_CLAIMS
             continue
         better, worse = by_method[claim.better], by_method[claim.worse]
         low, high = percentile_interval(worse.mean_draws[claim.metric] - better.mean_draws[claim.metric])
-        checks.append(
-            ClaimCheck(
-                claim,
-                _verdict(low, high),
-                better_mean=better.mean[claim.metric],
-                worse_mean=worse.mean[claim.metric],
-                difference=worse.mean[claim.metric] - better.mean[claim.metric],
-                interval=(low, high),
-                seeds=(len(better.group.evaluations), len(worse.group.evaluations)),
-            )
+        check = ClaimCheck(
+            claim,
+            _verdict(low, high),
+            better_mean=better.mean[claim.metric],
+            worse_mean=worse.mean[claim.metric],
+            difference=worse.mean[claim.metric] - better.mean[claim.metric],
+            interval=(low, high),
+            seeds=(len(better.group.evaluations), len(worse.group.evaluations)),
         )
+        checks.append(_with_iqm(check, better, worse) if better.iqm and worse.iqm else check)
     return checks
+
+
+def _with_iqm(check: ClaimCheck, better: Aggregate, worse: Aggregate) -> ClaimCheck:
+    """``check`` with the same test on the two methods' IQMs (both have IQM_MIN_SEEDS seeds or more)."""
+    assert better.iqm is not None and worse.iqm is not None
+    metric = check.claim.metric
+    low, high = percentile_interval(worse.iqm_draws[metric] - better.iqm_draws[metric])
+    return replace(
+        check,
+        better_iqm=better.iqm[metric],
+        worse_iqm=worse.iqm[metric],
+        iqm_difference=worse.iqm[metric] - better.iqm[metric],
+        iqm_interval=(low, high),
+        iqm_verdict=_verdict(low, high),
+    )
 
 
 def any_measured(checks: list[ClaimCheck]) -> bool:
@@ -147,6 +181,12 @@ def claims_frame(checks: list[ClaimCheck]) -> pd.DataFrame:
                 "difference_high": c.interval[1],
                 "better_seeds": c.seeds[0],
                 "worse_seeds": c.seeds[1],
+                "better_iqm": c.better_iqm,
+                "worse_iqm": c.worse_iqm,
+                "iqm_difference": c.iqm_difference,
+                "iqm_difference_low": c.iqm_interval[0],
+                "iqm_difference_high": c.iqm_interval[1],
+                "iqm_verdict": c.iqm_verdict,
             }
             for c in checks
         ]
@@ -154,19 +194,22 @@ def claims_frame(checks: list[ClaimCheck]) -> pd.DataFrame:
 
 
 def claims_markdown(checks: list[ClaimCheck]) -> str:
-    """The checks as a Markdown table, one row per claim."""
+    """The checks as a Markdown table, one row per claim; the IQM columns ``-`` below IQM_MIN_SEEDS seeds."""
     lines = [
-        "| claim | the paper says | measured here | difference [95 % interval] | seeds | verdict |",
-        "|---|---|---|---|---|---|",
+        "| claim | the paper says | measured here | difference [95 % interval] | seeds | verdict "
+        "| IQM difference [95 % interval] | IQM verdict |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for c in checks:
         claim = c.claim
         if c.verdict == "not measured":
-            lines.append(f"| {claim.name} | {claim.paper} | - | - | - | not measured (no {', '.join(c.missing)}) |")
+            lines.append(
+                f"| {claim.name} | {claim.paper} | - | - | - | not measured (no {', '.join(c.missing)}) | - | - |"
+            )
             continue
         measured = f"{claim.metric}: {claim.better} {c.better_mean:.3f}, {claim.worse} {c.worse_mean:.3f}"
         lines.append(
             f"| {claim.name} | {claim.paper} | {measured} | {c.shown_difference} | {c.seeds[0]} / {c.seeds[1]} "
-            f"| {c.verdict} |"
+            f"| {c.verdict} | {c.shown_iqm_difference} | {c.iqm_verdict or '-'} |"
         )
     return "\n".join(lines) + "\n"

@@ -451,6 +451,7 @@ def _cmd_compare(args) -> int:
                 print(
                     f"finding on {trained_on}: {c.claim.better} < {c.claim.worse} in {c.claim.metric} "
                     f"({c.claim.name}): {c.verdict}, difference {c.shown_difference}"
+                    + (f"; IQM {c.iqm_verdict}, {c.shown_iqm_difference}" if c.iqm_verdict else "")
                 )
     for item in report.left_out:
         print(f"left out {item.what}: {item.reason}")

@@ -173,7 +173,8 @@ def _write_claims(trained_on: str, checks: list[claims.ClaimCheck], out: Path, w
         "Each: the difference of the two methods' means over seeds (the paper's worse minus its better; "
         "positive where the paper's direction is measured) with a 95 % interval from the two groups' "
         "bootstrap replicates. *holds*: the interval is above 0; *reversed*: below 0; *not separated*: it "
-        "holds 0.",
+        "holds 0. The IQM columns run the same test on the two methods' interquartile means over seeds "
+        f"(where both have {IQM_MIN_SEEDS} seeds or more): a check that one outlying seed does not carry the verdict.",
         "",
         markdown,
         f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).",

@@ -34,6 +34,22 @@ def test_a_clear_difference_holds_with_its_interval(tmp_path):
     # Seeds resampled: the difference lies between the extreme pairs of seeds, 0.30 - 0.12 and 0.34 - 0.10.
     low, high = check.interval
     assert 0.18 - 1e-9 <= low <= 0.21 <= high <= 0.24 + 1e-9
+    assert check.iqm_verdict is None and check.shown_iqm_difference == "-"  # IQM needs 4 seeds a side
+
+
+def test_the_iqm_check_from_four_seeds_a_side(tmp_path):
+    clear = _home(tmp_path / "c", {"blip-fuseppo": [[0.1] * 2, [0.11] * 2] * 2, "vl-safe": [[0.3] * 2, [0.31] * 2] * 2})
+    (check,) = check_claims(clear, (RMSE,))
+    assert check.verdict == "holds" and check.iqm_verdict == "holds" and check.seeds == (4, 4)
+    assert check.better_iqm == pytest.approx(0.105) and check.worse_iqm == pytest.approx(0.305)
+    assert check.iqm_difference == pytest.approx(0.2) and 0.19 - 1e-9 <= check.iqm_interval[0] <= 0.2
+    # One outlying seed moves the mean, not the IQM (the middle two of four seeds): 0.3325 against 0.315.
+    outlier = {"blip-fuseppo": [[0.1] * 2, [0.11] * 2, [0.12] * 2, [1.0] * 2], "vl-safe": [[0.3] * 2] * 4}
+    (check,) = check_claims(_home(tmp_path / "o", outlier), (RMSE,))
+    assert check.difference == pytest.approx(0.3 - 0.3325) and check.iqm_difference == pytest.approx(0.3 - 0.115)
+    assert check.iqm_interval[0] <= check.iqm_difference <= check.iqm_interval[1] <= 0.3 - 0.1 + 1e-9
+    (row,) = _markdown_rows(claims_markdown([check]))
+    assert row[6].startswith("+0.185 [") and row[7] == check.iqm_verdict
 
 
 def test_reversed_and_not_separated(tmp_path):
@@ -76,7 +92,7 @@ def test_compare_writes_the_checks_and_the_summary_shows_them(tmp_path):
     assert by_pair[("ppo-pid", "ppo", "rmse_m")] == "not separated"  # equal offsets: a difference of 0
     assert by_pair[("blip-fuseppo", "blip-fuseppo-linear", "rmse_m")] == "reversed"
     rows = _markdown_rows((report.out / "claims_curved-traffic.md").read_text())
-    assert rows[0][-1] == "holds" and rows[0][3].startswith("+0.200 [")
+    assert rows[0][5] == "holds" and rows[0][3].startswith("+0.200 [") and rows[0][6:] == ["-", "-"]  # 2 seeds
     summary = (report.out / "summary.md").read_text()
     assert "### The paper's findings on `curved-traffic`" in summary and "](claims_curved-traffic.md)" in summary
 
