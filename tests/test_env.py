@@ -259,3 +259,16 @@ def test_cyclic_starts_cover_the_pose_set_in_one_pass():
         env.reset()
         seen.append(env.start_pose)
     assert sorted(map(repr, seen)) == sorted(map(repr, roads.start_poses(env.scenario)))
+
+
+@pytest.mark.parametrize("source", ["estimated", "ground_truth"])
+def test_pid_feature_reads_no_ground_truth_before_the_detector_sees_paint(source):
+    # Fully worn paint in fog: the detector never finds a marking, while the car drifts 2 m right.
+    foggy = {**STRAIGHT, "conditions": {"weather": "fog", "marking_wear": 1.0}, "pid": {"source": source}}
+    env = LaneKeepingEnv(scenario=scenario_from_dict(foggy))
+    env.reset(seed=0)
+    for _ in range(10):
+        _, _, _, _, info = env.step(np.array([0.6, 0.5], dtype=np.float32))
+    assert np.isnan(info["estimated_offset_m"]) and info["offset_m"] > 1.0
+    # Only the explicit ground-truth source steers its output from the true offset (clipped at -u_max).
+    assert info["pid_u"] == (0.0 if source == "estimated" else -0.8)

@@ -49,7 +49,7 @@ class Frame:
     ego_heading_rad: float
     ego_size_m: tuple[float, float]  # (length, width)
     traffic: np.ndarray  # (K, 5) every other vehicle and object, see traffic_boxes
-    offset_m: float  # ground-truth offset from the lane centre, right +: the PID's error without a lane estimate
+    offset_m: float  # ground-truth offset from the lane centre, right +: the PID's error with pid.source ground_truth
 
     @property
     def lidar_origin_xy(self) -> np.ndarray:
@@ -144,12 +144,15 @@ class Measurements:
     def pid_u(self) -> float:
         """The PID lateral correction (an observation feature, never applied).
 
-        Its error is the lane estimate's, or the ground truth with ``pid.source: ground_truth`` and
-        where the detector has seen no marking since the reset.
+        Its error is the lane estimate's (the ground truth with ``pid.source: ground_truth``). Until
+        the detector has seen a marking since the reset it has no error to correct: the output is 0
+        and the PID does not advance, so no ground truth reaches a policy through this channel.
         """
         pid = self._rig.pid
-        if pid.pid.source == "ground_truth" or not math.isfinite(self.lane.offset_m):
+        if pid.pid.source == "ground_truth":
             return pid.step(-self.frame.offset_m)
+        if not math.isfinite(self.lane.offset_m):
+            return 0.0
         return pid.step(-self.lane.offset_m)
 
     @property
