@@ -430,6 +430,12 @@ class LaneKeepingEnv(AbstractEnv):
             "rewards": self._rewards(action),
             "caption": "",  # replaced by the semantic sensor's caption when there is one
             "level": self.level,
+            # What the episode was driven in: a family's level changes them between episodes.
+            "start_lane": int(self.ego_lane),
+            "lane_width_m": float(self.scenario.road.lane_width_m),
+            "lighting": self.scenario.conditions.lighting,
+            "weather": self.scenario.conditions.weather,
+            "marking_wear": float(self.scenario.conditions.marking_wear),
             **sensor_info(self.sensors),
         }
 

@@ -55,7 +55,25 @@ LOGGED_STEP_COLUMNS = (
 """Per-step log columns; ``steering`` in radians, ``leader_gap_m`` bumper to bumper to the car ahead in the
 ego's lane (NaN: none within :data:`lkbench.env.LEADER_RANGE_M`), ``leader_speed_mps`` its speed.
 Logs written before the leader columns were added lack them (:mod:`lkbench.metrics` reads both)."""
-LOGGED_EPISODE_COLUMNS = ("trial", "seed", "steps", "return", "departed", "collided", "completion", "end_reason")
+LOGGED_EPISODE_COLUMNS = (
+    "trial",
+    "seed",
+    "steps",
+    "return",
+    "departed",
+    "collided",
+    "completion",
+    "end_reason",
+    "level",
+    "start_lane",
+    "lane_width_m",
+    "lighting",
+    "weather",
+    "marking_wear",
+)
+"""Per-episode log columns; ``level`` is the family level driven (-1: not a family), ``start_lane`` the ego's
+start lane from the left, the last four the episode's road and conditions. Logs written before the columns
+from ``level`` on were added lack them."""
 
 
 @dataclass
@@ -91,7 +109,22 @@ def _step_row(trial: int, reward: float, info: dict) -> tuple:
 
 def _episode_row(trial: int, seed: int, steps: int, total: float, info: dict) -> tuple:
     reason = info["end_reason"]
-    return (trial, seed, steps, total, reason in DEPARTURES, reason == EndReason.COLLISION, info["completion"], reason)
+    return (
+        trial,
+        seed,
+        steps,
+        total,
+        reason in DEPARTURES,
+        reason == EndReason.COLLISION,
+        info["completion"],
+        reason,
+        -1 if info["level"] is None else info["level"],
+        info["start_lane"],
+        info["lane_width_m"],
+        info["lighting"],
+        info["weather"],
+        info["marking_wear"],
+    )
 
 
 @dataclass

@@ -227,6 +227,16 @@ def test_a_run_on_a_family_trains_on_its_training_levels_and_is_evaluated_on_tes
     alone = run_episodes(plain, LaneKeepingAssistant(), 1, EVAL_SEED_BASE + 1)
     logged = pd.read_parquet(pid / "eval_steps.parquet")
     assert np.allclose(logged[logged["trial"] == 1]["offset_m"].to_numpy(), alone.steps["offset_m"].to_numpy())
+    # The episode log says which level each trial drove, and in what.
+    episodes = pd.read_parquet(pid / "eval_episodes.parquet")
+    assert episodes["level"].tolist() == [0, 1]
+    for level in (0, 1):
+        row, concrete = episodes.iloc[level], level_scenario(PROCEDURAL, level)
+        assert (row["lighting"], row["weather"]) == (concrete.conditions.lighting, concrete.conditions.weather)
+        assert row["marking_wear"] == concrete.conditions.marking_wear
+        assert row["lane_width_m"] == concrete.road.lane_width_m
+        assert 0 <= row["start_lane"] < concrete.road.lanes
+    assert alone.episodes["level"].tolist() == [-1]
 
 
 def test_a_family_without_levels_is_refused_where_levels_are_asked_for():
