@@ -579,6 +579,7 @@ def _cmd_sweep(args) -> int:
         "train_levels": _split(args.train_levels, _level_count, "--train-levels"),
         "eval_training_levels": True if args.eval_training_levels else None,
         "workers": args.workers,
+        "threads": args.threads,
         "backend": args.backend,
         "address": args.address,
         "compare": False if args.no_compare else None,
@@ -922,7 +923,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="on scenario families: also drive every run on its training levels (the generalisation gap)",
     )
-    sweep.add_argument("--workers", type=int, help="runs at a time (default 1; one torch thread each)")
+    sweep.add_argument("--workers", type=int, help="runs at a time (default 1)")
+    sweep.add_argument("--threads", type=int, help="cores each run may use (default 1; workers x threads <= cores)")
     sweep.add_argument("--backend", metavar="local|ray", help="worker processes here (default) or Ray tasks")
     sweep.add_argument("--address", metavar="ADDRESS", help="Ray cluster to join (default: start a local one)")
     sweep.add_argument("--no-compare", dest="no_compare", action="store_true", help="skip `compare` at the end")

@@ -20,7 +20,7 @@ import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -109,6 +109,9 @@ class SweepSpec(BaseModel):
     trials: int | None = Field(default=None, ge=1, description="evaluation trials (default: the budget's)")
     eval_scenarios: list[str] = Field(default_factory=list, description="also drive every trained run on these")
     eval_trials: int | None = Field(default=None, ge=1, description="trials on eval_scenarios (default: trials)")
+    eval_trials_per_scenario: dict[str, Annotated[int, Field(ge=1)]] = Field(
+        default_factory=dict, description="trials on some of eval_scenarios, by name (the others: eval_trials)"
+    )
     train_levels: list[int | None] = Field(
         default_factory=lambda: list[int | None]([None]),
         min_length=1,
@@ -118,6 +121,7 @@ class SweepSpec(BaseModel):
         default=False, description="on scenario families: also drive every run on its training levels"
     )
     workers: int = Field(default=1, ge=1, le=256)
+    threads: int = Field(default=1, ge=1, description="cores each run may use (torch threads, evaluation processes)")
     backend: Literal["local", "ray"] = "local"
     address: str | None = Field(default=None, description="Ray cluster to join (default: start a local one)")
     compare: bool = True
@@ -142,6 +146,16 @@ class SweepSpec(BaseModel):
             raise ValueError(
                 f"policies: {', '.join(clashes)} named twice with one seed, or as a method (allowed: a name of "
                 "their own for each, with name: ...)"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _trials_of_listed_scenarios(self) -> SweepSpec:
+        unlisted = [name for name in self.eval_trials_per_scenario if name not in self.eval_scenarios]
+        if unlisted:
+            raise ValueError(
+                f"eval_trials_per_scenario: {', '.join(unlisted)} not in eval_scenarios (allowed: "
+                f"{', '.join(self.eval_scenarios) or 'none: eval_scenarios is empty'})"
             )
         return self
 
@@ -223,13 +237,13 @@ class Task:
     budget: str
     steps: int | None
     trials: int | None
-    eval_scenarios: tuple[str, ...]
-    eval_trials: int | None
+    eval_scenarios: tuple[tuple[str, int | None], ...]  # each with its trials (None: the run's own count)
     overrides: tuple[str, ...]
     shown_folder: str  # the folder under --out as the user gave it, for the recorded command
     policy: SweepPolicy | None = None  # an outside policy to evaluate, not a method to train
     train_levels: int | None = None  # on a scenario family: its first N training levels (None: every one)
     eval_training_levels: bool = False  # on a scenario family: also evaluated on the levels it trained on
+    threads: int = 1  # cores the run may use
 
     @property
     def name(self) -> str:
@@ -276,13 +290,16 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
                     spec.budget,
                     spec.steps,
                     spec.trials,
-                    tuple(spec.eval_scenarios),
-                    spec.eval_trials,
+                    tuple(
+                        (name, spec.eval_trials_per_scenario.get(name, spec.eval_trials))
+                        for name in spec.eval_scenarios
+                    ),
                     tuple(spec.set),
                     str(Path(spec.out) / name),
                     policy,
                     levels,
                     spec.eval_training_levels,
+                    spec.threads,
                 )
             )
     return tasks
@@ -300,6 +317,11 @@ def check_tasks(spec: SweepSpec, tasks: list[Task]) -> None:
             problems.append(f"out: {spec.out} is inside the run folder {outer} (allowed: a folder outside run folders)")
     except InputError as exc:
         problems.append(str(exc))
+    cores = os.cpu_count() or 1
+    if spec.backend == "local" and spec.workers * spec.threads > cores:
+        problems.append(
+            f"workers x threads: {spec.workers} x {spec.threads} (allowed: at most this machine's {cores} cores)"
+        )
     loaded = {}
     for name in dict.fromkeys([*spec.scenarios, *spec.eval_scenarios]):
         try:
@@ -320,6 +342,7 @@ def check_tasks(spec: SweepSpec, tasks: list[Task]) -> None:
                     overrides=list(task.overrides),
                     eval_trials=task.trials,
                     train_levels=task.train_levels,
+                    threads=task.threads,
                 )
             else:
                 _, changes = parse_overrides([pair for pair in task.overrides if pair.startswith("scenario.")])
@@ -419,6 +442,7 @@ def _train_or_resume(task: Task, folder: Path) -> OutcomeState:
         ["--steps", str(task.steps)] * (task.steps is not None)
         + ["--trials", str(task.trials)] * (task.trials is not None)
         + ["--train-levels", str(task.train_levels)] * (task.train_levels is not None)
+        + ["--threads", str(task.threads)] * (task.threads != 1)
         + [part for pair in task.overrides for part in ("--set", pair)]
     )
     try:
@@ -432,6 +456,7 @@ def _train_or_resume(task: Task, folder: Path) -> OutcomeState:
             eval_trials=task.trials,
             command=tuple(command),
             train_levels=task.train_levels,
+            threads=task.threads,
         )
     except Exception as exc:
         _record_failure(run, exc)
@@ -456,17 +481,17 @@ def run_task(task: Task) -> Outcome:
             return Outcome(task.folder, "locked", 0.0, "another process is running this folder")
         try:
             state: OutcomeState = _train_or_resume(task, folder)
-            for other in task.eval_scenarios:
+            for other, trials in task.eval_scenarios:
                 scenario = load_scenario(other)
                 if not run.evaluation(scenario.name).episodes_path.is_file():
-                    trials = task.eval_trials or read_json_file(run.evaluation().json_path)["trials"]
-                    evaluate_run(folder, trials=trials, other=scenario)
+                    trials = trials or read_json_file(run.evaluation().json_path)["trials"]
+                    evaluate_run(folder, trials=trials, other=scenario, workers=task.threads)
                     state = "done"
             if task.eval_training_levels and task.policy is None:
                 own = read_json_file(run.evaluation().json_path)
                 trained_on = run.evaluation(training_levels_evaluation(own["scenario"]))
                 if "levels" in own and not trained_on.finished():
-                    evaluate_run(folder, trials=int(own["trials"]), on_training_levels=True)
+                    evaluate_run(folder, trials=int(own["trials"]), on_training_levels=True, workers=task.threads)
                     state = "done"
             return Outcome(task.folder, state, time.perf_counter() - started)
         except Exception as exc:  # noqa: BLE001 - one run's failure must not stop the sweep

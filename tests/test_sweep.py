@@ -77,6 +77,11 @@ def cli(*args, **kwargs):
         ({"workers": 0}, r"test: workers: 0 is out of range"),
         ({"backend": "slurm"}, r"test: backend: "),
         ({"wrokers": 2}, r"test: wrokers: unknown key .*did you mean 'workers'"),
+        ({"eval_trials_per_scenario": {"night-rain": 5}}, r"night-rain not in eval_scenarios \(allowed: none"),
+        (
+            {"eval_scenarios": ["night-rain"], "eval_trials_per_scenario": {"night-rain": 0}},
+            r"per_scenario.night-rain: 0 is out of range",
+        ),
     ],
 )
 def test_bad_sweeps_name_the_field_and_what_is_allowed(tmp_path, scenarios, fields, message):
@@ -135,6 +140,19 @@ def test_a_broken_scenario_stops_the_sweep_before_any_run_and_finished_runs_are_
     assert (tmp_path / "out" / "tiny__pid__seed0" / "status.json").read_text() == finished
     record = json.loads((tmp_path / "out" / "sweep.json").read_text())
     assert len(record["outcomes"]) == 2 and record["spec"]["methods"] == ["pid"]
+
+
+def test_each_other_scenario_is_driven_with_its_own_trials_and_runs_fit_the_cores(tmp_path, scenarios):
+    (tmp_path / "tiny2.yaml").write_text(TINY.replace("name: tiny", "name: tiny2"))
+    others = [str(tmp_path / "tiny.yaml"), str(tmp_path / "tiny2.yaml")]
+    sweep = spec(tmp_path, eval_scenarios=others, eval_trials=1, eval_trials_per_scenario={others[1]: 3})
+    assert [o.state for o in run_sweep(sweep, show=False)] == ["done"]
+    run = tmp_path / "out" / "tiny__pid__seed0"
+    assert json.loads((run / "eval-tiny.json").read_text())["trials"] == 1
+    assert json.loads((run / "eval-tiny2.json").read_text())["trials"] == 3
+    crowded = spec(tmp_path, workers=os.cpu_count(), threads=2)
+    with pytest.raises(SweepError, match=rf"workers x threads: {os.cpu_count()} x 2 \(allowed: at most"):
+        run_sweep(crowded, show=False)
 
 
 PID_FACTORY = "baselines.classical:LaneKeepingAssistant"
