@@ -81,7 +81,20 @@ EPISODE_COLUMNS = ("trial", "departed", "collided", "completion", "steps", "end_
 
 # Per-trial sums, one column each: step sums then episode flags. Offsets and steering are also
 # summed shifted by their pooled mean (d*), so that the standard deviations avoid cancellation.
-_STEP_SUMS = ("count", "offset2", "abs_offset", "doffset", "doffset2", "speed", "dspeed2", "dsteering", "dsteering2")
+# offset2_in_lanes: offset^2 scaled by (lane_width_m / the episode's lane width)^2, so that a family's levels
+# each count in their own lane widths (offset2 itself where every episode has lane_width_m).
+_STEP_SUMS = (
+    "count",
+    "offset2",
+    "offset2_in_lanes",
+    "abs_offset",
+    "doffset",
+    "doffset2",
+    "speed",
+    "dspeed2",
+    "dsteering",
+    "dsteering2",
+)
 _LOGGED_EPISODE_SUMS = ("departed", "collided", "completion")  # read as logged; "failed" from end_reason
 _EPISODE_SUMS = (*_LOGGED_EPISODE_SUMS, "failed")
 # Driving quality: squared rates and their counts; per-trial values and a 1 for each trial that has one
@@ -117,7 +130,7 @@ def _check_columns(frame: pd.DataFrame, required: tuple[str, ...], what: str) ->
 
 
 def _trial_stats(
-    steps: pd.DataFrame, episodes: pd.DataFrame, target_speed_kmh: float
+    steps: pd.DataFrame, episodes: pd.DataFrame, lane_width_m: float, target_speed_kmh: float
 ) -> tuple[np.ndarray, np.ndarray, bool]:
     """Per-trial sums (n_trials, len(_SUMS)), largest |offset| (n_trials,), in the episodes' order, and
     whether the log has the leader columns (the leader sums are 0 where it has not)."""
@@ -134,9 +147,12 @@ def _trial_stats(
     speed = steps["speed_kmh"].to_numpy(dtype=float)
     steering = steps["steering"].to_numpy(dtype=float)
     d_offset, d_steering = offset - offset.mean(), steering - steering.mean()
+    # Logs written before the episode log held the lane width: every episode in the given one.
+    widths_m = episodes["lane_width_m"].to_numpy(dtype=float)[row_of] if "lane_width_m" in episodes else lane_width_m
     per_step = {
         "count": np.ones_like(offset),
         "offset2": offset**2,
+        "offset2_in_lanes": offset**2 * (lane_width_m / widths_m) ** 2,
         "abs_offset": np.abs(offset),
         "doffset": d_offset,
         "doffset2": d_offset**2,
@@ -221,7 +237,7 @@ def _metrics_from_totals(
     return {
         "rmse_m": rmse,
         "std_m": np.sqrt(np.maximum(mean["doffset2"] - mean["doffset"] ** 2, 0.0)),
-        "nrmse": rmse / lane_width_m,
+        "nrmse": np.sqrt(mean["offset2_in_lanes"]) / lane_width_m,
         "mean_abs_offset_m": mean["abs_offset"],
         "max_abs_offset_m": max_abs_offset_m,
         "departure_rate": t["departed"] / episodes,
@@ -251,7 +267,8 @@ def compute_metrics(
     ``steps`` needs :data:`STEP_COLUMNS` (offset positive right, in metres; steering in radians),
     ``episodes`` one row per trial with :data:`EPISODE_COLUMNS`. Offsets are pooled over all
     steps: ``rmse_m = sqrt(mean(offset^2))``, ``std_m`` the population std, ``nrmse = rmse_m /
-    lane_width_m``; ``speed_rmse_kmh`` is against ``target_speed_kmh``; rates and completion are
+    lane_width_m`` (where the episode log has ``lane_width_m``, each step's offset is divided by its
+    episode's: a family's levels have widths of their own); ``speed_rmse_kmh`` is against ``target_speed_kmh``; rates and completion are
     means over episodes; ``steps`` counts step rows.
 
     Driving quality (:mod:`lkbench.driving_quality`): ``steering_rate_rms_radps`` and
@@ -265,7 +282,7 @@ def compute_metrics(
 
     Raises ValueError on missing columns, empty logs or steps of trials absent from ``episodes``.
     """
-    sums, max_abs, has_leader = _trial_stats(steps, episodes, target_speed_kmh)
+    sums, max_abs, has_leader = _trial_stats(steps, episodes, lane_width_m, target_speed_kmh)
     values = _metrics_from_totals(sums.sum(axis=0), max_abs.max(), len(sums), lane_width_m)
     result: dict[str, float] = {"episodes": len(episodes), "steps": len(steps)}
     # NaN as the one math.nan, so that two equal results compare equal (as they do once through JSON).
@@ -291,7 +308,7 @@ def bootstrap_draws(
     """
     if n_boot < 1:
         raise ValueError(f"n_boot: {n_boot!r} is out of range (allowed: >= 1)")
-    sums, max_abs, has_leader = _trial_stats(steps, episodes, target_speed_kmh)
+    sums, max_abs, has_leader = _trial_stats(steps, episodes, lane_width_m, target_speed_kmh)
     n_trials = len(sums)
     rng = np.random.default_rng(seed)
     picks = rng.integers(0, n_trials, size=(n_boot, n_trials))

@@ -64,6 +64,17 @@ def test_constant_offset():
     assert (m["episodes"], m["steps"]) == (3, 30)
 
 
+def test_each_level_counts_in_its_own_lane_width():
+    # A family's levels: 0.35 m off in a 3.5 m lane is a tenth of it, 0.9 m in a 4.5 m lane a fifth.
+    steps, episodes = make_logs([np.full(10, 0.35), np.full(10, 0.9)])
+    episodes["lane_width_m"] = [3.5, 4.5]
+    m = compute_metrics(steps, episodes, 3.5, TARGET_KMH)
+    assert m["nrmse"] == pytest.approx(np.sqrt((0.1**2 + 0.2**2) / 2))
+    assert m["rmse_m"] == pytest.approx(np.sqrt((0.35**2 + 0.9**2) / 2))
+    episodes["lane_width_m"] = LANE_M  # one width: exactly the rmse over it, as logs without the column
+    assert compute_metrics(steps, episodes, LANE_M, TARGET_KMH)["nrmse"] == m["rmse_m"] / LANE_M
+
+
 def test_pooled_offsets_rmse_and_population_std():
     steps, episodes = make_logs([np.array([0.3, -0.1]), np.array([0.3, -0.1, 0.3, -0.1, -0.5])])
     m = compute_metrics(steps, episodes, LANE_M, TARGET_KMH)
