@@ -268,8 +268,8 @@ def compute_metrics(
     ``episodes`` one row per trial with :data:`EPISODE_COLUMNS`. Offsets are pooled over all
     steps: ``rmse_m = sqrt(mean(offset^2))``, ``std_m`` the population std, ``nrmse = rmse_m /
     lane_width_m`` (where the episode log has ``lane_width_m``, each step's offset is divided by its
-    episode's: a family's levels have widths of their own); ``speed_rmse_kmh`` is against ``target_speed_kmh``; rates and completion are
-    means over episodes; ``steps`` counts step rows.
+    episode's: a family's levels have widths of their own); ``speed_rmse_kmh`` is against
+    ``target_speed_kmh``; rates and completion are means over episodes; ``steps`` counts step rows.
 
     Driving quality (:mod:`lkbench.driving_quality`): ``steering_rate_rms_radps`` and
     ``lateral_jerk_rms_mps3`` (the third time derivative of the offset) are RMS over all steps;
