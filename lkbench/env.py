@@ -26,6 +26,7 @@ from lkbench import ENV_ID
 from lkbench import road as roads
 from lkbench.errors import InputError
 from lkbench.levels import TrainingLevels, TrialLevels, check_level, level_scenario
+from lkbench.neighbours import NeighbourSearchRoad
 from lkbench.reward import compute_reward
 from lkbench.scenario import Scenario, load_scenario
 from lkbench.sensors.camera import CameraRenderer
@@ -228,7 +229,7 @@ class LaneKeepingEnv(AbstractEnv):
             self._start_seed = int(self.np_random.integers(2**31))
             self._episode = -1
         self._episode += 1
-        self.road = Road(
+        self.road = NeighbourSearchRoad(
             network=self.network,
             np_random=self.np_random,
             record_history=False,

@@ -1,0 +1,136 @@
+"""The vehicles ahead of and behind a vehicle on a lane: highway-env's search, vectorised.
+
+highway-env's ``Road.neighbour_vehicles`` projects every other vehicle on the searched lane and its
+connected pieces one by one in Python, and every IDM vehicle asks it at least once a simulation
+step: on ``curved-traffic`` it was about a quarter of an environment step. :class:`NeighbourSearchRoad`
+projects them with plain float arithmetic on each piece's parameters, read once per lane (numpy's
+per-call overhead on two-element arrays was most of highway-env's cost), and returns the same pair. Rounding can
+differ from highway-env's scalar arithmetic in the last bits, so where a decision is within
+:data:`TIE_M` (a vehicle on a lane's edge, two candidates level with each other or with the
+searching vehicle), highway-env's own search gives the answer: it is always the one highway-env
+would give.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from highway_env.road.lane import AbstractLane, CircularLane, StraightLane
+from highway_env.road.road import LaneIndex, Road
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark
+
+__all__ = ["NeighbourSearchRoad", "TIE_M"]
+
+TIE_M = 1e-6
+"""Decisions closer than this are left to highway-env's own search (rounding is ~1e-13 m)."""
+ON_LANE_MARGIN_M = 1.0
+"""highway-env's margin beyond half the lane width within which a vehicle counts as on the lane."""
+
+
+@dataclass(frozen=True)
+class _Piece:
+    """A straight or circular lane piece as plain floats, and the offset (m) into the searched lane's coordinate."""
+
+    offset_m: float
+    straight: bool
+    origin_x: float  # straight: the start; circular: the centre
+    origin_y: float
+    dir_x: float  # straight: the direction and its left normal
+    dir_y: float
+    lat_x: float
+    lat_y: float
+    radius_m: float  # circular
+    start_phase_rad: float
+    turn: float  # circular: +1 clockwise, -1 counter-clockwise
+    half_width_m: float  # half the width plus highway-env's on-lane margin
+    lowest_m: float  # the along coordinates that count as on the piece: [lowest, highest)
+    highest_m: float
+
+    @classmethod
+    def of(cls, lane: AbstractLane, offset_m: float) -> _Piece:
+        ends = (-lane.VEHICLE_LENGTH, lane.length + lane.VEHICLE_LENGTH)
+        half_width_m = lane.width / 2 + ON_LANE_MARGIN_M
+        if type(lane) is StraightLane:
+            (sx, sy), (dx, dy), (lx, ly) = lane.start, lane.direction, lane.direction_lateral
+            return cls(offset_m, True, sx, sy, dx, dy, lx, ly, 0.0, 0.0, 0.0, half_width_m, *ends)
+        cx, cy = lane.center
+        return cls(
+            offset_m, False, cx, cy, 0, 0, 0, 0, lane.radius, lane.start_phase, lane.direction, half_width_m, *ends
+        )
+
+    def local_coordinates(self, x: float, y: float) -> tuple[float, float]:
+        """highway-env's ``lane.local_coordinates``: along and across the piece, in metres."""
+        dx, dy = x - self.origin_x, y - self.origin_y
+        if self.straight:
+            return dx * self.dir_x + dy * self.dir_y, dx * self.lat_x + dy * self.lat_y
+        turned = math.atan2(dy, dx) - self.start_phase_rad
+        turned = (turned + math.pi) % (2 * math.pi) - math.pi
+        return self.turn * turned * self.radius_m, self.turn * (self.radius_m - math.hypot(dx, dy))
+
+
+class NeighbourSearchRoad(Road):
+    """A highway-env ``Road`` whose ``neighbour_vehicles`` gives highway-env's answers faster.
+
+    Lanes other than straight and circular ones are searched by highway-env's own loop.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._searched: dict[LaneIndex, list[_Piece] | None] = {}
+
+    def _pieces(self, lane_index: LaneIndex) -> list[_Piece] | None:
+        """The pieces highway-env searches for ``lane_index``, in its order; None if one is of another type."""
+        if lane_index not in self._searched:
+            lane = self.network.get_lane(lane_index)
+            searched: list[tuple[AbstractLane, float]] = [(lane, 0.0)]
+            if self.neighbour_vehicles_connected_lanes:
+                start, end, lane_id = lane_index
+                for next_lanes in self.network.graph.get(end, {}).values():
+                    if next_lanes:
+                        searched.append((next_lanes[lane_id if lane_id < len(next_lanes) else 0], lane.length))
+                for ends in self.network.graph.values():
+                    previous = ends.get(start)
+                    if previous:
+                        before = previous[lane_id if lane_id < len(previous) else 0]
+                        searched.append((before, -before.length))
+            supported = all(type(piece) in (StraightLane, CircularLane) for piece, _ in searched)
+            self._searched[lane_index] = [_Piece.of(*pair) for pair in searched] if supported else None
+        return self._searched[lane_index]
+
+    def neighbour_vehicles(
+        self, vehicle: Vehicle, lane_index: LaneIndex = None
+    ) -> tuple[Vehicle | None, Vehicle | None]:
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        pieces = self._pieces(lane_index)
+        if pieces is None:
+            return super().neighbour_vehicles(vehicle, lane_index)
+        s = pieces[0].local_coordinates(float(vehicle.position[0]), float(vehicle.position[1]))[0]
+        front = rear = None
+        front_s, rear_s = math.inf, -math.inf
+        for other in self.vehicles + self.objects:
+            if other is vehicle or isinstance(other, Landmark):
+                continue
+            x, y = float(other.position[0]), float(other.position[1])
+            for piece in pieces:
+                along, across = piece.local_coordinates(x, y)
+                if (
+                    abs(abs(across) - piece.half_width_m) < TIE_M
+                    or abs(along - piece.lowest_m) < TIE_M
+                    or abs(along - piece.highest_m) < TIE_M
+                ):  # on an edge of the piece: highway-env's rounding decides
+                    return super().neighbour_vehicles(vehicle, lane_index)
+                if abs(across) <= piece.half_width_m and piece.lowest_m <= along < piece.highest_m:
+                    other_s = along + piece.offset_m
+                    # Level with the searcher or with the best so far: highway-env's rounding decides.
+                    if min(abs(other_s - s), abs(other_s - front_s), abs(other_s - rear_s)) < TIE_M:
+                        return super().neighbour_vehicles(vehicle, lane_index)
+                    if s < other_s < front_s:
+                        front, front_s = other, other_s
+                    elif rear_s < other_s < s:
+                        rear, rear_s = other, other_s
+                    break
+        return front, rear
