@@ -26,7 +26,6 @@ from lkbench import ENV_ID
 from lkbench import road as roads
 from lkbench.errors import InputError
 from lkbench.levels import TrainingLevels, TrialLevels, check_level, level_scenario
-from lkbench.neighbours import NeighbourSearchRoad
 from lkbench.reward import compute_reward
 from lkbench.scenario import Scenario, load_scenario
 from lkbench.sensors.camera import CameraRenderer
@@ -44,6 +43,7 @@ from lkbench.sensors.suite import (
     sensor_info,
 )
 from lkbench.termination import FAILURES, TRUNCATIONS, Counters, EndReason, StepFacts, end_reason
+from lkbench.traffic_road import TrafficRoad
 
 __all__ = ["LaneKeepingEnv", "LaneKeepingVehicle", "END_REASONS", "ENV_ID", "LEADER_RANGE_M", "make_env"]
 
@@ -229,7 +229,7 @@ class LaneKeepingEnv(AbstractEnv):
             self._start_seed = int(self.np_random.integers(2**31))
             self._episode = -1
         self._episode += 1
-        self.road = NeighbourSearchRoad(
+        self.road = TrafficRoad(
             network=self.network,
             np_random=self.np_random,
             record_history=False,

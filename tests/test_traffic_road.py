@@ -7,7 +7,7 @@ from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.kinematics import Vehicle
 
 from lkbench.env import LaneKeepingEnv
-from lkbench.neighbours import NeighbourSearchRoad
+from lkbench.traffic_road import TrafficRoad
 
 
 def _network(sine: bool = False) -> RoadNetwork:
@@ -24,10 +24,10 @@ def _network(sine: bool = False) -> RoadNetwork:
     return network
 
 
-def _roads(network: RoadNetwork, positions: np.ndarray) -> tuple[Road, NeighbourSearchRoad]:
+def _roads(network: RoadNetwork, positions: np.ndarray) -> tuple[Road, TrafficRoad]:
     roads = (
         Road(network, neighbour_vehicles_connected_lanes=True),
-        NeighbourSearchRoad(network, neighbour_vehicles_connected_lanes=True),
+        TrafficRoad(network, neighbour_vehicles_connected_lanes=True),
     )
     for road in roads:
         road.vehicles = [Vehicle(road, xy) for xy in positions]
@@ -57,7 +57,28 @@ def test_the_same_front_and_rear_vehicles_as_highway_env(sine):
     assert compared == 40 * 12 * 6 and found > 500
 
 
+def test_the_same_collisions_as_highway_env():
+    rng = np.random.default_rng(1)
+    network = _network()
+    crashed = 0
+    for _ in range(30):
+        # A crowd on 30 m x 12 m: some pairs overlap, some are a step of travel apart, most are clear.
+        positions = np.column_stack([rng.uniform(0, 30, 10), rng.uniform(-4, 8, 10)])
+        slow, fast = _roads(network, positions)
+        headings, speeds = rng.uniform(-np.pi, np.pi, 10), rng.uniform(0, 15, 10)
+        for road in (slow, fast):
+            for vehicle, heading, speed in zip(road.vehicles, headings, speeds):
+                vehicle.heading, vehicle.speed = heading, speed
+            road.step(0.1)
+        for want, got in zip(slow.vehicles, fast.vehicles):
+            assert (got.crashed, got.impact is None) == (want.crashed, want.impact is None)
+            assert got.impact is None or np.array_equal(got.impact, want.impact)
+            assert np.array_equal(got.position, want.position)
+        crashed += sum(v.crashed for v in fast.vehicles)
+    assert crashed > 20
+
+
 def test_the_environment_searches_with_it():
     env = LaneKeepingEnv("curved-traffic")
     env.reset(seed=0)
-    assert isinstance(env.road, NeighbourSearchRoad)
+    assert isinstance(env.road, TrafficRoad)
