@@ -34,6 +34,7 @@ __all__ = [
     "LEADER_COLUMNS",
     "EPISODE_COLUMNS",
     "compute_metrics",
+    "metrics_by_group",
     "bootstrap_draws",
     "bootstrap_ci",
     "percentile_interval",
@@ -215,12 +216,12 @@ def _add_quality_sums(sums: np.ndarray, steps: pd.DataFrame, row_of: np.ndarray,
 
 
 def _metrics_from_totals(
-    total: np.ndarray, max_abs_offset_m: np.ndarray, episodes: int, lane_width_m: float
+    total: np.ndarray, max_abs_offset_m: np.ndarray, episodes: int | np.ndarray, lane_width_m: float
 ) -> dict[str, np.ndarray]:
     """Metrics (except episodes, steps) of groups of trials from their summed statistics.
 
-    ``total`` is (..., len(_SUMS)) sums over a group of ``episodes`` trials, ``max_abs_offset_m``
-    (...,) the group's largest |offset|; a group without steps gets NaN step metrics.
+    ``total`` is (..., len(_SUMS)) sums over a group of ``episodes`` trials (a number, or one per group),
+    ``max_abs_offset_m`` (...,) the group's largest |offset|; a group without steps gets NaN step metrics.
     """
     t = {name: total[..., i] for name, i in _COL.items()}
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -288,6 +289,35 @@ def compute_metrics(
     # NaN as the one math.nan, so that two equal results compare equal (as they do once through JSON).
     result.update({name: math.nan if np.isnan(v) else float(v) for name, v in _shown(values, has_leader).items()})
     return {key: result[key] for key in METRIC_KEYS if key in result}
+
+
+def metrics_by_group(
+    steps: pd.DataFrame,
+    episodes: pd.DataFrame,
+    lane_width_m: float,
+    target_speed_kmh: float,
+    groups: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The metrics of each group of trials, as :func:`compute_metrics` computes them over a group's trials alone.
+
+    :param steps: the per-step log (:data:`STEP_COLUMNS`).
+    :param episodes: the per-episode log (:data:`EPISODE_COLUMNS`), one row per trial.
+    :param lane_width_m: as for :func:`compute_metrics`.
+    :param target_speed_kmh: as for :func:`compute_metrics`.
+    :param groups: each episode row's group, integers 0 .. G - 1 (e.g. the codes of ``pandas.factorize``).
+    :return: {name: (G,)}: ``episodes`` (trials per group) and every metric but ``steps``, the leader
+        metrics left out as in :func:`compute_metrics`; NaN for a group without trials.
+    """
+    sums, max_abs, has_leader = _trial_stats(steps, episodes, lane_width_m, target_speed_kmh)
+    n_groups = int(groups.max()) + 1
+    totals = np.zeros((n_groups, sums.shape[1]))
+    np.add.at(totals, groups, sums)
+    largest = np.full(n_groups, np.nan)
+    np.fmax.at(largest, groups, max_abs)
+    trials = np.bincount(groups, minlength=n_groups)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a group without trials: NaN
+        values = _metrics_from_totals(totals, largest, trials, lane_width_m)
+    return {"episodes": trials, **_shown(values, has_leader)}
 
 
 def bootstrap_draws(

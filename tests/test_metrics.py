@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from lkbench.metrics import METRIC_KEYS, bootstrap_ci, compute_metrics
+from lkbench.metrics import METRIC_KEYS, bootstrap_ci, compute_metrics, metrics_by_group
 
 LANE_M, TARGET_KMH = 4.0, 20.0
 
@@ -130,6 +130,19 @@ def _random_logs(n_trials: int, seed: int) -> tuple[pd.DataFrame, pd.DataFrame]:
         completion=rng.uniform(0.5, 1.0, n_trials),
         leader=True,
     )
+
+
+def test_the_metrics_of_each_group_of_trials_are_those_of_its_trials_alone():
+    steps, episodes = _random_logs(7, seed=4)
+    episodes["lane_width_m"] = [3.5, 4.0, 4.5, 3.5, 4.0, 4.5, 3.5]
+    groups = np.array([2, 0, 2, 1, 0, 2, 0])
+    by_group = metrics_by_group(steps, episodes, LANE_M, TARGET_KMH, groups)
+    for group in range(3):
+        alone = episodes[groups == group]
+        expected = compute_metrics(steps[steps.trial.isin(alone.trial)], alone, LANE_M, TARGET_KMH)
+        assert by_group["episodes"][group] == expected["episodes"] == (groups == group).sum()
+        for key in METRIC_KEYS[2:]:
+            assert by_group[key][group] == pytest.approx(expected[key], rel=1e-9, nan_ok=True), key
 
 
 def test_bootstrap_contains_the_estimate_and_shrinks_with_more_trials():
