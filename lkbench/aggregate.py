@@ -39,6 +39,8 @@ __all__ = [
     "read_evaluations",
     "group_evaluations",
     "aggregate",
+    "PairedDifference",
+    "paired_difference",
     "N_BOOT",
     "IQM_MIN_SEEDS",
 ]
@@ -107,6 +109,13 @@ class Evaluation:
     wall_s: float = float("nan")
     outside: bool = False
     """An outside policy's (``lkbench eval --policy``): trained, if at all, outside lkbench."""
+    train_levels: int | None = None
+    """On a scenario family: how many of its training levels the run trained on; None: every one (or no family)."""
+    levels: str | None = None
+    """Which of a family's levels the evaluation drove: ``test`` or ``training``; None off a family."""
+    base_method: str = ""
+    """``method`` without its training-level count: the runs of every count of one method, as one line
+    against the number of training levels."""
 
     @property
     def label(self) -> str:
@@ -232,6 +241,9 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                         machines_detailed=all(map(_detailed, recorded_machines)),
                         wall_s=float(data.get("wall_s", "nan")),
                         outside="policy" in config,
+                        train_levels=config.get("train_levels"),
+                        levels=data.get("levels"),
+                        base_method=shown_method(str(data["method"]), {**config, "train_levels": None}),
                     )
                 )
             except RunInputError as exc:
@@ -375,6 +387,9 @@ class Aggregate:
     IQM_MIN_SEEDS seeds."""
     end_reasons: dict[str, float] = field(default_factory=dict)
     """The share of trials that ended for each :class:`EndReason` (every one, in its order), mean over seeds."""
+    trial_draws: dict[str, np.ndarray] = field(default_factory=dict)
+    """Each seed's bootstrap replicates over its trials of each interval metric, (seeds, N_BOOT), in the
+    group's seed order: what the two-level replicates resample, kept for the paired differences."""
 
 
 def _iqm(values: np.ndarray) -> np.ndarray:
@@ -449,6 +464,47 @@ def aggregate(group: Group, n_boot: int = N_BOOT, seed: int = 0) -> Aggregate:
     )
     ends = pd.concat(shares, axis=1).reindex(list(EndReason)).fillna(0.0).mean(axis=1)
     end_shares = {str(r): float(ends[r]) for r in EndReason}
+    trial_draws = {k: np.stack(stacked[k]) for k in [*core, *quality]}
     if not with_iqm:
-        return Aggregate(group, mean, ci, per_seed, None, None, mean_draws, {}, end_shares)
-    return Aggregate(group, mean, ci, per_seed, iqm, iqm_ci, mean_draws, iqm_draws, end_shares)
+        return Aggregate(group, mean, ci, per_seed, None, None, mean_draws, {}, end_shares, trial_draws)
+    return Aggregate(group, mean, ci, per_seed, iqm, iqm_ci, mean_draws, iqm_draws, end_shares, trial_draws)
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """One aggregate's metrics minus another's, over the seeds both hold (:func:`paired_difference`)."""
+
+    seeds: list[int]
+    mean: dict[str, float]
+    """The mean over ``seeds`` of each seed's difference."""
+    ci95: dict[str, tuple[float, float]]
+
+
+def paired_difference(
+    first: Aggregate, second: Aggregate, keys: Iterable[str], seed: int = 0
+) -> PairedDifference | None:
+    """``first`` minus ``second`` where both are evaluations of the same runs (a family's test and training
+    levels): the mean over the seeds both hold of each seed's difference, with a 95 % interval from the
+    two-level bootstrap of :func:`aggregate` drawing the same seeds for both and, within each drawn seed,
+    each evaluation's own trial replicates independently. None where no seed is in both.
+
+    :param first: the aggregate the difference starts from.
+    :param second: the aggregate subtracted, made with the same ``n_boot``.
+    :param keys: interval metrics; those that either aggregate lacks are left out.
+    :param seed: fixes the resampling.
+    """
+    seeds = [s for s in first.group.seeds if s in second.group.seeds]
+    if not seeds:
+        return None
+    rows = [first.group.seeds.index(s) for s in seeds], [second.group.seeds.index(s) for s in seeds]
+    keys = [k for k in keys if k in first.trial_draws and k in second.trial_draws]
+    n_boot = first.trial_draws[keys[0]].shape[1] if keys else 0
+    rng = np.random.default_rng(seed)
+    drawn = rng.integers(0, len(seeds), size=(n_boot, len(seeds)))
+    columns = rng.integers(0, n_boot, size=(2, n_boot, len(seeds)))
+    mean, ci = {}, {}
+    for k in keys:
+        a, b = first.trial_draws[k][rows[0]], second.trial_draws[k][rows[1]]
+        mean[k] = float(np.mean(np.asarray(first.per_seed[k])[rows[0]] - np.asarray(second.per_seed[k])[rows[1]]))
+        ci[k] = percentile_interval(_nanmean(a[drawn, columns[0]] - b[drawn, columns[1]]))
+    return PairedDifference(seeds, mean, ci)

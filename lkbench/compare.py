@@ -3,8 +3,10 @@
 Per scenario a model was trained on: the comparison table (Markdown, CSV, LaTeX), training curves
 of the paper's three methods, the PID and reward ablations, steering box plots, safety bars, the
 driving-quality table and figure (steering smoothness, following the car ahead); where
-models were also driven on other scenarios, the generalisation matrix and its heat map; how the
-trials ended (the share of each end reason) on every scenario. Every file is written atomically;
+models were also driven on other scenarios, the generalisation matrix and its heat map; on a scenario
+family, its generalisation protocol (:mod:`lkbench.generalisation`: training against test levels, the test
+levels by condition, test error against the number of training levels); how the trials ended (the share
+of each end reason) on every scenario. Every file is written atomically;
 what was left out is listed with the reason in the summary.
 """
 
@@ -21,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from baselines.registry import METHODS, REFERENCE_KINDS, method_label
-from lkbench import claims, plots, tables
+from lkbench import claims, generalisation, plots, tables
 from lkbench.aggregate import (
     IQM_MIN_SEEDS,
     N_BOOT,
@@ -80,6 +82,11 @@ def _write_text(path: Path, text: str, written: list[Path]) -> None:
     written.append(path)
 
 
+def _write_csv(path: Path, frame: pd.DataFrame, written: list[Path]) -> None:
+    write_with(path, lambda tmp: frame.to_csv(tmp, index=False))
+    written.append(path)
+
+
 def _train_logs(groups: list[Group]) -> dict[str, list[pd.DataFrame]]:
     return {g.method: [pd.read_csv(e.run.train_log_path) for e in g.evaluations] for g in groups}
 
@@ -125,8 +132,7 @@ def _write_home(
     frame = tables.comparison_frame(home)
     stem = f"table_{trained_on}"
     _write_text(out / f"{stem}.md", tables.to_markdown(_labelled(frame)), written)
-    write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
-    written.append(out / f"{stem}.csv")
+    _write_csv(out / f"{stem}.csv", frame, written)
     caption = (
         f"Lane keeping on {trained_on}: mean over seeds [95 % bootstrap interval]; the last rows are "
         f"{tables.PAPER_LABEL}"
@@ -183,8 +189,7 @@ def _write_driving_quality(trained_on: str, home: list[Aggregate], out: Path, wr
     metrics = tables.DRIVING_QUALITY_METRICS
     markdown = tables.to_markdown(_labelled(frame), metrics)
     _write_text(out / f"{stem}.md", markdown, written)
-    write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
-    written.append(out / f"{stem}.csv")
+    _write_csv(out / f"{stem}.csv", frame, written)
     caption = f"Driving quality on {trained_on}: mean over seeds [95 % bootstrap interval]"
     _write_text(out / f"{stem}.tex", tables.to_latex(_labelled(frame), caption, f"tab:{stem}", metrics), written)
     plots.driving_quality(home, out / f"{stem}.png", f"{trained_on}: driving quality over the evaluation trials")
@@ -225,8 +230,7 @@ def _write_claims(trained_on: str, checks: list[claims.ClaimCheck], out: Path, w
     stem = f"claims_{trained_on}"
     markdown = claims.claims_markdown(checks)
     _write_text(out / f"{stem}.md", markdown, written)
-    write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
-    written.append(out / f"{stem}.csv")
+    _write_csv(out / f"{stem}.csv", frame, written)
     return [
         f"### The paper's findings on `{trained_on}`",
         "",
@@ -258,8 +262,7 @@ def _write_sample_efficiency(trained_on: str, learned: list[Group], out: Path, w
         ]
     frame = tables.sample_efficiency_frame(pd.DataFrame(records))
     stem = f"sample_efficiency_{trained_on}"
-    write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
-    written.append(out / f"{stem}.csv")
+    _write_csv(out / f"{stem}.csv", frame, written)
     plots.sample_efficiency(
         frame, out / f"{stem}.png", f"{trained_on}: the deterministic policy at each stage of training"
     )
@@ -279,8 +282,7 @@ def _write_generalisation(trained_on: str, aggs: list[Aggregate], out: Path, wri
     methods = sorted({a.group.method for a in aggs}, key=_method_order)
     frame = tables.generalisation_frame(aggs)
     stem = f"generalisation_{trained_on}"
-    write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
-    written.append(out / f"{stem}.csv")
+    _write_csv(out / f"{stem}.csv", frame, written)
     matrix = tables.generalisation_markdown(_labelled(frame), scenarios, [method_label(m) for m in methods], trained_on)
     _write_text(out / f"{stem}.md", matrix, written)
     plots.generalisation_heatmap(
@@ -306,11 +308,75 @@ def _write_generalisation(trained_on: str, aggs: list[Aggregate], out: Path, wri
     ]
 
 
+def _write_family(trained_on: str, aggs: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
+    """The generalisation protocol on the family ``trained_on`` (:mod:`lkbench.generalisation`): the gap
+    table, the figure against the number of training levels, the test levels by condition; summary lines."""
+    frame = generalisation.gap_frame(aggs)
+    stem = f"generalisation_gap_{trained_on}"
+    _write_csv(out / f"{stem}.csv", frame, written)
+    markdown = generalisation.gap_markdown(_labelled(frame))
+    _write_text(out / f"{stem}.md", f"{trained_on}: {generalisation.GAP_INTERVAL}.\n\n{markdown}", written)
+    unevaluated = [f"`{method_label(m)}`" for m, n in zip(frame.method, frame.trials_training) if pd.isna(n)]
+    lines = [
+        f"## Generalisation to unseen levels: trained on `{trained_on}`",
+        "",
+        "Each method (a row per count of training levels) on the levels it trained on (`lkbench eval DIR --levels "
+        "training`) and on the test levels, which no training draws; "
+        f"{generalisation.GAP_INTERVAL}. A positive gap: worse on the unseen levels. A method that does not "
+        "learn (`pid`) has a gap too: how the two sets of levels differ, the baseline for a learner's gap on "
+        "the same levels.",
+        "",
+        markdown,
+        *([f"Not evaluated on their training levels (gap `-`): {', '.join(unevaluated)}.", ""] if unevaluated else []),
+        f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).",
+        "",
+    ]
+    if frame.groupby("base_method").train_levels.nunique().max() > 1:
+        path = out / f"training_levels_{trained_on}.png"
+        generalisation.training_levels_figure(
+            frame, path, f"trained on {trained_on}: the test levels against the number of training levels"
+        )
+        written.append(path)
+        lines += [f"![training levels]({path.name})", ""]
+    else:
+        lines += ["- `training_levels` not drawn: needs a method's runs on two or more counts of training levels.", ""]
+    return lines + _write_conditions(trained_on, generalisation.test_aggregates(aggs), out, written)
+
+
+def _write_conditions(trained_on: str, tests: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
+    """The test levels broken down by condition (table and heat map); summary lines."""
+    frame, unlogged = generalisation.conditions_frame(tests)
+    note = [
+        f"- Not broken down: {', '.join(f'`{method_label(m)}`' for m in unlogged)}: their test levels' episode logs "
+        "were written before they held each trial's conditions (`lkbench eval DIR --replace` logs them).",
+        "",
+    ]
+    lines = [f"### The test levels by condition: trained on `{trained_on}`", ""]
+    if frame.empty:
+        return lines + note
+    stem = f"conditions_{trained_on}"
+    _write_csv(out / f"{stem}.csv", frame, written)
+    _write_text(out / f"{stem}.md", generalisation.conditions_markdown(_labelled(frame)), written)
+    generalisation.conditions_heatmap(frame, out / f"{stem}.png", f"trained on {trained_on}: the test levels")
+    written.append(out / f"{stem}.png")
+    bins = ", ".join(generalisation.WEAR_BINS)
+    return lines + [
+        f"RMSE and failure rate per cell of lighting x weather x marking wear (the share of the paint worn off, "
+        f"in bins {bins}) over the test levels, mean over seeds; trials: the test levels in the cell, the same "
+        "for every seed. No intervals: a cell holds a few trials.",
+        "",
+        f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).",
+        "",
+        f"![test levels by condition]({stem}.png)",
+        "",
+        *(note if unlogged else []),
+    ]
+
+
 def _write_end_reasons(trained_on: str, aggs: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
     frame = tables.end_reasons_frame(aggs)
     stem = f"end_reasons_{trained_on}"
-    write_with(out / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False))
-    written.append(out / f"{stem}.csv")
+    _write_csv(out / f"{stem}.csv", frame, written)
     markdown = tables.end_reasons_markdown(_labelled(frame))
     _write_text(out / f"{stem}.md", markdown, written)
     return [
@@ -454,6 +520,8 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
             lines += _write_home(trained_on, home, checks, out, written)
         if len({a.group.scenario for a in mine}) > 1:
             lines += _write_generalisation(trained_on, mine, out, written)
+        if generalisation.test_aggregates(home):
+            lines += _write_family(trained_on, mine, out, written)
         lines += _write_end_reasons(trained_on, mine, out, written)
     lines += ["## Left out", ""]
     lines += [f"- `{item.what}`: {item.reason}" for item in left_out] or ["Nothing: every evaluation found was used."]

@@ -30,6 +30,7 @@ __all__ = [
     "DRIVING_QUALITY_PANELS",
     "generalisation_heatmap",
     "sample_efficiency",
+    "save_figure",
 ]
 
 CURVE_PANELS = {
@@ -42,8 +43,11 @@ CURVE_POINTS = 60
 SMOOTH_EPISODES = 5
 
 
-def _save(fig, path: Path) -> None:
-    fig.tight_layout()
+def save_figure(fig, path: Path) -> None:
+    """Lay ``fig`` out (unless it was made with a layout of its own), write it to ``path`` as a PNG
+    (atomically) and close it."""
+    if fig.get_layout_engine() is None:
+        fig.tight_layout()
     write_with(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
 
@@ -84,7 +88,7 @@ def training_curves(logs: dict[str, list[pd.DataFrame]], total_steps: int, path:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, title="band: range over seeds", title_fontsize=8)
     fig.suptitle(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def steering_boxes(steering_deg: dict[str, np.ndarray], path: Path, title: str) -> None:
@@ -96,7 +100,7 @@ def steering_boxes(steering_deg: dict[str, np.ndarray], path: Path, title: str) 
     ax.set_ylabel("steering angle (deg)")
     ax.grid(axis="y", alpha=0.3)
     ax.set_title(f"{title}\nbox 25-75 %, line median, whiskers 5-95 %", fontsize=10)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def safety_bars(aggregates: list[Aggregate], path: Path, title: str) -> None:
@@ -131,7 +135,7 @@ def safety_bars(aggregates: list[Aggregate], path: Path, title: str) -> None:
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     ax.grid(axis="y", alpha=0.3)
     ax.set_title(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 DRIVING_QUALITY_PANELS = {
@@ -220,7 +224,7 @@ def driving_quality(aggregates: list[Aggregate], path: Path, title: str, referen
         f"{title}\nlower is smoother (top, log scale); shorter headway and TTC follow closer (bottom); "
         f"{reference} grey and dashed; 95 % intervals"
     )
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def generalisation_heatmap(
@@ -266,7 +270,7 @@ def generalisation_heatmap(
         ax.set_title(label)
         fig.colorbar(image, ax=ax, shrink=0.8)
     fig.suptitle(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def sample_efficiency(frame: pd.DataFrame, path: Path, title: str) -> None:
@@ -290,4 +294,4 @@ def sample_efficiency(frame: pd.DataFrame, path: Path, title: str) -> None:
     trials = int(frame.trials.max())
     axes[0].legend(fontsize=8, title=f"deterministic policy, {trials} trials; band: 95 % over seeds", title_fontsize=8)
     fig.suptitle(title)
-    _save(fig, path)
+    save_figure(fig, path)

@@ -25,6 +25,8 @@ __all__ = [
     "driving_quality_frame",
     "to_markdown",
     "to_latex",
+    "markdown_table",
+    "interval_cell",
     "generalisation_frame",
     "generalisation_markdown",
     "end_reasons_frame",
@@ -103,7 +105,9 @@ def driving_quality_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
     return comparison_frame(aggregates, with_paper=False, metrics=DRIVING_QUALITY_METRICS)
 
 
-def _cell(row: pd.Series, key: str, fmt: str, suffix: str = "") -> str:
+def interval_cell(row: pd.Series, key: str, fmt: str, suffix: str = "") -> str:
+    """``row``'s ``KEY`` (``KEY`` + ``suffix``) as ``mean [low, high]`` from its ``_low`` and ``_high`` columns,
+    ``mean`` alone without them, ``-`` where there is no value."""
     value = row.get(f"{key}{suffix}")
     if value is None or pd.isna(value):
         return "-"
@@ -123,19 +127,23 @@ def _cells(frame: pd.DataFrame, metrics: Metrics) -> tuple[list[str], list[list[
     for _, row in frame.iterrows():
         seeds = "-" if pd.isna(row["seeds"]) else str(int(row["seeds"]))
         cells = [str(row["method"]), seeds, str(int(row["trials"]))]
-        cells += [_cell(row, key, fmt) for key, (_, fmt) in metrics.items()]
+        cells += [interval_cell(row, key, fmt) for key, (_, fmt) in metrics.items()]
         if has_iqm:
-            cells.append(_cell(row, "rmse_m", TABLE_METRICS["rmse_m"][1], "_iqm"))
+            cells.append(interval_cell(row, "rmse_m", TABLE_METRICS["rmse_m"][1], "_iqm"))
         rows.append(cells)
     return header, rows
 
 
-def to_markdown(frame: pd.DataFrame, metrics: Metrics = TABLE_METRICS) -> str:
-    """The table of ``metrics`` as Markdown: each cell ``mean [low, high]``, ``-`` where there is no value."""
-    header, rows = _cells(frame, metrics)
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    """A Markdown table of ``header`` and ``rows`` (cells as text)."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(cells) + " |" for cells in rows]
     return "\n".join(lines) + "\n"
+
+
+def to_markdown(frame: pd.DataFrame, metrics: Metrics = TABLE_METRICS) -> str:
+    """The table of ``metrics`` as Markdown: each cell ``mean [low, high]``, ``-`` where there is no value."""
+    return markdown_table(*_cells(frame, metrics))
 
 
 def _latex_escape(text: str) -> str:
@@ -183,7 +191,7 @@ def generalisation_markdown(
 ) -> str:
     """Method x scenario Markdown matrix; each cell ``RMSE m / departure rate / failure rate``."""
     header = ["Method"] + [f"{s} (trained on)" if s == trained_on else s for s in scenarios]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    rows = []
     for method in methods:
         cells = [method]
         for scenario in scenarios:
@@ -193,8 +201,8 @@ def generalisation_markdown(
             else:
                 r = hit.iloc[0]
                 cells.append(f"{r['rmse_m']:.3f} m / {r['departure_rate']:.2f} / {r['failure_rate']:.2f}")
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        rows.append(cells)
+    return markdown_table(header, rows)
 
 
 def end_reasons_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
@@ -216,13 +224,13 @@ def end_reasons_markdown(frame: pd.DataFrame) -> str:
     reasons = [r for r in EndReason if r in FAILURES] + [r for r in EndReason if r not in FAILURES]
     header = ["Method", "Evaluated on", "Seeds", "Trials"]
     header += [f"{r} (failure)" if r in FAILURES else str(r) for r in reasons] + ["Failure rate"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    rows = []
     for _, row in frame.iterrows():
         cells = [str(row["method"]), str(row["scenario"]), str(int(row["seeds"])), str(int(row["trials"]))]
         cells += [f"{row[r]:.2f}" if row[r] > 0 else "-" for r in reasons]
-        cells.append(_cell(row, "failure_rate", "{:.2f}"))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        cells.append(interval_cell(row, "failure_rate", "{:.2f}"))
+        rows.append(cells)
+    return markdown_table(header, rows)
 
 
 SAMPLE_EFFICIENCY_METRICS = ("rmse_m", "departure_rate", "completion")

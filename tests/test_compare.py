@@ -45,16 +45,28 @@ def fake_run(
     suffix="",
     ends=None,
     leader=False,
+    train_levels=None,
+    levels=None,
+    conditions=None,
 ):
     """A run folder (or one more evaluation in it) whose trial i drives at constant offset ``offsets[i]``
     and ends by ``ends[i]`` (default: ``lane_departure`` where it departed, else ``duration``); its logs
-    are those of an lkbench before the leader columns, or with ``leader`` hold a car 10 m ahead at 4 m/s."""
+    are those of an lkbench before the leader columns, or with ``leader`` hold a car 10 m ahead at 4 m/s.
+    On a scenario family: ``train_levels`` as the run's config records it, ``levels`` (``test`` or
+    ``training``) as its evaluation does, and ``conditions`` the episode log's per-trial columns (lighting,
+    weather, marking_wear: a list each), which logs of an lkbench before them lack."""
     folder = root / name
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "status.json").write_text(json.dumps({"state": state, "wall_s": 12.0}))
     (folder / "config.yaml").write_text(
         yaml.safe_dump(
-            {"method": method, "seed": seed, "budget": budget, "command": ["lkbench", "run", "--method", method]}
+            {
+                "method": method,
+                "seed": seed,
+                "budget": budget,
+                "command": ["lkbench", "run", "--method", method],
+                **({"train_levels": train_levels} if train_levels is not None else {}),
+            }
         )
     )
     timesteps = np.linspace(200, steps, 12).astype(int)
@@ -92,6 +104,7 @@ def fake_run(
             "collided": False,
             "completion": [0.5 if d else 1.0 for d in departed],
             "end_reason": ends or ["lane_departure" if d else "duration" for d in departed],
+            **(conditions or {}),
         }
     )
     steps_log.to_parquet(folder / f"eval_steps{suffix}.parquet")
@@ -111,6 +124,7 @@ def fake_run(
                 "eval_seed_base": seed_base,
                 "lane_width_m": LANE_M,
                 "target_speed_kmh": 20.0,
+                **({"levels": levels} if levels is not None else {}),
             }
         )
     )
