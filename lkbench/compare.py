@@ -340,7 +340,7 @@ def _write_family(trained_on: str, aggs: list[Aggregate], out: Path, written: li
         lines += [f"![training levels]({path.name})", ""]
     else:
         lines += ["- `training_levels` not drawn: needs a method's runs on two or more counts of training levels.", ""]
-    return lines + _write_conditions(trained_on, generalisation.test_aggregates(aggs), out, written)
+    return lines + _write_conditions(trained_on, generalisation.on_test_levels(aggs), out, written)
 
 
 def _write_conditions(trained_on: str, tests: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
@@ -520,7 +520,7 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
             lines += _write_home(trained_on, home, checks, out, written)
         if len({a.group.scenario for a in mine}) > 1:
             lines += _write_generalisation(trained_on, mine, out, written)
-        if generalisation.test_aggregates(home):
+        if generalisation.on_test_levels(home):
             lines += _write_family(trained_on, mine, out, written)
         lines += _write_end_reasons(trained_on, mine, out, written)
     lines += ["## Left out", ""]

@@ -23,7 +23,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from lkbench.aggregate import N_BOOT, Aggregate, Evaluation, paired_difference
+from lkbench.aggregate import N_BOOT, Aggregate, Evaluation, PairedDifference, paired_difference
 from lkbench.metrics import metrics_by_group
 from lkbench.plots import save_figure
 from lkbench.scenario import Lighting, Weather
@@ -36,7 +36,7 @@ __all__ = [
     "WEAR_EDGES",
     "WEAR_BINS",
     "CONDITION_COLUMNS",
-    "test_aggregates",
+    "on_test_levels",
     "gap_frame",
     "gap_markdown",
     "conditions_frame",
@@ -74,7 +74,7 @@ def _count_order(count: str) -> float:
     return math.inf if count == EVERY_LEVEL else float(count)
 
 
-def test_aggregates(aggregates: list[Aggregate]) -> list[Aggregate]:
+def on_test_levels(aggregates: list[Aggregate]) -> list[Aggregate]:
     """The aggregates of evaluations on a scenario family's test levels, each method's counts of training
     levels together (in the order its first one comes), fewest first."""
     tests = [a for a in aggregates if a.group.first.levels == "test"]
@@ -86,9 +86,10 @@ def test_aggregates(aggregates: list[Aggregate]) -> list[Aggregate]:
     return sorted(tests, key=order)
 
 
-def _with_interval(row: dict, name: str, mean: float, interval: tuple[float, float]) -> None:
-    row[name] = mean
-    row[f"{name}_low"], row[f"{name}_high"] = interval
+def _put(row: dict, name: str, of: Aggregate | PairedDifference | None, key: str) -> None:
+    """``of``'s ``key`` and its interval into ``row`` as ``name``, ``name_low``, ``name_high`` (NaN without ``of``)."""
+    row[name] = math.nan if of is None else of.mean[key]
+    row[f"{name}_low"], row[f"{name}_high"] = (math.nan, math.nan) if of is None else of.ci95[key]
 
 
 def gap_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
@@ -98,12 +99,11 @@ def gap_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
     :param aggregates: the aggregates of one training scenario, its training-levels evaluations among them.
     :return: columns method, base_method, train_levels (a count, or :data:`EVERY_LEVEL`), seeds (on the test
         levels), gap_seeds (on both), trials_training, trials_test, and per metric ``KEY_training``,
-        ``KEY_test``, ``KEY_gap``, each with ``_low`` and ``_high``; in the order of :func:`test_aggregates`.
+        ``KEY_test``, ``KEY_gap``, each with ``_low`` and ``_high``; in the order of :func:`on_test_levels`.
     """
     trained = {a.group.method: a for a in aggregates if a.group.first.levels == "training"}
-    nothing = (math.nan, math.nan)
     rows = []
-    for test in test_aggregates(aggregates):
+    for test in on_test_levels(aggregates):
         first, training = test.group.first, trained.get(test.group.method)
         gap = paired_difference(test, training, GAP_METRICS) if training is not None else None
         row = {
@@ -116,15 +116,8 @@ def gap_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
             "trials_test": first.trials,
         }
         for key in GAP_METRICS:
-            if training is None:
-                _with_interval(row, f"{key}_training", math.nan, nothing)
-            else:
-                _with_interval(row, f"{key}_training", training.mean[key], training.ci95[key])
-            _with_interval(row, f"{key}_test", test.mean[key], test.ci95[key])
-            if gap is None:
-                _with_interval(row, f"{key}_gap", math.nan, nothing)
-            else:
-                _with_interval(row, f"{key}_gap", gap.mean[key], gap.ci95[key])
+            for part, of in (("training", training), ("test", test), ("gap", gap)):
+                _put(row, f"{key}_{part}", of, key)
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -181,7 +174,7 @@ def conditions_frame(tests: list[Aggregate]) -> tuple[pd.DataFrame, list[str]]:
     """The test levels per condition cell (lighting, weather, marking-wear bin), per method: RMSE and failure
     rate, mean over seeds, and the trials in the cell (every seed drives the same test levels).
 
-    :param tests: aggregates of evaluations on a family's test levels (:func:`test_aggregates`).
+    :param tests: aggregates of evaluations on a family's test levels (:func:`on_test_levels`).
     :return: the frame (columns method, lighting, weather, marking_wear (a :data:`WEAR_BINS` name), seeds,
         trials, rmse_m, failure_rate; only the cells that hold a trial, in the conditions' order), and the
         methods left out because a seed's episode log lacks :data:`CONDITION_COLUMNS`.
