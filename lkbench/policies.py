@@ -290,9 +290,15 @@ def is_factory(spec: str) -> bool:
 
 
 def default_name(spec: str) -> str:
-    """The method name an outside policy is compared under without ``--name``: ``policy:`` and the
-    factory's name or the model file's stem."""
-    return f"policy:{spec.rpartition(':')[2] if is_factory(spec) else Path(spec).stem}"
+    """The method name an outside policy is compared under without ``--name``: ``policy:`` and what it is,
+    the factory's module and name (``policy:agents.make`` for ``mypackage.agents:make``) or the model file's
+    folder and stem (``policy:run7-model`` for ``out/run7/model.zip``), so that two ``make``s or two
+    ``model.zip``s do not share a name."""
+    if is_factory(spec):
+        module, _, factory = spec.rpartition(":")
+        return f"policy:{module.rpartition('.')[2]}.{factory}"
+    path = Path(spec).resolve()
+    return f"policy:{path.parent.name}-{path.stem}" if path.parent.name else f"policy:{path.stem}"
 
 
 def _algorithm(path: Path, algo: str | None) -> str:

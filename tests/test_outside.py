@@ -147,7 +147,7 @@ def test_the_classical_controller_as_a_factory_gives_pids_metrics(runs, tmp_path
         assert config["policy"]["drive"] == "controller" and config["observation"] == observation.split(",") * (
             observation != "none"
         )
-        assert wrapped["method"] == "policy:LaneKeepingAssistant" and not (out / "model.zip").exists()
+        assert wrapped["method"] == "policy:classical.LaneKeepingAssistant" and not (out / "model.zip").exists()
 
 
 def test_show_and_compare_read_an_outside_folder_beside_runs(runs, tmp_path, capsys):

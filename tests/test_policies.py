@@ -98,7 +98,8 @@ def test_the_algorithm_is_read_from_the_file_where_it_says(tmp_path):
         assert isinstance(load_outside_policy(str(a2c), algo=algo).policy, A2C)
     with pytest.raises(RunInputError, match=r"--algo: 'a2c2' \(allowed: a2c, ddpg, dqn, ppo, sac, td3, or package"):
         load_outside_policy(str(a2c), algo="a2c2")
-    assert default_name(str(a2c)) == "policy:a2c"
+    assert default_name(str(a2c)) == f"policy:{tmp_path.name}-a2c"
+    assert default_name("mypackage.agents:make") == "policy:agents.make"
 
 
 def test_a_model_of_other_spaces_is_refused_naming_both(tmp_path):

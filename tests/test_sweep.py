@@ -172,7 +172,7 @@ PID_FACTORY = "baselines.classical:LaneKeepingAssistant"
         ),
         (
             {"policies": [{"policy": PID_FACTORY}, {"policy": PID_FACTORY, "observation": "none"}]},
-            r"policies: policy:LaneKeepingAssistant named twice with one seed",
+            r"policies: policy:classical.LaneKeepingAssistant named twice with one seed",
         ),
         ({"policies": [{"policy": PID_FACTORY, "seed": -1}]}, r"test: policies\[0\]\.seed: -1 is out of range"),
         ({"policies": [{"policy": PID_FACTORY, "algoo": "ppo"}]}, r"test: policies\[0\]\.algoo: unknown key"),
@@ -193,7 +193,7 @@ def test_outside_policies_are_evaluated_beside_the_methods_runs(tmp_path, scenar
         eval_scenarios=["straight-clear"],
         set=["scenario.traffic.vehicles=0"],
     )
-    names = ["tiny__pid__seed0", "tiny__policy-pid__seed2", "tiny__policy-LaneKeepingAssistant__seed0"]
+    names = ["tiny__pid__seed0", "tiny__policy-pid__seed2", "tiny__policy-classical.LaneKeepingAssistant__seed0"]
     assert [task.name for task in plan_tasks(sweep)] == names
     assert {os.path.basename(o.folder): o.state for o in run_sweep(sweep, show=False)} == dict.fromkeys(names, "done")
     out = tmp_path / "out"
@@ -211,7 +211,7 @@ def test_outside_policies_are_evaluated_beside_the_methods_runs(tmp_path, scenar
     grouped = {(a.group.method, a.group.scenario, tuple(a.group.seeds)) for a in report.aggregates}
     assert grouped == {
         (method, scenario, seeds)
-        for method, seeds in (("pid", (0,)), ("policy:pid", (2,)), ("policy:LaneKeepingAssistant", (0,)))
+        for method, seeds in (("pid", (0,)), ("policy:pid", (2,)), ("policy:classical.LaneKeepingAssistant", (0,)))
         for scenario in ("tiny", "straight-clear")
     }
     assert report.left_out == []
