@@ -446,13 +446,15 @@ def _cmd_agents(args) -> int:
 
 
 def _cmd_agents_export(args) -> int:
-    from lkbench.shipped_agents import export_agent
+    from lkbench.shipped_agents import AGENTS_DIR, export_agent
 
     card = export_agent(Path(args.run), args.name, Path(args.out) if args.out else None, args.replace)
     if args.json:
         print(json.dumps(card.summary()))
     else:
-        print(f"wrote {card.path} and {card.weights_path.name} ({_size(card.size_bytes)}); lkbench agents lists it")
+        listed = card.path.parent.resolve() == AGENTS_DIR.resolve()
+        use = f"lkbench agents lists it; --policy agent:{card.name}" if listed else f"--policy agent:{card.path}"
+        print(f"wrote {card.path} and {card.weights_path.name} ({_size(card.size_bytes)}); {use} drives it")
     return 0
 
 

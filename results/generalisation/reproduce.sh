@@ -9,10 +9,24 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 LKBENCH=${LKBENCH:-.venv/bin/lkbench}
 HERE=results/generalisation
+# Each finished learner's policy as a compact agent in $HERE/agents (evaluate it with
+# --policy agent:$HERE/agents/NAME.json), once: procedural-family__ppo__seed1__levels10 -> procedural-ppo-seed1-levels10.
+export_agents() {  # RUNS_FOLDER NAME_SUFFIX
+  for run in "$1"/procedural-family__*; do
+    case "$run" in *__pid__* | *__pid-sensors__*) continue ;; esac
+    grep -q '"state": "complete"' "$run/status.json" 2>/dev/null || continue
+    parts=$(basename "$run" | sed 's/^procedural-family__//; s/__/ /g')
+    read -r method seed levels <<< "$parts"
+    name="procedural-$method$2-$seed${levels:+-$levels}"
+    [ -f "$HERE/agents/$name.json" ] || "$LKBENCH" agents export "$run" --name "$name" --out "$HERE/agents"
+  done
+}
 for seed in ${SEEDS:-0 1 2}; do
   "$LKBENCH" sweep "$HERE/sweep.yaml" --seeds "$seed"
   "$LKBENCH" sweep "$HERE/sweep-references.yaml"  # skipped once done
   "$LKBENCH" sweep "$HERE/sweep-learned-captioner.yaml" --seeds "$seed"
   "$LKBENCH" sweep "$HERE/sweep-levels.yaml" --seeds "$seed"
+  export_agents "$HERE/runs" ""
+  export_agents "$HERE/runs-learned-captioner" "-learned-captioner"
 done
 "$LKBENCH" compare "$HERE/runs" "$HERE/runs-learned-captioner" --out "$HERE"
