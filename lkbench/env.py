@@ -387,6 +387,7 @@ class LaneKeepingEnv(AbstractEnv):
             float(self.measurements.lidar_m.min()),
             self._judge_end() in FAILURES,
             self.scenario.reward,
+            self.leader()[0] if self.scenario.reward.headway is not None else math.nan,
         )
         return float(total)
 

@@ -271,6 +271,15 @@ class Pid(_Strict):
     source: Literal["estimated", "ground_truth"] = "estimated"
 
 
+class Headway(_Strict):
+    """An opt-in reward term for keeping a safe time gap to the car ahead in the ego's lane (not the paper's)."""
+
+    min_s: float = Field(default=1.5, gt=0)
+    """The time headway (gap over the ego's speed) below which the term penalises; 0 at or above it."""
+    weight: float = Field(default=0.3, ge=0)
+    """Its weight in the reward's sum; the term runs from 0 (at ``min_s``) to -1 (touching)."""
+
+
 class Reward(_Strict):
     """The paper's reward (its table), pixel thresholds converted at 0.02128 m/px."""
 
@@ -295,6 +304,8 @@ class Reward(_Strict):
     """The LiDAR term enters the sum divided by this (the authors' code)."""
     r_clip: float = Field(default=1.0, gt=0)
     r_fail: float = 3.0
+    headway: Headway | None = None
+    """Not the paper's: a term for keeping at least ``headway.min_s`` to the car ahead (None: the paper's reward)."""
 
     @model_validator(mode="after")
     def _ramp(self) -> Reward:

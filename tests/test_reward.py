@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from lkbench.reward import REWARD_TERMS, compute_reward, compute_rewards, lidar_term, lidar_terms
-from lkbench.scenario import Reward
+from lkbench.reward import REWARD_TERMS, compute_reward, compute_rewards, headway_terms, lidar_term, lidar_terms
+from lkbench.scenario import Headway, Reward
 
 CFG = Reward()  # the paper's table: ramp on [4, 8] m, danger under 2.8 m, bonus on [3, 4] and [8, 10] m
 
@@ -88,3 +88,50 @@ def test_vectorised_matches_scalar():
             assert total[i] == pytest.approx(one_total)
             for name, value in one_terms.items():
                 assert terms[name][i] == pytest.approx(value)
+
+
+@pytest.mark.parametrize(
+    "gap_m, speed_kmh, expected",
+    [
+        (np.nan, 20.0, 0.0),  # no car ahead
+        (20.0, 20.0, 0.0),  # 3.6 s: safe
+        (15.0, 36.0, 0.0),  # exactly 1.5 s
+        (10.0, 36.0, -1 / 3),  # 1 s of the 1.5 asked
+        (5.0, 36.0, -2 / 3),
+        (0.0, 36.0, -1.0),  # touching
+        (-0.5, 0.0, -1.0),  # overlapping, even standing still
+        (3.0, 0.0, 0.0),  # standing still behind it: not closing in
+    ],
+)
+def test_headway_term_known_answers(gap_m, speed_kmh, expected):
+    assert headway_terms(gap_m, speed_kmh, 1.5) == pytest.approx(expected)
+
+
+def test_the_headway_term_is_opt_in_and_weighted_inside_the_clip():
+    paper_total, paper_terms = compute_reward(0.0, 36.0, 80.0, False, CFG, leader_gap_m=5.0)
+    assert "headway" not in paper_terms  # the paper's reward reads no leader
+    with_gap = CFG.model_copy(update={"headway": Headway(min_s=1.5, weight=0.3)})
+    total, terms = compute_reward(0.0, 36.0, 80.0, False, with_gap, leader_gap_m=5.0)
+    assert terms["headway"] == pytest.approx(-2 / 3)
+    assert total == pytest.approx(paper_total - 0.3 * 2 / 3)
+    assert compute_reward(0.0, 36.0, 80.0, True, with_gap, leader_gap_m=5.0)[0] == -CFG.r_fail
+
+
+def test_the_shipped_headway_scenario_rewards_a_safe_gap_in_the_environment():
+    from baselines.classical import LaneKeepingAssistant
+    from lkbench.env import LaneKeepingEnv
+
+    env, steer = LaneKeepingEnv("curved-traffic-headway"), LaneKeepingAssistant()
+    obs, _ = env.reset(seed=0)
+    seen = []
+    for _ in range(600):
+        action = np.array(steer(obs, env), dtype=np.float32)
+        action[1] = 1.0  # full speed: it closes on the traffic ahead
+        obs, _, done, truncated, info = env.step(action)
+        gap_m, speed_kmh = info["leader_gap_m"], info["speed_kmh"]
+        want = 0.0 if gap_m is None else float(headway_terms(gap_m, speed_kmh, 1.5))
+        assert info["rewards"]["headway"] == pytest.approx(want)
+        seen.append(want)
+        if done or truncated:
+            break
+    assert min(seen) < 0  # full speed into the traffic ahead: it closed in
