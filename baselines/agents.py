@@ -14,6 +14,7 @@ import torch
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
+from baselines.caps import CAPS
 from baselines.ddpg import NStepDictReplayBuffer
 from baselines.ddpg import build_ddpg as build
 from baselines.fuse_ppo import MirrorPPO, policy_kwargs
@@ -70,12 +71,13 @@ def _ppo_kwargs(settings: PPOSettings) -> dict[str, Any]:
 
 
 def _ppo_family_kwargs(settings: PPOSettings, seed: int, device: str, tensorboard_log: str | None) -> dict[str, Any]:
-    """What every PPO-family model is built with: the fused extractor, the PPO table, seed and device."""
+    """What every PPO-family model is built with: the fused extractor, the PPO table, CAPS, seed and device."""
     return {
         "policy_kwargs": {
             **policy_kwargs(precision=resolve_precision(settings.precision, device)),
             "log_std_init": settings.log_std_init,
         },
+        "caps": CAPS.from_settings(settings),
         "tensorboard_log": tensorboard_log,
         "seed": seed,
         "device": device,

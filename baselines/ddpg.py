@@ -15,6 +15,10 @@ Deep in tanh's flat end (full lock, or a target speed of 0) moving the output ba
 outwards (the critic extrapolating past the actions it has seen) Adam drives it further out; the
 penalty pulls it back.
 
+CAPS (``caps``, :mod:`baselines.caps`, ``encoder: critic`` only) adds its smoothness terms to the actor's
+loss: the actor's actions on the batch's states against those on each one's own next state (not the
+n-step target's; pairs whose step ended the episode left out) and on its noisy copy.
+
 The replay buffer holds every observation twice (``obs`` and ``next_obs``); with camera images
 that is most of a run's memory, so its size is capped by ``buffer_memory_gb`` unless given. A run
 that is asked to stop saves it with its resume point (:meth:`NStepDictReplayBuffer.save_to`), so the
@@ -25,7 +29,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -34,12 +38,12 @@ from stable_baselines3 import DDPG
 from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
-from stable_baselines3.common.type_aliases import DictReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.td3.policies import Actor, MultiInputPolicy
 from torch.nn import functional as F
 
+from baselines.caps import CAPS, NO_CAPS, CAPSLog, TensorDict
 from baselines.extractor import FUSED_ADAM, FusedExtractor
 from baselines.precision import resolve_precision
 from baselines.registry import DDPGSettings
@@ -51,6 +55,7 @@ __all__ = [
     "CriticEncoderPolicy",
     "DecayingNormalNoise",
     "NStepDictReplayBuffer",
+    "NStepReplaySamples",
 ]
 
 
@@ -65,6 +70,24 @@ def replay_capacity(observation_space: spaces.Dict, settings: DDPGSettings, step
     return max(min(steps, fits), settings.batch_size)
 
 
+class NStepReplaySamples(NamedTuple):
+    """A batch of :class:`NStepDictReplayBuffer`: the fields of stable-baselines3's ``DictReplayBufferSamples``,
+    then, with ``step_pairs``, each transition's own next step."""
+
+    observations: TensorDict
+    actions: th.Tensor
+    next_observations: TensorDict
+    """The n-step target's: the observation after the last step that the return adds."""
+    dones: th.Tensor
+    rewards: th.Tensor
+    discounts: th.Tensor
+    step_next_observations: TensorDict | None = None
+    """The observation after the transition's own step (None without ``step_pairs``)."""
+    step_ends: th.Tensor | None = None
+    """``(N,)`` 1 where the transition's step ended its episode, terminated or truncated (None without
+    ``step_pairs``)."""
+
+
 class NStepDictReplayBuffer(DictReplayBuffer):
     """A replay buffer of ``Dict`` observations whose samples carry n-step returns.
 
@@ -77,11 +100,13 @@ class NStepDictReplayBuffer(DictReplayBuffer):
 
     :param n_steps: the most rewards a return adds up.
     :param gamma: their discount (the learner's).
+    :param step_pairs: samples also hold each transition's own next observation and whether its step ended
+        the episode (:class:`NStepReplaySamples`; CAPS's temporal term).
     """
 
-    def __init__(self, *args: Any, n_steps: int = 3, gamma: float = 0.99, **kwargs: Any):
+    def __init__(self, *args: Any, n_steps: int = 3, gamma: float = 0.99, step_pairs: bool = False, **kwargs: Any):
         super().__init__(*args, **kwargs)
-        self.n_steps, self.gamma = n_steps, gamma
+        self.n_steps, self.gamma, self.step_pairs = n_steps, gamma, step_pairs
 
     _STEP_ARRAYS = ("actions", "rewards", "dones", "timeouts")
 
@@ -136,7 +161,7 @@ class NStepDictReplayBuffer(DictReplayBuffer):
 
     def _get_samples(  # type: ignore[override]  # as stable-baselines3's own DictReplayBuffer
         self, batch_inds: np.ndarray, env: VecNormalize | None = None
-    ) -> DictReplayBufferSamples:
+    ) -> NStepReplaySamples:
         envs = np.random.randint(0, self.n_envs, size=len(batch_inds))
         offsets = np.arange(self.n_steps)
         rows = (batch_inds[:, None] + offsets) % self.buffer_size  # (batch, n_steps)
@@ -152,13 +177,20 @@ class NStepDictReplayBuffer(DictReplayBuffer):
         dones = self.dones[final, envs] * (1 - self.timeouts[final, envs])
         observations = self._observations(self.observations, batch_inds, envs, env)
         next_observations = self._observations(self.next_observations, final, envs, env)
-        return DictReplayBufferSamples(
+        step_next_observations, step_ends = None, None
+        if self.step_pairs:
+            step_next = self._observations(self.next_observations, batch_inds, envs, env)
+            step_next_observations = {k: self.to_torch(v) for k, v in step_next.items()}
+            step_ends = self.to_torch(self.dones[batch_inds, envs])
+        return NStepReplaySamples(
             observations={k: self.to_torch(v) for k, v in observations.items()},
             actions=self.to_torch(self.actions[batch_inds, envs]),
             next_observations={k: self.to_torch(v) for k, v in next_observations.items()},
             dones=self.to_torch(dones.reshape(-1, 1)),
             rewards=self.to_torch(returns.reshape(-1, 1).astype(np.float32)),
             discounts=self.to_torch((self.gamma ** (used_last + 1)).reshape(-1, 1).astype(np.float32)),
+            step_next_observations=step_next_observations,
+            step_ends=step_ends,
         )
 
 
@@ -240,16 +272,45 @@ class PixelDDPG(DDPG):
     encoder the critic's features serve the actor's loss too (detached), as in DrQ-v2. The actor's
     loss is measured on the features from before the critic's step, and soft updates move every target
     parameter once (the encoder with the critic's). Other policies train as stable-baselines3 does.
+
+    :param pre_tanh_penalty: weight of the mean squared pre-tanh output in the actor's loss.
+    :param caps: the CAPS terms added to the actor's loss (:mod:`baselines.caps`); off by default. The temporal
+        term needs a :class:`NStepDictReplayBuffer` (made to keep ``step_pairs``).
     """
 
-    def __init__(self, *args: Any, pre_tanh_penalty: float = 0.0, **kwargs: Any):
+    def __init__(self, *args: Any, pre_tanh_penalty: float = 0.0, caps: CAPS = NO_CAPS, **kwargs: Any):
         self.pre_tanh_penalty = pre_tanh_penalty
+        self.caps = caps
         super().__init__(*args, **kwargs)
+
+    def _setup_model(self) -> None:
+        if self.caps.temporal:
+            buffer_class = self.replay_buffer_class
+            if buffer_class is None or not issubclass(buffer_class, NStepDictReplayBuffer):
+                raise ValueError(
+                    f"caps temporal term: replay_buffer_class {getattr(buffer_class, '__name__', None)} must "
+                    "subclass NStepDictReplayBuffer (it keeps each transition's own next observation)"
+                )
+            self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "step_pairs": True}
+        super()._setup_model()
+
+    def _caps_states(self, batch: NStepReplaySamples) -> tuple[th.Tensor, TensorDict]:
+        """The rows whose step did not end the episode, and the states CAPS compares the batch's with."""
+        paired = th.zeros(len(batch.actions), dtype=th.bool, device=self.device)
+        next_observations = None
+        if self.caps.temporal:
+            assert batch.step_ends is not None and batch.step_next_observations is not None  # step_pairs is set
+            paired = batch.step_ends == 0
+            next_observations = {key: obs[paired] for key, obs in batch.step_next_observations.items()}
+        space = cast(spaces.Dict, self.observation_space)
+        return paired, self.caps.compared_states(batch.observations, next_observations, space)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         if not isinstance(self.policy, CriticEncoderPolicy):
             if self.pre_tanh_penalty:
                 raise ValueError("pre_tanh_penalty needs encoder: critic")
+            if self.caps.active:
+                raise ValueError("caps needs encoder: critic")
             super().train(gradient_steps, batch_size)
             return
         policy = self.policy
@@ -261,11 +322,17 @@ class PixelDDPG(DDPG):
         policy.set_training_mode(True)
         self._update_learning_rate([actor.optimizer, critic.optimizer])
         actor_losses, critic_losses, pre_tanh_squares = [], [], []
+        caps_log = CAPSLog()
         for _ in range(gradient_steps):
             self._n_updates += 1
-            batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            samples = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            batch = cast(NStepReplaySamples, samples)
             discounts = batch.discounts if batch.discounts is not None else self.gamma
             features = critic.extract_features(batch.observations, critic.features_extractor)
+            if self.caps.active:
+                paired, compared = self._caps_states(batch)
+                with th.no_grad():  # the actor reads the encoder detached, from before the critic's step
+                    compared_features = critic.extract_features(compared, critic.features_extractor)
             with th.no_grad():
                 next_features = critic_target.extract_features(
                     batch.next_observations, critic_target.features_extractor
@@ -280,8 +347,13 @@ class PixelDDPG(DDPG):
             critic.optimizer.step()
             detached = features.detach()
             pre_tanh = actor.mu[:-1](detached)  # the actor's head ends in its tanh
-            actor_q = critic.q_networks[0](th.cat([detached, th.tanh(pre_tanh)], dim=1)).mean()
+            actions = th.tanh(pre_tanh)
+            actor_q = critic.q_networks[0](th.cat([detached, actions], dim=1)).mean()
             actor_loss = self.pre_tanh_penalty * pre_tanh.pow(2).mean() - actor_q
+            if self.caps.active:
+                caps_loss = self.caps.loss(actions, paired, actor.mu(compared_features))
+                caps_log.add(caps_loss)
+                actor_loss = actor_loss + caps_loss.total
             actor.optimizer.zero_grad()
             actor_loss.backward()  # also leaves gradients on the critic's head: cleared by its next zero_grad
             actor.optimizer.step()
@@ -294,6 +366,7 @@ class PixelDDPG(DDPG):
         self.logger.record("train/actor_loss", float(np.mean(actor_losses)))
         self.logger.record("train/critic_loss", float(np.mean(critic_losses)))
         self.logger.record("train/actor_pre_tanh_square", float(np.mean(pre_tanh_squares)))
+        caps_log.record(self.logger)
 
 
 def build_ddpg(
@@ -330,4 +403,5 @@ def build_ddpg(
         seed=seed,
         device=device,
         pre_tanh_penalty=settings.pre_tanh_penalty,
+        caps=CAPS.from_settings(settings),
     )

@@ -13,6 +13,9 @@ gradient steps of plain PPO over the same rollout (2 * n_steps * n_envs / batch_
 update costs about twice as much compute. Keeping the minibatch keeps the gradient noise and the
 learning-rate behaviour of the paper's table, and each twin is a valid sample of the symmetric
 task (correlated with its original). To keep plain PPO's number of steps, pass ``batch_size=128``.
+
+CAPS (``caps``, :mod:`baselines.caps`) adds its smoothness terms to the update, the twins' consecutive
+steps paired like the originals'.
 """
 
 from __future__ import annotations
@@ -23,13 +26,14 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
+from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
 from baselines.augmentation import mirror_action, mirror_observation
+from baselines.caps import CAPS, NO_CAPS, CAPSRolloutBuffer, caps_minibatches
 from baselines.extractor import FUSED_ADAM, FusedExtractor
 from baselines.registry import MIRROR_PPO, NOT_PPO_ARGUMENTS, PPOSettings
 
@@ -57,7 +61,7 @@ def policy_kwargs(**extractor_kwargs: Any) -> dict[str, Any]:
     }
 
 
-class MirroredDictRolloutBuffer(DictRolloutBuffer):
+class MirroredDictRolloutBuffer(CAPSRolloutBuffer):
     """A ``DictRolloutBuffer`` that can append the mirrored twin of every collected transition.
 
     Collection fills ``rollout_size`` = n_steps rows per env as usual. :meth:`add_mirrored_twins`
@@ -67,11 +71,17 @@ class MirroredDictRolloutBuffer(DictRolloutBuffer):
     the start of every rollout) shrinks it back.
 
     Parameters are those of ``DictRolloutBuffer``; ``buffer_size`` is the number of collected steps per env.
+    As a :class:`~baselines.caps.CAPSRolloutBuffer` it pairs consecutive steps within each half (originals, twins).
     """
 
     def __init__(self, buffer_size: int, *args: Any, **kwargs: Any):
         self.rollout_size = buffer_size
         super().__init__(buffer_size, *args, **kwargs)
+
+    @property
+    def segment_steps(self) -> int:
+        """The collected steps per env: the originals' rows, then their twins'."""
+        return self.rollout_size
 
     @property
     def has_twins(self) -> bool:
@@ -142,15 +152,28 @@ class MirrorPPO(PPO):
         :func:`~baselines.augmentation.mirror_observation`) and ``Box`` ``[steering, speed]`` actions.
     :param mirror: append mirrored twins after every rollout (the module doc says how); ``False``
         gives plain PPO (SB3's own rollout buffer, identical updates).
+    :param caps: the CAPS terms added to the policy loss (:mod:`baselines.caps`); off by default.
     :param kwargs: any other ``PPO`` argument; :data:`PAPER_PPO_SETTINGS` holds the paper's values.
         A custom ``rollout_buffer_class`` must subclass :class:`MirroredDictRolloutBuffer` when
-        ``mirror`` is on.
+        ``mirror`` is on, and :class:`~baselines.caps.CAPSRolloutBuffer` when a CAPS term is.
     """
 
-    def __init__(self, policy: str | type[ActorCriticPolicy], env: Any, *, mirror: bool = True, **kwargs: Any):
+    def __init__(
+        self,
+        policy: str | type[ActorCriticPolicy],
+        env: Any,
+        *,
+        mirror: bool = True,
+        caps: CAPS = NO_CAPS,
+        **kwargs: Any,
+    ):
         self.mirror = mirror
-        if mirror and kwargs.get("rollout_buffer_class") is None:
-            kwargs["rollout_buffer_class"] = MirroredDictRolloutBuffer
+        self.caps = caps
+        if kwargs.get("rollout_buffer_class") is None:
+            if mirror:
+                kwargs["rollout_buffer_class"] = MirroredDictRolloutBuffer
+            elif caps.active:
+                kwargs["rollout_buffer_class"] = CAPSRolloutBuffer
         super().__init__(policy, env, **kwargs)
 
     def _setup_model(self) -> None:
@@ -181,3 +204,8 @@ class MirrorPPO(PPO):
             # _setup_model made sure the buffer is a MirroredDictRolloutBuffer.
             cast(MirroredDictRolloutBuffer, rollout_buffer).add_mirrored_twins(self.policy, chunk_size=self.batch_size)
         return complete
+
+    def train(self) -> None:
+        """stable-baselines3's PPO update, with the CAPS terms when they are on."""
+        with caps_minibatches(self.rollout_buffer, self.policy, self.caps, self.logger):
+            super().train()

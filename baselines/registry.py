@@ -29,6 +29,8 @@ __all__ = [
     "Departure",
     "METHODS",
     "LearnerSettings",
+    "CAPSSettings",
+    "CAPS_SETTINGS",
     "PPOSettings",
     "NOT_PPO_ARGUMENTS",
     "PPO_DEPARTURES",
@@ -65,7 +67,8 @@ class Departure:
 
 
 class _Settings(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # Each field's docstring is its description (``lkbench methods --verbose`` prints some).
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
 
 class LearnerSettings(_Settings):
@@ -82,7 +85,23 @@ class LearnerSettings(_Settings):
     weights. Training only: the policy never sees rewards, so evaluation is unaffected."""
 
 
-class PPOSettings(LearnerSettings):
+class CAPSSettings(LearnerSettings):
+    """The smoothness terms of CAPS (Mysore et al., ICRA 2021) that every built-in learner adds to its policy
+    loss (``baselines/caps.py``, ``docs/learning.md``); both are off by default."""
+
+    caps_temporal: float = Field(default=0.0, ge=0)
+    """CAPS lambda_T: weight of the mean Euclidean distance between the actions of consecutive states (0: off)."""
+    caps_spatial: float = Field(default=0.0, ge=0)
+    """CAPS lambda_S: weight of the mean Euclidean distance between the actions of s and of s~ near it (0: off)."""
+    caps_spatial_sigma: float = Field(default=0.05, gt=0)
+    """CAPS sigma: std of the Gaussian s~ - s on the image (as floats in [0, 1]), LiDAR (per range) and PID inputs."""
+
+
+CAPS_SETTINGS = tuple(name for name in CAPSSettings.model_fields if name not in LearnerSettings.model_fields)
+"""The fields of :class:`CAPSSettings`: the same names and defaults for the PPO family, VL-SAFE and DDPG."""
+
+
+class PPOSettings(CAPSSettings):
     """The PPO family's settings (overridable with ``--set name=value``): the paper's table except the
     departures listed in :data:`PPO_DEPARTURES`."""
 
@@ -142,11 +161,13 @@ PPO_DEPARTURES = (
 )
 """Defaults of :class:`PPOSettings` that depart from the paper's table, measured in ``docs/learning.md``."""
 
-NOT_PPO_ARGUMENTS = frozenset({"mirror", "precision", "normalize_reward", "learning_rate_schedule", "log_std_init"})
+NOT_PPO_ARGUMENTS = frozenset(
+    {"mirror", "precision", "normalize_reward", "learning_rate_schedule", "log_std_init", *CAPS_SETTINGS}
+)
 """Fields of :class:`PPOSettings` that are not stable-baselines3 ``PPO`` arguments of the same name."""
 
 
-class DDPGSettings(LearnerSettings):
+class DDPGSettings(CAPSSettings):
     """stable-baselines3 DDPG with Gaussian exploration noise and DrQ-v2's recipe for pixels (the paper
     gives no DDPG settings; :data:`DDPG_DEPARTURES` lists what changed from lkbench's first ones)."""
 
@@ -176,11 +197,18 @@ class DDPGSettings(LearnerSettings):
     actor out of tanh's flat ends, where the critic's gradient no longer reaches it."""
 
     @model_validator(mode="after")
-    def _penalty_needs_the_shared_encoder(self) -> DDPGSettings:
-        if self.pre_tanh_penalty and self.encoder != "critic":
+    def _actor_terms_need_the_shared_encoder(self) -> DDPGSettings:
+        if self.encoder == "critic":
+            return self
+        if self.pre_tanh_penalty:
             raise ValueError(
                 f"pre_tanh_penalty ({self.pre_tanh_penalty}) acts in the actor update of encoder: critic only; "
                 "with encoder: separate set pre_tanh_penalty=0"
+            )
+        if self.caps_temporal or self.caps_spatial:
+            raise ValueError(
+                "caps_temporal and caps_spatial act in the actor update of encoder: critic only; "
+                "with encoder: separate set them to 0"
             )
         return self
 

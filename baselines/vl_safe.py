@@ -12,6 +12,7 @@ safe. This agent keeps the gate and drops the rest (no world model, no imaginati
   ``A = (p norm(A_r) - (1 - p + lam) norm(A_c)) / (1 + lam)``, where ``norm`` standardises over
   the rollout and ``lam`` is an optional Lagrange multiplier (PPO-Lagrangian) raised while the
   mean episode cost exceeds ``cost_limit``; without it ``lam = 0``.
+* CAPS (``caps``, :mod:`baselines.caps`) adds its smoothness terms to the policy loss, as for the PPO family.
 """
 
 from __future__ import annotations
@@ -22,12 +23,12 @@ from typing import NamedTuple, cast
 import numpy as np
 import torch as th
 from stable_baselines3 import PPO
-from stable_baselines3.common.buffers import DictRolloutBuffer
 from stable_baselines3.common.policies import MultiInputActorCriticPolicy
 from stable_baselines3.common.utils import explained_variance
 from torch import nn
 from torch.nn import functional as F
 
+from baselines.caps import CAPS, NO_CAPS, CAPSRolloutBuffer, caps_minibatches
 from lkbench.termination import SAFETY_EVENTS
 
 __all__ = ["VLSafePPO", "CostCriticPolicy", "SafetyRolloutBuffer", "gated_advantage", "safety_cost", "gae"]
@@ -115,7 +116,7 @@ class SafetySamples(NamedTuple):
     cost_returns: th.Tensor
 
 
-class SafetyRolloutBuffer(DictRolloutBuffer):
+class SafetyRolloutBuffer(CAPSRolloutBuffer):
     """A rollout buffer that also keeps each step's cost and safety score, and the cost returns."""
 
     def reset(self) -> None:
@@ -156,6 +157,7 @@ class VLSafePPO(PPO):
     :param cost_gamma: discount of the cost returns.
     :param lagrangian: adapt the multiplier ``lam`` to keep the mean episode cost under ``cost_limit``.
     :param lagrange_lr: step size of the multiplier per update.
+    :param caps: the CAPS terms added to the policy loss (:mod:`baselines.caps`); off by default.
     """
 
     def __init__(
@@ -166,9 +168,11 @@ class VLSafePPO(PPO):
         lagrangian: bool = False,
         cost_limit: float = 1.0,
         lagrange_lr: float = 0.05,
+        caps: CAPS = NO_CAPS,
         **kwargs,
     ):
         kwargs["rollout_buffer_class"] = SafetyRolloutBuffer
+        self.caps = caps
         self.d_crit_m = d_crit_m
         self.cost_gamma = cost_gamma
         self.lagrangian = lagrangian
@@ -239,7 +243,11 @@ class VLSafePPO(PPO):
         self.logger.record("safety/cost_rate", float(buffer.costs.mean()))
 
     def train(self) -> None:
-        """Gate the advantages, then the clipped-surrogate epochs with both critics regressed."""
+        """Gate the advantages, then the clipped-surrogate epochs with both critics regressed (and CAPS when on)."""
+        with caps_minibatches(self._buffer, self.policy, self.caps, self.logger):  # CAPS rides on batch.advantages
+            self._update()
+
+    def _update(self) -> None:
         self._gate_advantages()
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)

@@ -190,7 +190,7 @@ def _cmd_drive(args) -> int:
 
 
 def _cmd_methods(args) -> int:
-    from baselines.registry import METHODS, all_methods, plugins
+    from baselines.registry import CAPS_SETTINGS, METHODS, CAPSSettings, all_methods, plugins
 
     origin = {p.name: f" (plugin: {p.distribution})" for p in plugins() if p.method is not None}
     for name, method in all_methods().items():
@@ -200,8 +200,12 @@ def _cmd_methods(args) -> int:
         print(f"{'':<22} observes {', '.join(method.observation) or 'ground truth'}; reward {method.reward_variant}")
         if method.learner is None:
             continue
-        defaults = method.resolve_settings({}).model_dump(mode="json")
+        settings = method.resolve_settings({})
+        defaults = settings.model_dump(mode="json")
         print(f"{'':<22} settings: {' '.join(f'{key}={value}' for key, value in defaults.items())}")
+        if isinstance(settings, CAPSSettings):
+            for key in CAPS_SETTINGS:
+                print(f"{'':<22} {key}={defaults[key]}: {CAPSSettings.model_fields[key].description}")
         learner = method.learner
         for departure in learner.departures:
             print(
