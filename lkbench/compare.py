@@ -129,13 +129,13 @@ def _write_home(
     """Table, findings and figures of the methods evaluated on the scenario they were trained on; summary lines."""
     lines = [f"## Trained and evaluated on `{trained_on}`", ""]
     lines += [f"- {_protocol_line(a)}" for a in home]
-    frame = tables.comparison_frame(home)
+    with_paper = trained_on in tables.PAPER_SCENARIOS  # elsewhere the paper's rows hold nothing to compare
+    frame = tables.comparison_frame(home, with_paper=with_paper)
     stem = f"table_{trained_on}"
     _write_text(out / f"{stem}.md", tables.to_markdown(_labelled(frame)), written)
     _write_csv(out / f"{stem}.csv", frame, written)
-    caption = (
-        f"Lane keeping on {trained_on}: mean over seeds [95 % bootstrap interval]; the last rows are "
-        f"{tables.PAPER_LABEL}"
+    caption = f"Lane keeping on {trained_on}: mean over seeds [95 % bootstrap interval]" + (
+        f"; the last rows are {tables.PAPER_LABEL}" if with_paper else ""
     )
     _write_text(out / f"{stem}.tex", tables.to_latex(_labelled(frame), caption, f"tab:{trained_on}"), written)
     iqm_note = (
@@ -146,8 +146,13 @@ def _write_home(
     lines += [
         "",
         f"Mean over seeds, [95 % interval]: a two-level bootstrap ({N_BOOT} resamples) that resamples seeds "
-        "and, within each, its trials. The paper's rows are its own figures (its simulator, its budget): "
-        f"{tables.PAPER_LABEL}.{iqm_note}",
+        "and, within each, its trials. "
+        + (
+            f"The paper's rows are its own figures (its simulator, its budget): {tables.PAPER_LABEL}."
+            if with_paper
+            else f"The paper's rows sit beside {', '.join(tables.PAPER_SCENARIOS)} only."
+        )
+        + iqm_note,
         "",
         tables.to_markdown(_labelled(frame)),
         *(f"{line}\n" for line in _reference_lines(home)),

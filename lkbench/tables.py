@@ -21,6 +21,7 @@ __all__ = [
     "TABLE_METRICS",
     "DRIVING_QUALITY_METRICS",
     "PAPER_REPORTED",
+    "PAPER_SCENARIOS",
     "comparison_frame",
     "driving_quality_frame",
     "to_markdown",
@@ -65,6 +66,8 @@ PAPER_REPORTED = {
 }
 """The paper's Table (100 trials, its own simulator): reported figures, not measured by lkbench."""
 PAPER_LABEL = "reported by the paper, not measured here"
+PAPER_SCENARIOS = ("curved-traffic", "paper", "paper-front")
+"""The scenarios whose tables hold the paper's rows beside lkbench's: the reference task and the paper's track."""
 MATRIX_METRICS = {"rmse_m": "RMSE (m)", "departure_rate": "departure rate", "failure_rate": "failure rate"}
 
 

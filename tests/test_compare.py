@@ -322,6 +322,15 @@ def test_every_table_format_parses_back_to_the_aggregates(tmp_path):
     assert set(general.scenario) == {"curved-traffic", "night-rain"} and len(general) == 13
 
 
+def test_the_papers_rows_sit_only_beside_the_scenarios_they_can_be_held_against(tmp_path):
+    fake_run(tmp_path / "runs", "straight", scenario="straight-clear")
+    fake_run(tmp_path / "runs", "reference")
+    out = compare([tmp_path / "runs"], tmp_path / "out").out
+    assert (pd.read_csv(out / "table_curved-traffic.csv").source == "paper").sum() == 3
+    assert (pd.read_csv(out / "table_straight-clear.csv").source == "measured").all()
+    assert "reported by the paper" not in (out / "table_straight-clear.md").read_text()
+
+
 def test_the_driving_quality_table_has_the_steering_of_every_log_and_the_headway_of_the_logs_that_hold_it(tmp_path):
     report = _full_comparison(tmp_path)
     table = (report.out / "driving_quality_curved-traffic.md").read_text()
