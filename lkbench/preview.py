@@ -25,6 +25,39 @@ from lkbench.scenario import Scenario  # noqa: E402
 __all__ = ["draw_preview"]
 
 
+PLACES = {
+    "lower left": (0.0, 0.0),
+    "lower right": (1.0, 0.0),
+    "upper left": (0.0, 1.0),
+    "upper right": (1.0, 1.0),
+    "center left": (0.0, 0.5),
+    "center right": (1.0, 0.5),
+    "lower center": (0.5, 0.0),
+    "upper center": (0.5, 1.0),
+}
+"""Where the picture's overlays may sit (matplotlib's names), in order of preference, with where along each
+axis the overlay's box lies (0: at the low end, 0.5: centred, 1: at the high end)."""
+
+
+def _emptiest_places(road_xy: np.ndarray, sizes: list[tuple[float, float]]) -> list[str]:
+    """A place for each overlay of ``sizes`` (width, height in axes fractions), largest first, each the free
+    place whose box covers the fewest of the road's points ``road_xy`` (in axes fractions)."""
+    free, chosen = dict(PLACES), {}
+    for index in sorted(range(len(sizes)), key=lambda i: -sizes[i][0] * sizes[i][1]):
+        width, height = sizes[index]
+
+        def covered(along: tuple[float, float]) -> int:
+            x0, y0 = along[0] * (1 - width), along[1] * (1 - height)
+            inside = (road_xy[:, 0] >= x0 - 0.02) & (road_xy[:, 0] <= x0 + width + 0.02)
+            inside &= (road_xy[:, 1] >= y0 - 0.02) & (road_xy[:, 1] <= y0 + height + 0.02)
+            return int(inside.sum())
+
+        name = min(free, key=lambda n: covered(free[n]))  # min keeps the first of equals: the preferred
+        chosen[index] = name
+        del free[name]
+    return [chosen[i] for i in range(len(sizes))]
+
+
 def _scale_bar_m(span_m: float) -> float:
     """A round scale-bar length of about a fifth of the picture."""
     raw = span_m / 5
@@ -73,11 +106,13 @@ def draw_preview(scenario: Scenario, out: Path, seed: int = 0) -> Path:
         if scenario.ego.start == "cyclic"
         else [roads.random_start(scenario, np.random.default_rng(seed + k)) for k in range(12)]
     )
+    arrows_xy = []
     for i, pose in enumerate(poses):
         lane_index, s = roads.locate(env.network, pose.s_m, pose.lane)
         lane = env.network.get_lane(lane_index)
         px, py = lane.position(s, pose.lateral_m)
         h = lane.heading_at(s) + pose.heading_rad
+        arrows_xy.append((px, py))
         ax.add_patch(
             FancyArrow(
                 px,
@@ -97,12 +132,20 @@ def draw_preview(scenario: Scenario, out: Path, seed: int = 0) -> Path:
     ax.set_ylim(ymax, ymin)  # highway-env's y axis points down on screen
     ax.set_aspect("equal")
     bar = _scale_bar_m(xmax - xmin)
+    # The scale bar, the legend and the camera inset each go to the place where they hide least of the
+    # road and the ego's start arrows (all in axes fractions; the y axis is drawn downwards).
+    drawn_xy = np.concatenate([left_edge, xy, right_edge, np.reshape(arrows_xy, (-1, 2))])
+    road_fraction = np.column_stack([(drawn_xy[:, 0] - xmin) / (xmax - xmin), (ymax - drawn_xy[:, 1]) / (ymax - ymin)])
+    legend_rows = len(ax.get_legend_handles_labels()[1])
+    front = scenario.camera.view == "front"
+    sizes = [(bar / (xmax - xmin) + 0.06, 0.11), (0.3, 0.03 + 0.05 * legend_rows)] + [(0.36, 0.40)] * front
+    bar_place, legend_place, *inset_place = _emptiest_places(road_fraction, sizes)
     ax.add_artist(
         AnchoredSizeBar(
             ax.transData,
             bar,
             f"{bar:g} m",
-            "lower left",
+            bar_place,
             pad=0.4,
             borderpad=0.6,
             size_vertical=0.012 * (ymax - ymin),
@@ -119,10 +162,11 @@ def draw_preview(scenario: Scenario, out: Path, seed: int = 0) -> Path:
         f"{scenario.traffic.vehicles} vehicles, {c.lighting}/{c.weather}, wear {c.marking_wear:g}",
         fontsize=10,
     )
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
-    if scenario.camera.view == "front":
+    ax.legend(loc=legend_place, fontsize=8, framealpha=0.9)
+    if front:
         # What the windscreen camera sees at the reset's ego pose, as drive --video shows it.
-        inset = ax.inset_axes((0.64, 0.04, 0.34, 0.34))
+        along_x, along_y = PLACES[inset_place[0]]  # the box of 0.36 x 0.40 holds the frame and its label
+        inset = ax.inset_axes((0.01 + 0.64 * along_x, 0.05 + 0.60 * along_y, 0.34, 0.34))
         frame = env.render()
         assert frame is not None  # render_mode="rgb_array"
         inset.imshow(frame)
