@@ -39,20 +39,22 @@ PLACES = {
 axis the overlay's box lies (0: at the low end, 0.5: centred, 1: at the high end)."""
 
 
+def _covered(road_xy: np.ndarray, along: tuple[float, float], size: tuple[float, float]) -> int:
+    """How many of ``road_xy`` (axes fractions) a box of ``size`` at place ``along`` covers, with a margin."""
+    (width, height), margin = size, 0.02
+    x0, y0 = along[0] * (1 - width), along[1] * (1 - height)
+    inside = (road_xy[:, 0] >= x0 - margin) & (road_xy[:, 0] <= x0 + width + margin)
+    inside &= (road_xy[:, 1] >= y0 - margin) & (road_xy[:, 1] <= y0 + height + margin)
+    return int(inside.sum())
+
+
 def _emptiest_places(road_xy: np.ndarray, sizes: list[tuple[float, float]]) -> list[str]:
     """A place for each overlay of ``sizes`` (width, height in axes fractions), largest first, each the free
     place whose box covers the fewest of the road's points ``road_xy`` (in axes fractions)."""
     free, chosen = dict(PLACES), {}
     for index in sorted(range(len(sizes)), key=lambda i: -sizes[i][0] * sizes[i][1]):
-        width, height = sizes[index]
-
-        def covered(along: tuple[float, float]) -> int:
-            x0, y0 = along[0] * (1 - width), along[1] * (1 - height)
-            inside = (road_xy[:, 0] >= x0 - 0.02) & (road_xy[:, 0] <= x0 + width + 0.02)
-            inside &= (road_xy[:, 1] >= y0 - 0.02) & (road_xy[:, 1] <= y0 + height + 0.02)
-            return int(inside.sum())
-
-        name = min(free, key=lambda n: covered(free[n]))  # min keeps the first of equals: the preferred
+        # min keeps the first of equals: the preferred place
+        name = min(free, key=lambda place: _covered(road_xy, free[place], sizes[index]))
         chosen[index] = name
         del free[name]
     return [chosen[i] for i in range(len(sizes))]
