@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Literal
 
 import matplotlib
 
@@ -25,7 +26,17 @@ from lkbench.scenario import Scenario  # noqa: E402
 __all__ = ["draw_preview"]
 
 
-PLACES = {
+Place = Literal[
+    "lower left",
+    "lower right",
+    "upper left",
+    "upper right",
+    "center left",
+    "center right",
+    "lower center",
+    "upper center",
+]
+PLACES: dict[Place, tuple[float, float]] = {
     "lower left": (0.0, 0.0),
     "lower right": (1.0, 0.0),
     "upper left": (0.0, 1.0),
@@ -48,10 +59,10 @@ def _covered(road_xy: np.ndarray, along: tuple[float, float], size: tuple[float,
     return int(inside.sum())
 
 
-def _emptiest_places(road_xy: np.ndarray, sizes: list[tuple[float, float]]) -> list[str]:
+def _emptiest_places(road_xy: np.ndarray, sizes: list[tuple[float, float]]) -> list[Place]:
     """A place for each overlay of ``sizes`` (width, height in axes fractions), largest first, each the free
     place whose box covers the fewest of the road's points ``road_xy`` (in axes fractions)."""
-    free, chosen = dict(PLACES), {}
+    free, chosen = dict(PLACES), dict[int, Place]()
     for index in sorted(range(len(sizes)), key=lambda i: -sizes[i][0] * sizes[i][1]):
         # min keeps the first of equals: the preferred place
         name = min(free, key=lambda place: _covered(road_xy, free[place], sizes[index]))
