@@ -338,7 +338,8 @@ def group_evaluations(evaluations: list[Evaluation]) -> tuple[list[Group], list[
     groups: dict[tuple[str, str, str], Group] = {}
     for (trained_on, scenario), members in by_pair.items():
         protocol = _most_common([(e.budget, e.trials, e.eval_seed_base) for e in members])
-        learned_steps = [e.steps_trained for e in members if e.steps_trained > 0]
+        # An outside policy's own training steps are not lkbench's budget: they do not set or break the protocol.
+        learned_steps = [e.steps_trained for e in members if e.steps_trained > 0 and not e.outside]
         steps = _most_common(learned_steps) if learned_steps else 0
         shared = sum((e.budget, e.trials, e.eval_seed_base) == protocol for e in members)
         for e in members:
@@ -349,7 +350,7 @@ def group_evaluations(evaluations: list[Evaluation]) -> tuple[list[Group], list[
                 mismatch.append(f"{e.trials} trials, not {protocol[1]}")
             if e.eval_seed_base != protocol[2]:
                 mismatch.append(f"evaluation seeds from {e.eval_seed_base}, not {protocol[2]}")
-            if e.steps_trained > 0 and e.steps_trained != steps:
+            if e.steps_trained > 0 and not e.outside and e.steps_trained != steps:
                 mismatch.append(f"{e.steps_trained} training steps, not {steps}")
             if mismatch:
                 left_out.append(

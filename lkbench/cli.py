@@ -413,7 +413,7 @@ def _eval_policy(args) -> int:
             replace=args.replace,
             video=Path(args.video) if args.video else None,
         )
-    _print_evaluation(result, args.json)
+    _print_evaluation(result, args.json, policy.origin)
     if not args.json:
         print(f"wrote {out}" + (f" and {args.video} (the camera of trial 0)" if args.video else ""))
     return 0
@@ -462,12 +462,14 @@ def _cmd_agents_export(args) -> int:
     return 0
 
 
-def _print_evaluation(result: dict, as_json: bool) -> None:
+def _print_evaluation(result: dict, as_json: bool, origin: str | None = None) -> None:
+    """``origin``: where the policy learned, for a person (default: the run's training scenario)."""
     if as_json:
         print(json.dumps(result))
         return
+    origin = origin or f"trained on {result['trained_on']}"
     _print_metrics(
-        f"{result['method']} (trained on {result['trained_on']}) on {result['scenario']}: {result['trials']} trials",
+        f"{result['method']} ({origin}) on {result['scenario']}: {result['trials']} trials",
         {k: v for k, v in result.items() if k != "ci95"},
     )
 

@@ -98,7 +98,8 @@ def _steering_deg(group: Group) -> np.ndarray:
 def _protocol_line(agg: Aggregate) -> str:
     e = agg.group.first
     if e.outside:
-        steps = "an outside policy (trained outside lkbench, if at all)"
+        trained = f", {e.steps_trained} steps" if e.steps_trained else ", if at all"
+        steps = f"an outside policy (trained outside lkbench{trained})"
     else:
         steps = f"{e.steps_trained} training steps" if e.steps_trained else "no training"
     return (

@@ -145,7 +145,7 @@ def evaluate_policy(
             "policy": policy.record,
             "method_settings": None,
             "seed": seed,
-            "steps": 0,
+            "steps": policy.steps_trained,
             "budget": budget or NO_BUDGET,
             "captioner": scenario.semantic.captioner if "semantic" in policy.observation else None,
             "n_envs": 1,
@@ -165,7 +165,13 @@ def evaluate_policy(
                     shutil.copyfile(source, tmp)
         write_with(run.train_log_path, lambda tmp: tmp.write_text(",".join(TRAIN_LOG_COLUMNS) + "\n"))
         result = evaluate(
-            method, scenario, model, trials, run.evaluation(), evaluation_identity(config, method, 0), workers
+            method,
+            scenario,
+            model,
+            trials,
+            run.evaluation(),
+            evaluation_identity(config, method, policy.steps_trained),
+            workers,
         )
         finished = time.time()
         run.write_status("complete", started_unix=started, finished_unix=finished, wall_s=finished - started)

@@ -247,6 +247,17 @@ class OutsidePolicy:
     record: dict[str, Any]
     normalizer: Any = None
     agent: AgentCard | None = None
+    steps_trained: int = 0
+    """The training steps it says it had (a model file's ``num_timesteps``, an agent's card); 0: none known."""
+
+    @property
+    def origin(self) -> str:
+        """Where it learned, for a person: an agent's training scenario, a model's steps, or none."""
+        if self.agent is not None:
+            return f"trained on {self.agent.trained_on}"
+        if self.record["kind"] == "model":
+            return f"trained outside lkbench, {self.steps_trained} steps"
+        return "not trained by lkbench"
 
     @property
     def default_name(self) -> str:
@@ -403,6 +414,7 @@ def _load_model_file(path: Path, algo: str | None, vecnormalize: Path | None) ->
         model.action_space,
         record,
         normalizer,
+        steps_trained=int(getattr(model, "num_timesteps", 0)),
     )
 
 
@@ -480,7 +492,15 @@ def _load_agent(spec: str) -> OutsidePolicy:
         "agent": card.name,
     }
     return OutsidePolicy(
-        spec, policy, "predict", card.observation, policy.observation_space, policy.action_space, record, agent=card
+        spec,
+        policy,
+        "predict",
+        card.observation,
+        policy.observation_space,
+        policy.action_space,
+        record,
+        agent=card,
+        steps_trained=card.steps,
     )
 
 

@@ -358,7 +358,9 @@ def evaluate_run(
         data = other.to_dict()
         data.update({key: config["scenario"][key] for key in SENSING_SECTIONS})
         scenario = scenario_from_dict(data, source=other.source)
-    identity = evaluation_identity(config, method, config["steps"] if method.trains else 0)
+    # An outside policy's folder records the steps it says it trained (0 for a factory or an older lkbench's).
+    trained = method.trains or config.get("family") == "outside"
+    identity = evaluation_identity(config, method, config["steps"] if trained else 0)
     if "policy" in config:
         if precision is not None:
             raise RunInputError(f"--precision: {folder} holds an outside policy, which is driven as it was given")

@@ -13,6 +13,7 @@ import yaml
 
 from lkbench.aggregate import (
     CompareInputError,
+    Evaluation,
     _iqm,
     aggregate,
     find_run_folders,
@@ -320,6 +321,30 @@ def test_every_table_format_parses_back_to_the_aggregates(tmp_path):
     assert matrix[0] == ["blip-fuseppo", "0.125 m / 0.00 / 0.00", "0.400 m / 0.50 / 0.50"] and matrix[-1][-1] == "-"
     general = pd.read_csv(out / "generalisation_curved-traffic.csv")
     assert set(general.scenario) == {"curved-traffic", "night-rain"} and len(general) == 13
+
+
+def test_an_outside_policys_own_training_steps_neither_set_nor_break_the_protocol(tmp_path):
+    def evaluation(method, steps, outside=False):
+        return Evaluation(
+            tmp_path,
+            "",
+            method,
+            0,
+            "quick",
+            steps,
+            "curved-traffic",
+            "curved-traffic",
+            20,
+            1,
+            4.0,
+            20.0,
+            outside=outside,
+        )
+
+    learned = [evaluation("ppo", 8192), evaluation("ddpg", 8192), evaluation("policy:mine", 256, outside=True)]
+    groups, left_out = group_evaluations([*learned, evaluation("vl-safe", 4096)])
+    assert sorted(g.method for g in groups) == ["ddpg", "policy:mine", "ppo"]
+    assert [entry.reason.split(" (")[0] for entry in left_out] == ["4096 training steps, not 8192"]
 
 
 def test_the_papers_rows_sit_only_beside_the_scenarios_they_can_be_held_against(tmp_path):

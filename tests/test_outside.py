@@ -102,11 +102,12 @@ def test_a_runs_own_model_as_an_outside_policy_gives_the_runs_metrics(runs, tmp_
     assert {key: outside[key] for key in METRIC_KEYS} == {key: again[key] for key in METRIC_KEYS}
     assert outside["ci95"] == again["ci95"] and outside["eval_batch"] == EVAL_BATCH
     _same_drives(out, runs / "ppo")
+    # The steps it says it trained (SB3's num_timesteps: the run's 64), not lkbench's budget.
     assert (outside["method"], outside["seed"], outside["budget"], outside["steps_trained"]) == (
         "my-ppo",
         0,
         "smoke",
-        0,
+        64,
     )
     config = yaml.safe_load((out / "config.yaml").read_text())
     assert config["family"] == "outside" and config["observation"] == ["image", "lidar"]
