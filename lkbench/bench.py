@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from highway_env.envs.common.abstract import AbstractEnv
 from highway_env.envs.common.action import ContinuousAction, DiscreteMetaAction
-from highway_env.road.road import RoadNetwork
+from highway_env.road.road import Road, RoadNetwork
 from stable_baselines3.common.env_util import make_vec_env
 
 from baselines.agents import BatchedPolicy
@@ -89,12 +89,16 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
     the timers. The bare side runs ``road.act(); road.step(dt)`` for the same substeps. The sensors
     are then timed one by one on the last pose of the full side, and the closest-lane look-up of
     every vehicle there, lkbench's vectorised one beside highway-env's loop; and a reset on the same road
-    beside, on a scenario family, one that draws a new level and builds its road.
+    beside, on a scenario family, one that draws a new level and builds its road. A third side,
+    ``bare_highway_env``, runs the bare simulation on highway-env's own ``Road`` (its neighbour search
+    and collision checks) beside lkbench's :class:`~lkbench.traffic_road.TrafficRoad`: the same
+    substeps, the same answers.
     """
     driver = LaneKeepingAssistant()
-    full_env, bare_env = LaneKeepingEnv(scenario), LaneKeepingEnv(scenario)
+    full_env, bare_env, own_env = LaneKeepingEnv(scenario), LaneKeepingEnv(scenario), LaneKeepingEnv(scenario)
     full_env.reset(seed=0)
     bare_env.reset(seed=0)
+    own_env.reset(seed=0)
     substeps = scenario.episode.simulation_hz // scenario.episode.policy_hz
     dt = 1.0 / scenario.episode.simulation_hz
     steps_left = {"bare": int(scenario.episode.duration_s * scenario.episode.policy_hz)}
@@ -108,21 +112,33 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
             full_env.reset()
         return elapsed
 
-    def bare_step() -> float:
-        bare_env.action_type.act(driver(None, bare_env))
-        start = time.perf_counter()
-        for _ in range(substeps):
-            bare_env.road.act()
-            bare_env.road.step(dt)
-        elapsed = time.perf_counter() - start
-        steps_left["bare"] -= 1
-        if bare_env.vehicle.crashed or steps_left["bare"] <= 0:
-            bare_env.reset()
-            steps_left["bare"] = int(scenario.episode.duration_s * scenario.episode.policy_hz)
-        return elapsed
+    def bare_stepper(env: LaneKeepingEnv, side: str, road_class: type[Road]) -> Callable[[], float]:
+        steps_left[side] = steps_left["bare"]
+        env.road.__class__ = road_class  # after each reset too: the env builds its own kind of road
 
-    _timed_blocks({"full": full_step, "bare": bare_step}, min(seconds, 1.0))  # warm-up
-    per_step = _timed_blocks({"full": full_step, "bare": bare_step}, seconds)
+        def bare_step() -> float:
+            env.action_type.act(driver(None, env))
+            start = time.perf_counter()
+            for _ in range(substeps):
+                env.road.act()
+                env.road.step(dt)
+            elapsed = time.perf_counter() - start
+            steps_left[side] -= 1
+            if env.vehicle.crashed or steps_left[side] <= 0:
+                env.reset()
+                env.road.__class__ = road_class
+                steps_left[side] = int(scenario.episode.duration_s * scenario.episode.policy_hz)
+            return elapsed
+
+        return bare_step
+
+    sides = {
+        "full": full_step,
+        "bare": bare_stepper(bare_env, "bare", type(bare_env.road)),
+        "bare_highway_env": bare_stepper(own_env, "bare_highway_env", Road),
+    }
+    _timed_blocks(sides, min(seconds, 1.0))  # warm-up
+    per_step = _timed_blocks(sides, seconds)
     full_s, bare_s = per_step["full"], per_step["bare"]
 
     env, ego = full_env, full_env.vehicle
@@ -165,6 +181,8 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
         "extra_over_bare_time": (full_s - bare_s) / bare_s,
         "full_step_ms": 1e3 * full_s,
         "bare_step_ms": 1e3 * bare_s,
+        "highway_env_bare_step_ms": 1e3 * per_step["bare_highway_env"],
+        "traffic_road_speedup": per_step["bare_highway_env"] / bare_s,
         "camera_ms": 1e3 * sensor_s["camera"],
         "lidar_ms": 1e3 * sensor_s["lidar"],
         "lane_detector_ms": 1e3 * sensor_s["lane_detector"],

@@ -691,7 +691,7 @@ def _cmd_captioner_train(args) -> int:
 
     import torch
 
-    from lkbench.semantic.captioner_training import CaptionerTraining, train_captioner
+    from lkbench.captioner_training import CaptionerTraining, train_captioner
     from lkbench.semantic.learned import CARD_FILE, WEIGHTS_FILE
 
     _check_cores("--threads", args.threads)

@@ -40,6 +40,7 @@ class _Piece:
     """A straight or circular lane piece as plain floats, and the offset (m) into the searched lane's coordinate."""
 
     offset_m: float
+    lane_key: int  # the lane's identity: pieces of one lane share its projections
     straight: bool
     origin_x: float  # straight: the start; circular: the centre
     origin_y: float
@@ -60,10 +61,10 @@ class _Piece:
         half_width_m = lane.width / 2 + ON_LANE_MARGIN_M
         if type(lane) is StraightLane:
             (sx, sy), (dx, dy), (lx, ly) = lane.start, lane.direction, lane.direction_lateral
-            return cls(offset_m, True, sx, sy, dx, dy, lx, ly, 0.0, 0.0, 0.0, half_width_m, *ends)
-        cx, cy = lane.center
+            return cls(offset_m, id(lane), True, sx, sy, dx, dy, lx, ly, 0.0, 0.0, 0.0, half_width_m, *ends)
+        (cx, cy), turn = lane.center, lane.direction
         return cls(
-            offset_m, False, cx, cy, 0, 0, 0, 0, lane.radius, lane.start_phase, lane.direction, half_width_m, *ends
+            offset_m, id(lane), False, cx, cy, 0, 0, 0, 0, lane.radius, lane.start_phase, turn, half_width_m, *ends
         )
 
     def local_coordinates(self, x: float, y: float) -> tuple[float, float]:
@@ -85,6 +86,21 @@ class TrafficRoad(Road):
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self._searched: dict[LaneIndex, list[_Piece] | None] = {}
+        # Every entity's (along, across) on each lane asked about since the last step, by the lane's key: the
+        # vehicles of one lane ask about the same pieces, and nothing moves between two steps.
+        self._projections: dict[int, list[tuple[float, float]]] = {}
+        self._projected_entities: tuple[int, ...] = ()
+
+    def _projected(self, piece: _Piece, entities: list) -> list[tuple[float, float]]:
+        """Each of ``entities``' (along, across) on ``piece``, computed once a step."""
+        identities = tuple(map(id, entities))
+        if identities != self._projected_entities:
+            self._projections, self._projected_entities = {}, identities
+        if piece.lane_key not in self._projections:
+            self._projections[piece.lane_key] = [
+                piece.local_coordinates(float(entity.position[0]), float(entity.position[1])) for entity in entities
+            ]
+        return self._projections[piece.lane_key]
 
     def _pieces(self, lane_index: LaneIndex) -> list[_Piece] | None:
         """The pieces highway-env searches for ``lane_index``, in its order; None if one is of another type."""
@@ -117,12 +133,13 @@ class TrafficRoad(Road):
         s = pieces[0].local_coordinates(float(vehicle.position[0]), float(vehicle.position[1]))[0]
         front = rear = None
         front_s, rear_s = math.inf, -math.inf
-        for other in self.vehicles + self.objects:
+        entities = self.vehicles + self.objects
+        projections = [self._projected(piece, entities) for piece in pieces]
+        for k, other in enumerate(entities):
             if other is vehicle or isinstance(other, Landmark):
                 continue
-            x, y = float(other.position[0]), float(other.position[1])
-            for piece in pieces:
-                along, across = piece.local_coordinates(x, y)
+            for piece, projected in zip(pieces, projections):
+                along, across = projected[k]
                 if (
                     abs(abs(across) - piece.half_width_m) < TIE_M
                     or abs(along - piece.lowest_m) < TIE_M
@@ -143,6 +160,7 @@ class TrafficRoad(Road):
 
     def step(self, dt: float) -> None:
         """highway-env's step: every vehicle moves, then each pair that may touch is checked for a collision."""
+        self._projections, self._projected_entities = {}, ()  # they move
         for vehicle in self.vehicles:
             vehicle.step(dt)
         entities = self.vehicles + self.objects
