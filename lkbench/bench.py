@@ -27,13 +27,16 @@ from stable_baselines3.common.env_util import make_vec_env
 from baselines.agents import BatchedPolicy
 from baselines.classical import LaneKeepingAssistant
 from baselines.precision import kernel_isa, resolve_precision
+from lkbench.captioner_training import condition_frames, slot_accuracy
 from lkbench.env import LaneKeepingEnv
 from lkbench.evaluation import run_episodes, run_trials_batched
 from lkbench.plan import BUDGETS, plan_run
 from lkbench.protocol import EVAL_BATCH, EVAL_SEED_BASE, TORCH_THREADS, evaluation_scenario, load_policy, method_env
 from lkbench.scenario import Scenario, SensorSettings, load_scenario
-from lkbench.semantic.captioners import BlipCaptioner, build_captioner, with_captioner
+from lkbench.semantic.blip import BlipCaptioner
+from lkbench.semantic.captioners import build_captioner, with_captioner
 from lkbench.semantic.channel import TokenEncoding, semantic_sensors
+from lkbench.semantic.learned import LearnedCaptioner
 from lkbench.semantic.tiny import write_tiny_blip
 from lkbench.sensors.lane_detector import measure_accuracy
 from lkbench.sensors.suite import default_sensors
@@ -751,7 +754,7 @@ CAPTIONER_FRAMES = 300
 def bench_captioner(model: Path | None = None, frames_per_condition: int = CAPTIONER_FRAMES, calls: int = 2000) -> dict:
     """The learned captioner on held-out frames: per-slot accuracy and exact match per condition, and speed.
 
-    Frames: ``frames_per_condition`` per condition of :data:`~lkbench.semantic.captioner_training.CONDITIONS`
+    Frames: ``frames_per_condition`` per condition of :data:`~lkbench.captioner_training.CONDITIONS`
     (day, night, rain, fog, worn), rendered from episode seeds training never uses, labelled by the
     template captioner. Speed: ``calls`` single-frame captions (the semantic channel captions one
     frame at a time) of 64 px frames on one torch thread, the caption's text included.
@@ -761,9 +764,6 @@ def bench_captioner(model: Path | None = None, frames_per_condition: int = CAPTI
         "ms_per_caption": x, "model": folder}``.
     """
     import torch
-
-    from lkbench.semantic.captioner_training import condition_frames, slot_accuracy
-    from lkbench.semantic.learned import LearnedCaptioner
 
     captioner = LearnedCaptioner(model)
     previous_threads = torch.get_num_threads()

@@ -23,13 +23,16 @@ from typing import Any
 
 import numpy as np
 
+from baselines.classical import LaneKeepingAssistant
 from lkbench.atomic import write_with
+from lkbench.env import LaneKeepingEnv
 from lkbench.plan import CAMERA_VIEW_M
 from lkbench.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict
-from lkbench.semantic.captioners import CAPTION_SLOTS, template_slots
 from lkbench.semantic.frames import mirror_image
 from lkbench.semantic.learned import INPUT_PX, build_slot_net, network_input, predict, write_weights
+from lkbench.semantic.template import CAPTION_SLOTS, template_slots
 from lkbench.sensors.scene import SceneFacts
+from lkbench.sensors.suite import ImageSensor
 
 __all__ = [
     "CaptionerTraining",
@@ -157,10 +160,6 @@ class _FrameRecorder:
 
 
 def _episode_frames(scenario: Scenario, seed: int, rng: np.random.Generator) -> list[tuple[np.ndarray, SceneFacts]]:
-    from baselines.classical import LaneKeepingAssistant
-    from lkbench.env import LaneKeepingEnv
-    from lkbench.sensors.suite import ImageSensor
-
     recorder = _FrameRecorder(FRAME_STRIDE_STEPS)
     image = ImageSensor(scenario.camera.height_px, scenario.camera.width_px)
     env = LaneKeepingEnv(scenario, sensors=[image, recorder])

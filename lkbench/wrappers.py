@@ -36,7 +36,7 @@ from highway_env.envs.common.abstract import AbstractEnv
 from lkbench.network_road import NetworkRoad, RoadUnavailable, derive_road
 from lkbench.scenario import Scenario, SensorSettings
 from lkbench.semantic import semantic_sensors
-from lkbench.semantic.captioners import MAX_CAPTIONED_LANES
+from lkbench.semantic.template import MAX_CAPTIONED_LANES
 from lkbench.sensors.rig import Frame, Measurements, SensorRig, traffic_boxes
 from lkbench.sensors.scene import SceneFacts, traffic_facts
 from lkbench.sensors.suite import (

@@ -8,11 +8,7 @@ import numpy as np
 import pytest
 from tiny_blip import scene
 
-from lkbench.cli import main
-from lkbench.env import LaneKeepingEnv
-from lkbench.scenario import load_scenario, scenario_from_dict
-from lkbench.semantic import ModelUnavailableError, check_semantic, semantic_sensors, with_captioner
-from lkbench.semantic.captioner_training import (
+from lkbench.captioner_training import (
     CaptionerTraining,
     LabelledFrames,
     _label_row,
@@ -21,14 +17,10 @@ from lkbench.semantic.captioner_training import (
     labelled_frames,
     slot_accuracy,
 )
-from lkbench.semantic.captioners import (
-    CAPTION_SLOTS,
-    TEMPLATE_VOCABULARY,
-    TemplateCaptioner,
-    caption_text,
-    slot_phrases,
-    template_slots,
-)
+from lkbench.cli import main
+from lkbench.env import LaneKeepingEnv
+from lkbench.scenario import load_scenario, scenario_from_dict
+from lkbench.semantic import ModelUnavailableError, check_semantic, semantic_sensors, with_captioner
 from lkbench.semantic.learned import (
     CARD_FILE,
     SHIPPED_FOLDER,
@@ -37,6 +29,14 @@ from lkbench.semantic.learned import (
     NumpySlotNet,
     build_slot_net,
     write_weights,
+)
+from lkbench.semantic.template import (
+    CAPTION_SLOTS,
+    TEMPLATE_VOCABULARY,
+    TemplateCaptioner,
+    caption_text,
+    slot_phrases,
+    template_slots,
 )
 from lkbench.sensors.scene import SceneObserver
 from lkbench.sensors.suite import default_sensors

@@ -10,8 +10,9 @@ from tiny_blip import scene, tiny_blip_folder  # noqa: F401  (fixture)
 
 from lkbench.scenario import ScenarioError, scenario_from_dict
 from lkbench.semantic import ModelUnavailableError, build_captioner, with_captioner
-from lkbench.semantic.captioners import TEMPLATE_VOCABULARY, BlipCaptioner, TemplateCaptioner
+from lkbench.semantic.blip import BlipCaptioner
 from lkbench.semantic.frames import mirror_image
+from lkbench.semantic.template import TEMPLATE_VOCABULARY, TemplateCaptioner
 from lkbench.semantic.vocabulary import PAD_ID
 
 TEMPLATE = TemplateCaptioner()

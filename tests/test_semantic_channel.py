@@ -11,8 +11,8 @@ from tiny_blip import scene
 from lkbench.env import LaneKeepingEnv
 from lkbench.scenario import ScenarioError, scenario_from_dict
 from lkbench.semantic import ModelUnavailableError, SemanticSensor, semantic_sensors
-from lkbench.semantic.captioners import TEMPLATE_VOCABULARY, TemplateCaptioner
 from lkbench.semantic.channel import EmbeddingEncoding, LruCache, TokenEncoding
+from lkbench.semantic.template import TEMPLATE_VOCABULARY, TemplateCaptioner
 from lkbench.sensors.suite import default_sensors
 
 STRAIGHT = {"name": "s", "road": {"segments": [{"straight": {"length_m": 300}}]}, "ego": {"lane": 0}}

@@ -1,10 +1,10 @@
 """The ``learned`` captioner: a small CNN that reads the camera frame, and only the frame.
 
-It predicts one value per slot of the template grammar (:data:`~lkbench.semantic.captioners.CAPTION_SLOTS`:
+It predicts one value per slot of the template grammar (:data:`~lkbench.semantic.template.CAPTION_SLOTS`:
 lane count, road shape, the ego's lane, the leader, traffic beside, guardrails, lighting, weather,
 wear) and writes them out as the template captioner would, in its closed vocabulary, so the policy
 side sees the same kind of tokens. It is trained on frames labelled by the template captioner
-(``lkbench captioner train``, :mod:`lkbench.semantic.captioner_training`); the weights trained here
+(``lkbench captioner train``, :mod:`lkbench.captioner_training`); the weights trained here
 ship inside the package (:data:`SHIPPED_FOLDER`, about 0.4 MB), so it works offline after
 ``pip install``.
 
@@ -22,9 +22,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from lkbench.semantic.captioners import CAPTION_SLOTS, TEMPLATE_VOCABULARY, caption_text, slot_phrases
+from lkbench.atomic import write_json
+from lkbench.scenario import Semantic
 from lkbench.semantic.frames import image_key
 from lkbench.semantic.models import ModelUnavailableError
+from lkbench.semantic.template import CAPTION_SLOTS, TEMPLATE_VOCABULARY, caption_text, slot_phrases
 from lkbench.semantic.vocabulary import Vocabulary
 from lkbench.sensors.scene import SceneFacts
 
@@ -190,8 +192,6 @@ def write_weights(folder: Path, net: Any, card: dict[str, Any]) -> None:
     """Write ``net``'s weights (float16) and ``card`` into ``folder``, each file atomically."""
     import torch
 
-    from lkbench.atomic import write_json
-
     folder.mkdir(parents=True, exist_ok=True)
     state = {name: tensor.detach().to(torch.float16) for name, tensor in net.state_dict().items()}
     partial = folder / f".{WEIGHTS_FILE}.partial"
@@ -203,8 +203,6 @@ def write_weights(folder: Path, net: Any, card: dict[str, Any]) -> None:
 def learned_folder(model: str) -> Path:
     """The weights folder ``semantic.model`` names for ``captioner: learned``: left at its default (a BLIP
     id, which means nothing here) it is :data:`SHIPPED_FOLDER`, else the folder itself."""
-    from lkbench.scenario import Semantic
-
     return SHIPPED_FOLDER if model == Semantic.model_fields["model"].default else Path(model).expanduser()
 
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
+from lkbench.semantic.template import TEMPLATE_VOCABULARY
+
 __all__ = ["write_tiny_blip", "write_stand_in_vocab", "BERT_UNCASED_SIZE"]
 
 BERT_UNCASED_SIZE = 30522
@@ -54,7 +56,6 @@ def write_tiny_blip(folder: Path, kind: Literal["captioning", "itm"], vocab: Pat
         from transformers import BlipImageProcessorPil as ImageProcessor
     except ImportError:
         from transformers import BlipImageProcessor as ImageProcessor  # type: ignore[assignment]
-    from lkbench.semantic.captioners import TEMPLATE_VOCABULARY
 
     folder = Path(folder)
     if vocab is None:

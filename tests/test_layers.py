@@ -1,0 +1,90 @@
+"""The layers of docs/layout.md, read off the source: the semantic package has no import cycle (imports inside
+functions included) and imports nothing above the sensor layer."""
+
+import ast
+from pathlib import Path
+
+import lkbench.semantic
+
+PACKAGE = "lkbench.semantic"
+FOLDER = Path(lkbench.semantic.__file__).parent
+ROOT = FOLDER.parent.parent
+BELOW = ("lkbench.scenario", "lkbench.device", "lkbench.atomic")
+"""The modules outside the sensor layer that the semantic package may import (the scenario and helpers)."""
+
+
+def is_module(name: str) -> bool:
+    """Whether ``name`` is a module or package of the repository."""
+    path = ROOT.joinpath(*name.split("."))
+    return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
+
+
+def first_party_imports(path: Path) -> set[str]:
+    """Every module of ``lkbench`` or ``baselines`` that the file imports, at the top or inside a function."""
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            module = node.module or ""
+            if node.level:  # relative: from the file's package upwards
+                parts = f"{PACKAGE}.{path.stem}".split(".")[: -node.level]
+                module = ".".join([*parts, module] if module else parts)
+            # ``from lkbench import device`` imports the module lkbench.device, ``from lkbench import ENV_ID`` lkbench
+            found.update(
+                f"{module}.{alias.name}" if is_module(f"{module}.{alias.name}") else module for alias in node.names
+            )
+    return {name for name in found if name.split(".")[0] in ("lkbench", "baselines")}
+
+
+def semantic_graph() -> dict[str, set[str]]:
+    """The package's modules, each with the modules of the package it imports."""
+    modules = {
+        PACKAGE if path.stem == "__init__" else f"{PACKAGE}.{path.stem}": first_party_imports(path)
+        for path in sorted(FOLDER.glob("*.py"))
+    }
+    return {name: {target for target in imports if target in modules} for name, imports in modules.items()}
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of ``graph`` as the modules along it (the first one again at the end), or None."""
+    done: set[str] = set()
+
+    def visit(node: str, path: list[str]) -> list[str] | None:
+        if node in path:
+            return path[path.index(node) :] + [node]
+        if node in done:
+            return None
+        for target in sorted(graph[node]):
+            cycle = visit(target, [*path, node])
+            if cycle:
+                return cycle
+        done.add(node)
+        return None
+
+    return next((cycle for node in sorted(graph) if (cycle := visit(node, []))), None)
+
+
+def test_the_semantic_package_has_no_import_cycle():
+    cycle = find_cycle(semantic_graph())
+    assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+def test_the_cycle_finder_finds_a_cycle_through_a_function_local_import(tmp_path):
+    (tmp_path / "a.py").write_text("from lkbench.semantic.b import x\n", encoding="utf-8")
+    (tmp_path / "b.py").write_text("def f():\n    from lkbench.semantic.a import y\n", encoding="utf-8")
+    graph = {f"{PACKAGE}.{name}": first_party_imports(tmp_path / f"{name}.py") for name in ("a", "b")}
+    graph = {name: imports & set(graph) for name, imports in graph.items()}
+    assert find_cycle(graph) == [f"{PACKAGE}.a", f"{PACKAGE}.b", f"{PACKAGE}.a"]
+
+
+def test_the_semantic_package_imports_nothing_above_the_sensor_layer():
+    above = {
+        path.name: sorted(
+            name
+            for name in first_party_imports(path)
+            if not name.startswith((f"{PACKAGE}.", "lkbench.sensors.")) and name not in (PACKAGE, *BELOW)
+        )
+        for path in sorted(FOLDER.glob("*.py"))
+    }
+    assert {name: found for name, found in above.items() if found} == {}
