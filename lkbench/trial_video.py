@@ -11,6 +11,7 @@ Torch and the environment load on the call, as in :mod:`lkbench.protocol`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +28,7 @@ from lkbench.protocol import (
 )
 from lkbench.scenario import Scenario
 
-__all__ = ["record_first_trial"]
+__all__ = ["drive_first_trial", "record_first_trial"]
 
 
 class _FirstRow:
@@ -45,21 +46,21 @@ class _FirstRow:
         return self.policy(self.batch)[0]
 
 
-def record_first_trial(method: Method, scenario: Scenario, model: Any, path: Path) -> Any:
-    """Drive trial 0 of the protocol on ``scenario`` again and write its camera, annotated, to the MP4 ``path``.
+def drive_first_trial(method: Method, scenario: Scenario, model: Any, on_step: Callable[[Any, dict], None]) -> Any:
+    """Drive trial 0 of the protocol on ``scenario`` again, calling ``on_step(env, info)`` after its reset and
+    every step on an environment that renders its camera (``render_mode='rgb_array'``).
 
     :param method: the row the evaluation drove (its observation keys, its environment).
     :param scenario: the evaluated scenario, as given to :func:`~lkbench.protocol.evaluate`.
     :param model: what the evaluation drove: a model with ``predict``, a controller ``(obs, env) -> action``,
         or None for a classical method's own controller.
-    :param path: the MP4 file, checked by the caller.
+    :param on_step: what takes each frame, e.g. :meth:`lkbench.video.FirstEpisode.on_step`.
     :return: the trial's :class:`~lkbench.evaluation.Rollout` (its per-step log is the evaluation's trial 0).
     """
     import torch
 
     from baselines.agents import BatchedPolicy
     from lkbench.evaluation import run_episodes
-    from lkbench.video import EpisodeRecorder
 
     driven = evaluation_scenario(scenario)
     env = method_env(method, driven, levels=evaluation_levels(driven), render_mode="rgb_array")
@@ -67,13 +68,24 @@ def record_first_trial(method: Method, scenario: Scenario, model: Any, path: Pat
         controller: Any = _FirstRow(BatchedPolicy(model, EVAL_BATCH), EVAL_BATCH)
     else:
         controller = method.build_controller(driven) if model is None else model
-    recorder = EpisodeRecorder(Path(path), fps=driven.episode.policy_hz)
     threads = torch.get_num_threads()
     torch.set_num_threads(TORCH_THREADS)
     try:
-        rollout = run_episodes(env, controller, 1, EVAL_SEED_BASE, on_step=recorder.on_step)
+        return run_episodes(env, controller, 1, EVAL_SEED_BASE, on_step=on_step)
     finally:
         torch.set_num_threads(threads)
         env.close()
+
+
+def record_first_trial(method: Method, scenario: Scenario, model: Any, path: Path) -> Any:
+    """Drive trial 0 of the protocol on ``scenario`` again and write its camera, annotated, to the MP4 ``path``
+    (see :func:`drive_first_trial`; ``path`` checked by the caller).
+
+    :return: the trial's :class:`~lkbench.evaluation.Rollout`.
+    """
+    from lkbench.video import EpisodeRecorder
+
+    recorder = EpisodeRecorder(Path(path), fps=scenario.episode.policy_hz)
+    rollout = drive_first_trial(method, scenario, model, recorder.on_step)
     recorder.close()  # only a whole drive becomes the video
     return rollout
