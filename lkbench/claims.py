@@ -22,7 +22,16 @@ import pandas as pd
 from lkbench.aggregate import Aggregate
 from lkbench.metrics import percentile_interval
 
-__all__ = ["Claim", "ClaimCheck", "PAPER_CLAIMS", "check_claims", "any_measured", "claims_frame", "claims_markdown"]
+__all__ = [
+    "Claim",
+    "ClaimCheck",
+    "PAPER_CLAIMS",
+    "check_claims",
+    "any_measured",
+    "claims_frame",
+    "checks_from_frame",
+    "claims_markdown",
+]
 
 Verdict = Literal["holds", "reversed", "not separated", "not measured"]
 
@@ -95,6 +104,12 @@ class ClaimCheck:
     def shown_difference(self) -> str:
         """The difference and its interval as the summary and the terminal show them."""
         return _shown(self.difference, self.interval)
+
+    @property
+    def shown_means(self) -> str:
+        """The metric and the two methods' means, as the summary shows them."""
+        claim = self.claim
+        return f"{claim.metric}: {claim.better} {self.better_mean:.3f}, {claim.worse} {self.worse_mean:.3f}"
 
     @property
     def shown_iqm_difference(self) -> str:
@@ -199,6 +214,32 @@ def claims_frame(checks: list[ClaimCheck]) -> pd.DataFrame:
     )
 
 
+def checks_from_frame(frame: pd.DataFrame) -> list[ClaimCheck]:
+    """The checks of a :func:`claims_frame` read back (``claims_S.csv``); what a ``not measured`` check
+    missed is not in the frame."""
+
+    def number(value: object) -> float:
+        return float("nan") if pd.isna(value) else float(value)  # type: ignore[arg-type]
+
+    return [
+        ClaimCheck(
+            Claim(str(row.claim), str(row.paper), str(row.better), str(row.worse), str(row.metric)),
+            row.verdict,
+            better_mean=number(row.better_mean),
+            worse_mean=number(row.worse_mean),
+            difference=number(row.difference),
+            interval=(number(row.difference_low), number(row.difference_high)),
+            seeds=(int(row.better_seeds), int(row.worse_seeds)),
+            better_iqm=number(row.better_iqm),
+            worse_iqm=number(row.worse_iqm),
+            iqm_difference=number(row.iqm_difference),
+            iqm_interval=(number(row.iqm_difference_low), number(row.iqm_difference_high)),
+            iqm_verdict=None if pd.isna(row.iqm_verdict) else row.iqm_verdict,
+        )
+        for row in frame.itertuples(index=False)
+    ]
+
+
 def claims_markdown(checks: list[ClaimCheck]) -> str:
     """The checks as a Markdown table, one row per claim; the IQM columns ``-`` below IQM_MIN_SEEDS seeds."""
     lines = [
@@ -213,9 +254,8 @@ def claims_markdown(checks: list[ClaimCheck]) -> str:
                 f"| {claim.name} | {claim.paper} | - | - | - | not measured (no {', '.join(c.missing)}) | - | - |"
             )
             continue
-        measured = f"{claim.metric}: {claim.better} {c.better_mean:.3f}, {claim.worse} {c.worse_mean:.3f}"
         lines.append(
-            f"| {claim.name} | {claim.paper} | {measured} | {c.shown_difference} | {c.seeds[0]} / {c.seeds[1]} "
+            f"| {claim.name} | {claim.paper} | {c.shown_means} | {c.shown_difference} | {c.seeds[0]} / {c.seeds[1]} "
             f"| {c.verdict} | {c.shown_iqm_difference} | {c.iqm_verdict or '-'} |"
         )
     return "\n".join(lines) + "\n"

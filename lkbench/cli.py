@@ -503,6 +503,16 @@ def _cmd_show(args) -> int:
     return 0
 
 
+def _cmd_report(args) -> int:
+    from lkbench.report import write_report
+
+    if args.replace and not args.clips:
+        raise UsageError("--replace: only with --clips (the page itself is always made again)")
+    page = write_report(Path(args.dir), clips=args.clips, replace=args.replace, command=("lkbench", *sys.argv[1:]))
+    print(f"wrote {page} (open it in a browser: {page.resolve().as_uri()})")
+    return 0
+
+
 def _cmd_compare(args) -> int:
     from lkbench.claims import claims_frame
     from lkbench.compare import compare
@@ -902,6 +912,14 @@ def build_parser() -> argparse.ArgumentParser:
     comparison.add_argument("--out", required=True, metavar="DIR")
     comparison.add_argument("--json", action="store_true", help="print one JSON object of the groups and files")
     comparison.set_defaults(func=_cmd_compare)
+
+    report = commands.add_parser("report", help="a comparison folder's page (index.html): tables, findings, clips")
+    report.add_argument("dir", metavar="DIR", help="a folder lkbench compare wrote")
+    report.add_argument(
+        "--clips", action="store_true", help="first drive each method's trial 0 beside pid's (DIR/clips/, minutes)"
+    )
+    report.add_argument("--replace", action="store_true", help="with --clips: make the clips again")
+    report.set_defaults(func=_cmd_report)
 
     sweep = commands.add_parser("sweep", help="methods x scenarios x seeds, resumable, local processes or Ray")
     sweep.add_argument("file", nargs="?", metavar="FILE.yaml", help="a sweep file (options below override it)")

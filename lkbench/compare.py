@@ -7,11 +7,14 @@ models were also driven on other scenarios, the generalisation matrix and its he
 family, its generalisation protocol (:mod:`lkbench.generalisation`: training against test levels, the test
 levels by condition, test error against the number of training levels); how the trials ended (the share
 of each end reason) on every scenario. Every file is written atomically;
-what was left out is listed with the reason in the summary.
+what was left out is listed with the reason in the summary. Last, ``comparison.json`` (:data:`RECORD`) holds
+the same provenance as data (groups and their run folders, what was left out, wall times, machines, commands,
+every file written): ``lkbench report`` builds the comparison's page from it and the files.
 """
 
 from __future__ import annotations
 
+import os
 import shlex
 import time
 from collections import Counter
@@ -23,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from baselines.registry import METHODS, REFERENCE_KINDS, method_label
-from lkbench import claims, generalisation, plots, tables
+from lkbench import __version__, claims, generalisation, plots, tables
 from lkbench.aggregate import (
     IQM_MIN_SEEDS,
     N_BOOT,
@@ -36,12 +39,21 @@ from lkbench.aggregate import (
     group_evaluations,
     read_evaluations,
 )
-from lkbench.atomic import write_with
+from lkbench.atomic import write_json, write_with
 from lkbench.metrics import ADDED_METRIC_KEYS, LEADER_METRIC_KEYS, METRIC_KEYS, bootstrap_ci, compute_metrics
 from lkbench.output_paths import check_output_folder
 from lkbench.run_folder import RunFolder, RunInputError, read_json_file
 
-__all__ = ["compare", "CompareReport", "CompareInputError", "read_run", "metrics_table", "FIGURES"]
+__all__ = [
+    "compare",
+    "CompareReport",
+    "CompareInputError",
+    "read_run",
+    "metrics_table",
+    "FIGURES",
+    "RECORD",
+    "RECORD_FORMAT",
+]
 
 FIGURES = {
     "training_curves": (("ddpg", "vl-safe", "blip-fuseppo"), "DDPG, VL-SAFE and BLIP-FusePPO during training"),
@@ -56,6 +68,11 @@ FIGURES = {
     ),
 }
 """Training-curve figures: name -> (methods, what it shows); drawn where two of its methods are present."""
+RECORD = "comparison.json"
+"""The comparison's record, beside its tables: how and when it was made, its groups (methods, seeds, run
+folders), what was left out, the wall times, the machines and the commands that rerun the runs, every
+file written (the page of :mod:`lkbench.report` reads it)."""
+RECORD_FORMAT = "lkbench-comparison/1"
 SAMPLE_EFFICIENCY_KEYS = ("steps_trained", "trials", *tables.SAMPLE_EFFICIENCY_METRICS)
 """What the sample-efficiency figure reads from each checkpoint evaluation."""
 
@@ -413,27 +430,47 @@ def _commands(aggs: list[Aggregate]) -> list[str]:
     return lines
 
 
-def _wall_times(aggs: list[Aggregate]) -> list[str]:
+def _wall_time_record(aggs: list[Aggregate]) -> dict:
+    """Per method trained and evaluated on one scenario: its runs, those timed and their mean and total
+    wall seconds (training and evaluation, evaluations on other scenarios); and how many went untimed."""
     elsewhere: dict[Path, float] = {}
     for agg in aggs:
         for e in agg.group.evaluations:
             if e.suffix:
                 elsewhere[e.folder] = elsewhere.get(e.folder, 0.0) + e.wall_s
-    lines, untimed = [], 0
+    rows, untimed = [], 0
     for agg in aggs:
         if agg.group.scenario != agg.group.trained_on:
             continue
         timed = [(e, wall) for e in agg.group.evaluations if (wall := e.run.wall_s()) is not None]
         untimed += len(agg.group.evaluations) - len(timed)
-        if not timed:
-            lines.append(f"| {agg.group.method} | {len(agg.group.evaluations)} | 0 | - | - | - |")
-            continue
         walls = [wall for _, wall in timed]
         others = [elsewhere.get(e.folder, 0.0) for e, _ in timed]
-        lines.append(
-            f"| {agg.group.method} | {len(agg.group.evaluations)} | {len(timed)} | {np.mean(walls):.0f} | "
-            f"{np.mean(others):.0f} | {sum(walls) + sum(others):.0f} |"
+        rows.append(
+            {
+                "method": agg.group.method,
+                "runs": len(agg.group.evaluations),
+                "timed": len(timed),
+                "mean_s": float(np.mean(walls)) if timed else None,
+                "mean_other_s": float(np.mean(others)) if timed else None,
+                "total_s": float(sum(walls) + sum(others)) if timed else None,
+            }
         )
+    return {"rows": rows, "untimed": untimed}
+
+
+def _wall_times(record: dict, machines: dict) -> list[str]:
+    """The wall-time table and the machines (:func:`_wall_time_record`, :func:`_machine_record`) as Markdown."""
+    lines = [
+        f"| {row['method']} | {row['runs']} | {row['timed']} | "
+        + (
+            f"{row['mean_s']:.0f} | {row['mean_other_s']:.0f} | {row['total_s']:.0f} |"
+            if row["timed"]
+            else "- | - | - |"
+        )
+        for row in record["rows"]
+    ]
+    untimed = record["untimed"]
     note = (
         [
             "",
@@ -453,21 +490,30 @@ def _wall_times(aggs: list[Aggregate]) -> list[str]:
         + lines
         + note
         + [""]
-        + _machines(aggs)
+        + _machines(machines)
     )
 
 
-def _machines(aggs: list[Aggregate]) -> list[str]:
-    """Each machine the runs worked on and how many did: fp32 runs cannot repeat bit for bit on a CPU
-    whose kernels use another instruction set."""
+def _machine_record(aggs: list[Aggregate]) -> dict:
+    """Each machine the runs worked on and how many did; the runs that moved, may have moved, or were resumed
+    by an older lkbench (only their first part's machine known)."""
     runs = {e.folder: e for agg in aggs for e in agg.group.evaluations}
     counts = Counter(machine for e in runs.values() for machine in e.machines)
-    moved = sum(len(e.machines) > 1 and e.machines_detailed for e in runs.values())
-    perhaps_moved = sum(len(e.machines) > 1 and not e.machines_detailed for e in runs.values())
-    partly = sum(not e.machines_known for e in runs.values())
+    return {
+        "runs_on": dict(sorted(counts.items())),
+        "moved": sum(len(e.machines) > 1 and e.machines_detailed for e in runs.values()),
+        "perhaps_moved": sum(len(e.machines) > 1 and not e.machines_detailed for e in runs.values()),
+        "first_part_only": sum(not e.machines_known for e in runs.values()),
+    }
+
+
+def _machines(record: dict) -> list[str]:
+    """The machines (:func:`_machine_record`) as Markdown: fp32 runs cannot repeat bit for bit on a CPU
+    whose kernels use another instruction set."""
+    moved, perhaps_moved, partly = record["moved"], record["perhaps_moved"], record["first_part_only"]
     return (
         ["Machines the runs worked on (a run stopped and resumed on another counts on each):", ""]
-        + [f"- {machine}: {n} run(s)" for machine, n in sorted(counts.items())]
+        + [f"- {machine}: {n} run(s)" for machine, n in record["runs_on"].items()]
         + (["", f"{moved} run(s) worked on more than one machine."] if moved else [])
         + (
             [
@@ -484,6 +530,25 @@ def _machines(aggs: list[Aggregate]) -> list[str]:
             else []
         )
     )
+
+
+def _group_record(agg: Aggregate, out: Path) -> dict:
+    """One group as the comparison's record holds it: its protocol, seeds and run folders (relative to the
+    comparison's folder, so that the record holds wherever the two are moved together)."""
+    e = agg.group.first
+    return {
+        "trained_on": agg.group.trained_on,
+        "scenario": agg.group.scenario,
+        "method": agg.group.method,
+        "label": method_label(agg.group.method),
+        "budget": e.budget,
+        "steps_trained": e.steps_trained,
+        "outside": e.outside,
+        "trials": e.trials,
+        "eval_seed_base": e.eval_seed_base,
+        "seeds": agg.group.seeds,
+        "runs": [Path(os.path.relpath(x.folder.resolve(), out.resolve())).as_posix() for x in agg.group.evaluations],
+    }
 
 
 def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> CompareReport:
@@ -504,16 +569,18 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
     left_out += skipped
     groups.sort(key=lambda g: (g.trained_on, g.scenario != g.trained_on, g.scenario, _method_order(g.method)))
     aggregates = [aggregate(g) for g in groups]
-    # summary.md is written last: an interrupted compare leaves none, never an old one beside new tables.
-    (out / "summary.md").unlink(missing_ok=True)
+    # The summary and the record are written last: an interrupted compare leaves neither, never an old one
+    # beside new tables.
+    for last in ("summary.md", RECORD):
+        (out / last).unlink(missing_ok=True)
     written: list[Path] = []
     checked: dict[str, list[claims.ClaimCheck]] = {}
 
+    made_by, made_at = list(command) or ["lkbench", "compare"], time.strftime("%Y-%m-%d %H:%M")
     lines = [
         "# lkbench comparison",
         "",
-        f"Made by `{shlex.join(command) if command else 'lkbench compare'}` on {time.strftime('%Y-%m-%d %H:%M')}"
-        f" from {len(folders)} finished run folders.",
+        f"Made by `{shlex.join(made_by)}` on {made_at} from {len(folders)} finished run folders.",
         "",
     ]
     for trained_on in dict.fromkeys(a.group.trained_on for a in aggregates):
@@ -531,11 +598,26 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
         lines += _write_end_reasons(trained_on, mine, out, written)
     lines += ["## Left out", ""]
     lines += [f"- `{item.what}`: {item.reason}" for item in left_out] or ["Nothing: every evaluation found was used."]
-    lines += ["", "## Wall time", ""] + _wall_times(aggregates)
+    wall_time, machines, commands = _wall_time_record(aggregates), _machine_record(aggregates), _commands(aggregates)
+    lines += ["", "## Wall time", ""] + _wall_times(wall_time, machines)
     lines += ["", "## Commands that rerun these runs", ""]
     lines += ["Each as recorded, with the precision pinned where `auto` chose it (it depends on the CPU).", ""]
-    lines += ["```", *_commands(aggregates), "```", ""]
+    lines += ["```", *commands, "```", ""]
     _write_text(out / "summary.md", "\n".join(lines), written)
+    record = {
+        "format": RECORD_FORMAT,
+        "lkbench": __version__,
+        "command": made_by,
+        "made": made_at,
+        "run_folders": len(folders),
+        "groups": [_group_record(a, out) for a in aggregates],
+        "left_out": [{"what": item.what, "reason": item.reason} for item in left_out],
+        "wall_time": wall_time,
+        "machines": machines,
+        "commands": commands,
+        "files": [path.name for path in [*written, out / RECORD]],
+    }
+    written.append(write_json(out / RECORD, record))
     return CompareReport(out, aggregates, left_out, written, checked)
 
 

@@ -37,6 +37,7 @@ __all__ = [
     "evaluation_identity",
     "evaluate",
     "evaluate_run",
+    "run_driver",
     "training_levels",
     "evaluation_levels",
     "evaluation_destination",
@@ -361,12 +362,28 @@ def evaluate_run(
     # An outside policy's folder records the steps it says it trained (0 for a factory or an older lkbench's).
     trained = method.trains or config.get("family") == "outside"
     identity = evaluation_identity(config, method, config["steps"] if trained else 0)
+    model = run_driver(run, method, scenario, identity, precision)
+    return evaluate(method, scenario, model, trials, files, identity, workers, levels)
+
+
+def run_driver(
+    run: RunFolder, method: Method, scenario: Scenario, identity: dict[str, Any], precision: str | None = None
+) -> Any:
+    """What the evaluations of the finished ``run`` drive on ``scenario``, as :func:`evaluate` takes it.
+
+    :param run: a complete run folder; ``method`` is its ``read_config()``'s.
+    :param method: the run's method.
+    :param scenario: the scenario it is driven on (its own, or another with its sensing).
+    :param identity: the evaluation's record (:func:`evaluation_identity`): the model's precision is written in.
+    :param precision: ``fp32`` or ``bf16`` for a model of lkbench's in another precision than it trained in.
+    :return: an outside policy's driver (its folder's copy, checked), the run's final model, or None for a
+        classical controller (the method builds its own).
+    """
+    config, _ = run.read_config()
     if "policy" in config:
         if precision is not None:
-            raise RunInputError(f"--precision: {folder} holds an outside policy, which is driven as it was given")
-        model = outside_driver(reload_policy(config, run), method, scenario)
-    elif method.trains:
-        model = _load_for_evaluation(method, run.model_path, config, identity, precision)
-    else:
-        model = None
-    return evaluate(method, scenario, model, trials, files, identity, workers, levels)
+            raise RunInputError(f"--precision: {run.path} holds an outside policy, which is driven as it was given")
+        return outside_driver(reload_policy(config, run), method, scenario)
+    if method.trains:
+        return _load_for_evaluation(method, run.model_path, config, identity, precision)
+    return None
