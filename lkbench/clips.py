@@ -91,7 +91,7 @@ def _run_driver(run: RunFolder, config: dict[str, Any], method: Method, shown: s
     scenario = scenario_from_dict(config["scenario"], source=str(run.config_path))
     model = run_driver(run, method, scenario, evaluation_identity(config, method, 0))
     if "policy" in config:
-        what = f"the outside policy of {shown}"
+        what = f"{config['policy']['spec']}, as evaluated in {shown}"
     elif method.trains:
         what = f"{shown}/model.zip"
     else:

@@ -8,7 +8,7 @@ sorts by a click on a column's heading; the paper's findings show their verdicts
 It opens from disk with no server and no network: the style and the one small script are inline, and the
 figures and clips are referenced by their relative paths beside the page, not embedded. They are files of
 the folder already: embedding them would store every picture twice (base64 in the page, a third larger) and
-make the page as heavy as all of them, while a link keeps it a few tens of kB; the page travels with its
+make the page as heavy as all of them, while a link keeps it near 100 kB; the page travels with its
 folder, as the summary's links do.
 """
 
