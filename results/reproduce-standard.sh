@@ -53,3 +53,5 @@ done
 FOLDERS=("$RUNS")
 [ -d "$LEARNED_RUNS" ] && FOLDERS+=("$LEARNED_RUNS")
 "$LKBENCH" compare "${FOLDERS[@]}" --out results/standard
+# Its page, with each method's trial 0 beside pid's where a shipped agent (or a run's model) drives it.
+"$LKBENCH" report results/standard --clips --replace
