@@ -15,11 +15,12 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	rm -rf out/demo
-	$(BIN)/lkbench eval --policy agent:blip-fuseppo-seed4 --scenario curved-traffic --trials 20 --video out/demo/blip-fuseppo-seed4.mp4 --out out/demo/reference/blip-fuseppo-seed4
+	$(BIN)/lkbench eval --policy agent:blip-fuseppo-seed4 --scenario curved-traffic --trials 20 --out out/demo/reference/blip-fuseppo-seed4
 	$(BIN)/lkbench run --method pid --scenario curved-traffic --budget standard --trials 20 --seed 0 --out out/demo/reference/pid
 	$(BIN)/lkbench show out/demo/reference/blip-fuseppo-seed4 out/demo/reference/pid
 	$(BIN)/lkbench compare out/demo/reference --out out/demo/comparison
-	$(BIN)/lkbench drive --controller pid --scenario curved-traffic --episodes 1 --seed 0 --video out/demo/pid.mp4
+	# The comparison's page, with the agent's trial 0 beside pid's (out/demo/comparison/clips/)
+	$(BIN)/lkbench report out/demo/comparison --clips
 	# A smoke run of the training loop (4,096 steps: far too few to drive; the shipped agent above trained 100,000)
 	$(BIN)/lkbench run --method blip-fuseppo --scenario curved-traffic --budget quick --steps 4096 --seed 0 --out out/demo/smoke-blip-fuseppo
 
