@@ -104,7 +104,7 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
     own_env.reset(seed=0)
     substeps = scenario.episode.simulation_hz // scenario.episode.policy_hz
     dt = 1.0 / scenario.episode.simulation_hz
-    steps_left = {"bare": int(scenario.episode.duration_s * scenario.episode.policy_hz)}
+    episode_steps = int(scenario.episode.duration_s * scenario.episode.policy_hz)
 
     def full_step() -> float:
         action = driver(None, full_env)
@@ -115,30 +115,31 @@ def bench_env(scenario: Scenario, seconds: float = 5.0) -> dict:
             full_env.reset()
         return elapsed
 
-    def bare_stepper(env: LaneKeepingEnv, side: str, road_class: type[Road]) -> Callable[[], float]:
-        steps_left[side] = steps_left["bare"]
+    def bare_stepper(env: LaneKeepingEnv, road_class: type[Road]) -> Callable[[], float]:
         env.road.__class__ = road_class  # after each reset too: the env builds its own kind of road
+        steps_left = episode_steps
 
         def bare_step() -> float:
+            nonlocal steps_left
             env.action_type.act(driver(None, env))
             start = time.perf_counter()
             for _ in range(substeps):
                 env.road.act()
                 env.road.step(dt)
             elapsed = time.perf_counter() - start
-            steps_left[side] -= 1
-            if env.vehicle.crashed or steps_left[side] <= 0:
+            steps_left -= 1
+            if env.vehicle.crashed or steps_left <= 0:
                 env.reset()
                 env.road.__class__ = road_class
-                steps_left[side] = int(scenario.episode.duration_s * scenario.episode.policy_hz)
+                steps_left = episode_steps
             return elapsed
 
         return bare_step
 
     sides = {
         "full": full_step,
-        "bare": bare_stepper(bare_env, "bare", type(bare_env.road)),
-        "bare_highway_env": bare_stepper(own_env, "bare_highway_env", Road),
+        "bare": bare_stepper(bare_env, type(bare_env.road)),
+        "bare_highway_env": bare_stepper(own_env, Road),
     }
     _timed_blocks(sides, min(seconds, 1.0))  # warm-up
     per_step = _timed_blocks(sides, seconds)

@@ -324,6 +324,8 @@ class LaneKeepingEnv(AbstractEnv):
         state = self._ego_state()
         frame = self._frame(state)
         self.ego_state = state
+        # Read by the reward (its headway term) and by info: the car ahead, once a step.
+        self._leader: tuple[float, float] = self.leader()  # (gap_m, speed_mps)
         step = int(round(self.time * self.scenario.episode.policy_hz))
         scene = (lambda measured: self._scene_facts(state, frame, measured)) if self._reads_scene else None
         self.measurements = self.rig.measure(frame, step, self.np_random, scene)
@@ -387,7 +389,7 @@ class LaneKeepingEnv(AbstractEnv):
             float(self.measurements.lidar_m.min()),
             self._judge_end() in FAILURES,
             self.scenario.reward,
-            self.leader()[0] if self.scenario.reward.headway is not None else math.nan,
+            self._leader[0],
         )
         return float(total)
 
@@ -411,7 +413,7 @@ class LaneKeepingEnv(AbstractEnv):
 
     def _info(self, obs, action=None) -> dict[str, Any]:
         state, measured = self.ego_state, self.measurements
-        leader_gap_m, leader_speed_mps = self.leader()
+        leader_gap_m, leader_speed_mps = self._leader
         return {
             "offset_m": state.offset_m,
             "speed_kmh": state.speed_kmh,
