@@ -360,7 +360,7 @@ def evaluate_run(
         data.update({key: config["scenario"][key] for key in SENSING_SECTIONS})
         scenario = scenario_from_dict(data, source=other.source)
     # An outside policy's folder records the steps it says it trained (0 for a factory or an older lkbench's).
-    trained = method.trains or config.get("family") == "outside"
+    trained = method.trains or "policy" in config
     identity = evaluation_identity(config, method, config["steps"] if trained else 0)
     model = run_driver(run, method, scenario, identity, precision)
     return evaluate(method, scenario, model, trials, files, identity, workers, levels)
