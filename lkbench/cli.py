@@ -581,7 +581,6 @@ def _split(text: str | None, cast=str, option: str = "") -> list | None:
 
 
 def _cmd_sweep(args) -> int:
-    from lkbench.compare import compare
     from lkbench.sweep import load_sweep, run_sweep, sweep_from_dict
 
     given = {
@@ -612,16 +611,10 @@ def _cmd_sweep(args) -> int:
         print(f"failed {outcome.folder}: {outcome.detail} (traceback in its status.json)")
     for outcome in by_state["locked"]:
         print(f"locked {outcome.folder}: {outcome.detail}")
-    if spec.compare and len(outcomes) > len(by_state["failed"]):
-        try:
-            report = compare(
-                [Path(spec.out)],
-                Path(spec.out) / "comparison",
-                command=("lkbench", "compare", spec.out, "--out", f"{spec.out}/comparison"),
-            )
-            print(f"comparison: {report.out / 'summary.md'}")
-        except InputError as exc:
-            print(f"comparison not made: {exc}")
+    if outcomes.comparison is not None:
+        print(f"comparison: {outcomes.comparison}")
+    elif outcomes.comparison_problem is not None:
+        print(f"comparison not made: {outcomes.comparison_problem}")
     return 1 if by_state["failed"] else 0
 
 

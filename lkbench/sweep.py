@@ -42,6 +42,7 @@ __all__ = [
     "SweepError",
     "Task",
     "Outcome",
+    "SweepOutcomes",
     "load_sweep",
     "sweep_from_dict",
     "plan_tasks",
@@ -262,6 +263,15 @@ class Outcome:
     state: OutcomeState
     wall_s: float = 0.0
     detail: str = ""
+
+
+class SweepOutcomes(list[Outcome]):
+    """:func:`run_sweep`'s outcomes, one per task in order, and the comparison its spec asked for:
+    ``comparison``, the summary.md of ``OUT/comparison``, where one was made; ``comparison_problem``,
+    why not, where compare refused (both None: not asked for, or every run failed)."""
+
+    comparison: Path | None = None
+    comparison_problem: str | None = None
 
 
 def _scenario_stem(scenario: str) -> str:
@@ -635,14 +645,16 @@ class _Progress:
 
 def run_sweep(
     spec: SweepSpec, progress_s: float = 10.0, show: bool = True, backend: LocalBackend | RayBackend | None = None
-) -> list[Outcome]:
+) -> SweepOutcomes:
     """Run every task of ``spec`` on its backend, at most ``workers`` at a time; returns the outcomes.
 
     ``backend``: an open one (see :func:`open_backend`) to run on and leave open; by default the
     sweep opens the backend ``spec`` names and closes it at the end.
 
-    Writes ``OUT/sweep.json`` (the spec and every outcome) at the end. Raises :class:`SweepError`
-    if another sweep holds ``OUT`` or Ray is asked for and not installed.
+    Writes ``OUT/sweep.json`` (the spec and every outcome) at the end; then, where ``spec.compare``
+    and some run did not fail, compares the run folders of ``OUT`` into ``OUT/comparison`` (as
+    ``lkbench compare OUT --out OUT/comparison``; a refusal is kept, not raised). Raises
+    :class:`SweepError` if another sweep holds ``OUT`` or Ray is asked for and not installed.
     """
     out = Path(spec.out)
     if out.exists() and not out.is_dir():
@@ -699,4 +711,13 @@ def run_sweep(
                     "unfinished": [t.folder for t in running.values()] + [t.folder for t in queue],
                 },
             )
-    return progress.outcomes
+    outcomes = SweepOutcomes(progress.outcomes)
+    if spec.compare and any(o.state != "failed" for o in outcomes):
+        from lkbench.compare import compare  # matplotlib: in the sweep's driver, not its workers
+
+        try:
+            remake = ("lkbench", "compare", spec.out, "--out", f"{spec.out}/comparison")
+            outcomes.comparison = compare([out], out / "comparison", command=remake).out / "summary.md"
+        except InputError as exc:
+            outcomes.comparison_problem = str(exc)
+    return outcomes

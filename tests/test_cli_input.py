@@ -190,6 +190,23 @@ def test_an_interrupted_sweep_writes_sweep_json_with_the_states_so_far(tmp_path)
     assert [Path(f).name for f in record["unfinished"]] == ["straight-clear__pid__seed0", "straight-clear__pid__seed1"]
 
 
+def test_a_sweep_compares_its_runs_as_its_spec_asks_called_from_python_as_from_the_command_line(tmp_path, capsys):
+    from lkbench.sweep import run_sweep, sweep_from_dict
+
+    fields = {"methods": ["pid"], "scenarios": ["straight-clear"], "seeds": [0], "trials": 1, "out": str(tmp_path)}
+    outcomes = run_sweep(sweep_from_dict(fields, "test"), show=False)
+    assert [o.state for o in outcomes] == ["done"] and outcomes.comparison_problem is None
+    assert outcomes.comparison == tmp_path / "comparison" / "summary.md" and outcomes.comparison.is_file()
+    again = run_sweep(sweep_from_dict({**fields, "compare": False}, "test"), show=False)
+    assert [o.state for o in again] == ["skipped"] and again.comparison is None
+    command = ["sweep", "--methods", "pid", "--scenarios", "straight-clear", "--seeds", "0", "--out", str(tmp_path)]
+    assert main(command) == 0
+    assert capsys.readouterr().out.splitlines() == [
+        "0 done, 1 skipped, 0 failed, 0 locked of 1 runs",
+        f"comparison: {tmp_path / 'comparison' / 'summary.md'}",
+    ]
+
+
 def test_validate_refuses_a_road_too_big_to_preview(write_yaml, capsys):
     arcs = [{"arc": {"radius_m": 50, "angle_deg": 30, "direction": d}} for d in ("left", "right") * 1_000]
     path = write_yaml("huge.yaml", {"name": "huge", "road": {"segments": arcs}})
