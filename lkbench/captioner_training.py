@@ -26,6 +26,7 @@ import numpy as np
 from baselines.classical import LaneKeepingAssistant
 from lkbench.atomic import write_with
 from lkbench.env import LaneKeepingEnv
+from lkbench.errors import InputError
 from lkbench.plan import CAMERA_VIEW_M
 from lkbench.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict
 from lkbench.semantic.frames import mirror_image
@@ -238,6 +239,14 @@ class CaptionerTraining:
     """Seeds the network's initial weights, the batch order and the training episodes (seed, seed + 1, ...)."""
     view: str = "bev"
     """The camera view the frames are rendered with (``bev`` or ``front``)."""
+
+    def __post_init__(self) -> None:
+        """Refuse (:class:`~lkbench.errors.InputError`, named by its option) a count below 1, a step size not > 0."""
+        for name in ("frames", "epochs", "batch_size"):
+            if getattr(self, name) < 1:
+                raise InputError(f"--{name.replace('_', '-')}: {getattr(self, name)} (allowed: >= 1)")
+        if not self.learning_rate > 0:
+            raise InputError(f"--learning-rate: {self.learning_rate:g} (allowed: > 0)")
 
 
 def fit_slot_net(

@@ -23,6 +23,7 @@ give several sensors to one ``SensorObservation`` to share a camera frame betwee
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import replace
 from functools import partial
@@ -33,6 +34,7 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.abstract import AbstractEnv
 
+from lkbench.errors import InputError
 from lkbench.network_road import NetworkRoad, RoadUnavailable, derive_road
 from lkbench.scenario import Scenario, SensorSettings
 from lkbench.semantic import semantic_sensors
@@ -62,10 +64,27 @@ __all__ = [
     "PidObservation",
     "CaptionObservation",
     "RoadUnavailable",
+    "check_highway_env",
 ]
 
 ORIGINAL_KEY = "original"
 """Key of the wrapped environment's own observation with ``keep_original=True``."""
+
+
+def check_highway_env(env_id: str, flag: str) -> None:
+    """Refuse (:class:`~lkbench.errors.InputError`, naming ``flag``) an id that gymnasium cannot make, or
+    whose environment is not highway-env's."""
+    allowed = "allowed: a highway-env id, e.g. racetrack-v0 or highway-fast-v0, or module:id of your own"
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # gymnasium's notes on the id: the measurement shows them
+            env = gym.make(env_id)
+    except (gym.error.Error, ImportError) as exc:
+        raise InputError(f"{flag}: {env_id!r} cannot be made: {exc} ({allowed})") from None
+    kind = type(env.unwrapped).__name__
+    env.close()
+    if not isinstance(env.unwrapped, AbstractEnv):
+        raise InputError(f"{flag}: {env_id} is {kind}, not a highway-env environment ({allowed})")
 
 
 def _settings(settings: SensorSettings | Scenario | None) -> SensorSettings:
