@@ -25,6 +25,7 @@ import pyarrow.parquet as pq
 
 from baselines.registry import UnknownMethod, get_method
 from lkbench.errors import InputError
+from lkbench.evaluation_logs import metric_logs
 from lkbench.metrics import DRIVING_QUALITY_KEYS, METRIC_KEYS, bootstrap_draws, compute_metrics, percentile_interval
 from lkbench.run_folder import EvaluationFiles, RunFolder, RunInputError, read_json_file, read_yaml_file
 from lkbench.termination import EndReason
@@ -129,9 +130,10 @@ class Evaluation:
     def run(self) -> RunFolder:
         return RunFolder(self.folder)
 
-    def logs(self) -> tuple[pd.DataFrame, pd.DataFrame]:
-        """The per-step and per-trial logs of this evaluation."""
-        return pd.read_parquet(self.files.steps_path), pd.read_parquet(self.files.episodes_path)
+    def logs(self) -> tuple[pd.DataFrame | None, pd.DataFrame]:
+        """What the metrics need of this evaluation's logs: its per-trial log and, where that lacks the trial
+        statistics (logs of an older lkbench), its per-step log (None otherwise; :func:`metric_logs`)."""
+        return metric_logs(self.files)
 
 
 def find_run_folders(paths: Iterable[Path]) -> tuple[list[Path], list[LeftOut]]:
@@ -219,7 +221,8 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                 )
                 continue
             try:
-                for log in (files.steps_path, files.episodes_path):
+                # A compacted run (lkbench compact) keeps the step log of its own evaluation only.
+                for log in [files.episodes_path] + [files.steps_path] * files.steps_path.is_file():
                     _check_parquet(log)
                 evaluations.append(
                     Evaluation(

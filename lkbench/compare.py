@@ -40,6 +40,7 @@ from lkbench.aggregate import (
     read_evaluations,
 )
 from lkbench.atomic import write_json, write_with
+from lkbench.evaluation_logs import metric_logs, read_steps
 from lkbench.metrics import ADDED_METRIC_KEYS, LEADER_METRIC_KEYS, METRIC_KEYS, bootstrap_ci, compute_metrics
 from lkbench.output_paths import check_output_folder
 from lkbench.run_folder import RunFolder, RunInputError, read_json_file
@@ -109,7 +110,8 @@ def _train_logs(groups: list[Group]) -> dict[str, list[pd.DataFrame]]:
 
 
 def _steering_deg(group: Group) -> np.ndarray:
-    return np.degrees(np.concatenate([e.logs()[0]["steering"].to_numpy(dtype=float) for e in group.evaluations]))
+    logged = (read_steps(e.files, ["steering"])["steering"] for e in group.evaluations)
+    return np.degrees(np.concatenate([steering.to_numpy(dtype=float) for steering in logged]))
 
 
 def _protocol_line(agg: Aggregate) -> str:
@@ -642,10 +644,9 @@ def _with_metrics_from_logs(folder: Path, data: dict) -> tuple[dict, list[str]]:
     evaluation computes them (intervals included), where the logs hold what they need; and those keys."""
     files = RunFolder(folder).evaluation()
     missing = [key for key in METRIC_KEYS if key not in data]
-    readable = files.steps_path.is_file() and files.episodes_path.is_file()
-    if not missing or not readable or not {"lane_width_m", "target_speed_kmh"} <= set(data):
+    if not missing or not files.finished() or not {"lane_width_m", "target_speed_kmh"} <= set(data):
         return data, []
-    logs = (pd.read_parquet(files.steps_path), pd.read_parquet(files.episodes_path))
+    logs = metric_logs(files)
     scale = (float(data["lane_width_m"]), float(data["target_speed_kmh"]))
     metrics, ci = compute_metrics(*logs, *scale), bootstrap_ci(*logs, *scale, seed=0)
     added = [key for key in missing if key in metrics]

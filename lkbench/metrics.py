@@ -33,6 +33,9 @@ __all__ = [
     "STEP_COLUMNS",
     "LEADER_COLUMNS",
     "EPISODE_COLUMNS",
+    "TRIAL_STATISTIC_COLUMNS",
+    "with_trial_statistics",
+    "has_trial_statistics",
     "compute_metrics",
     "metrics_by_group",
     "bootstrap_draws",
@@ -118,6 +121,17 @@ _SUMS = _STEP_SUMS + _EPISODE_SUMS + _QUALITY_SUMS
 _SHORTEST_TTC_S = 1e-3  # an overlap's TTC of 0, floored: a finite inverse keeps the bootstrap's product finite
 _COL = {name: i for i, name in enumerate(_SUMS)}
 
+TRIAL_STATISTIC_COLUMNS = (
+    *(f"stat_{name}" for name in _SUMS),
+    "stat_max_abs_offset_m",
+    "stat_leader_logged",
+    "stat_lane_width_m",
+    "stat_target_speed_kmh",
+)
+"""Episode-log columns that hold each trial's sufficient statistics (:func:`with_trial_statistics`): every
+metric, interval and group follows from them without the step log. The last two record the lane width and
+target speed they were computed against (``offset2_in_lanes`` and ``dspeed2`` depend on them)."""
+
 
 def _check_columns(frame: pd.DataFrame, required: tuple[str, ...], what: str) -> None:
     missing = [c for c in required if c not in frame.columns]
@@ -130,11 +144,59 @@ def _check_columns(frame: pd.DataFrame, required: tuple[str, ...], what: str) ->
         raise ValueError(f"{what} log: no rows (need at least one {what})")
 
 
-def _trial_stats(
+def has_trial_statistics(episodes: pd.DataFrame) -> bool:
+    """Whether an episode log carries :data:`TRIAL_STATISTIC_COLUMNS` (then the step log is not needed)."""
+    return set(TRIAL_STATISTIC_COLUMNS) <= set(episodes.columns)
+
+
+def with_trial_statistics(
     steps: pd.DataFrame, episodes: pd.DataFrame, lane_width_m: float, target_speed_kmh: float
+) -> pd.DataFrame:
+    """``episodes`` with :data:`TRIAL_STATISTIC_COLUMNS` added (replaced where present), computed from ``steps``.
+
+    The statistics are the per-trial sums that :func:`compute_metrics`, :func:`metrics_by_group` and
+    :func:`bootstrap_draws` reduce, so an evaluation's metrics from them are bit-identical to those from its
+    step log; the centred sums (``stat_d*``) are centred on this evaluation's pooled means.
+    """
+    sums, max_abs, has_leader = _trial_stats_from_steps(steps, episodes, lane_width_m, target_speed_kmh)
+    columns = {f"stat_{name}": sums[:, i] for name, i in _COL.items()}
+    columns |= {
+        "stat_max_abs_offset_m": max_abs,
+        "stat_leader_logged": np.full(len(sums), has_leader),
+        "stat_lane_width_m": np.full(len(sums), float(lane_width_m)),
+        "stat_target_speed_kmh": np.full(len(sums), float(target_speed_kmh)),
+    }
+    return episodes.drop(columns=list(TRIAL_STATISTIC_COLUMNS), errors="ignore").assign(**columns)
+
+
+def _trial_stats(
+    steps: pd.DataFrame | None, episodes: pd.DataFrame, lane_width_m: float, target_speed_kmh: float
 ) -> tuple[np.ndarray, np.ndarray, bool]:
     """Per-trial sums (n_trials, len(_SUMS)), largest |offset| (n_trials,), in the episodes' order, and
-    whether the log has the leader columns (the leader sums are 0 where it has not)."""
+    whether the log has the leader columns (the leader sums are 0 where it has not): read from the episode
+    log's trial statistics where it has them, else computed from ``steps``."""
+    if not has_trial_statistics(episodes):
+        if steps is None:
+            raise ValueError("episode log: no trial statistics (stat_* columns), and no step log given")
+        return _trial_stats_from_steps(steps, episodes, lane_width_m, target_speed_kmh)
+    _check_columns(episodes, EPISODE_COLUMNS, "episode")
+    for name, given in (("lane_width_m", lane_width_m), ("target_speed_kmh", target_speed_kmh)):
+        recorded = episodes[f"stat_{name}"].to_numpy(dtype=float)
+        if not np.all(recorded == float(given)):
+            raise ValueError(
+                f"episode log: trial statistics computed for {name} {recorded[0]:g}, asked for {float(given):g} "
+                "(allowed: the evaluation's own, as its JSON records it)"
+            )
+    # C order, as computed: numpy sums a Fortran-ordered column pairwise, another rounding.
+    sums = np.ascontiguousarray(episodes[[f"stat_{name}" for name in _SUMS]].to_numpy(dtype=float))
+    leader = episodes["stat_leader_logged"].to_numpy(dtype=bool)
+    return sums, episodes["stat_max_abs_offset_m"].to_numpy(dtype=float), bool(leader.all())
+
+
+def _trial_stats_from_steps(
+    steps: pd.DataFrame, episodes: pd.DataFrame, lane_width_m: float, target_speed_kmh: float
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """:func:`_trial_stats` computed from the step log."""
     _check_columns(steps, STEP_COLUMNS, "step")
     _check_columns(episodes, EPISODE_COLUMNS, "episode")
     trials = episodes["trial"].to_numpy()
@@ -258,7 +320,7 @@ def _shown(values: dict[str, np.ndarray], has_leader: bool) -> dict[str, np.ndar
 
 
 def compute_metrics(
-    steps: pd.DataFrame,
+    steps: pd.DataFrame | None,
     episodes: pd.DataFrame,
     lane_width_m: float,
     target_speed_kmh: float,
@@ -266,8 +328,9 @@ def compute_metrics(
     """The metrics as plain Python numbers, keyed and ordered as :data:`METRIC_KEYS`.
 
     ``steps`` needs :data:`STEP_COLUMNS` (offset positive right, in metres; steering in radians),
-    ``episodes`` one row per trial with :data:`EPISODE_COLUMNS`. Offsets are pooled over all
-    steps: ``rmse_m = sqrt(mean(offset^2))``, ``std_m`` the population std, ``nrmse = rmse_m /
+    ``episodes`` one row per trial with :data:`EPISODE_COLUMNS`; where ``episodes`` carries the trial
+    statistics (:func:`with_trial_statistics`) they are read instead and ``steps`` may be None. Offsets are
+    pooled over all steps: ``rmse_m = sqrt(mean(offset^2))``, ``std_m`` the population std, ``nrmse = rmse_m /
     lane_width_m`` (where the episode log has ``lane_width_m``, each step's offset is divided by its
     episode's: a family's levels have widths of their own); ``speed_rmse_kmh`` is against
     ``target_speed_kmh``; rates and completion are means over episodes; ``steps`` counts step rows.
@@ -285,14 +348,14 @@ def compute_metrics(
     """
     sums, max_abs, has_leader = _trial_stats(steps, episodes, lane_width_m, target_speed_kmh)
     values = _metrics_from_totals(sums.sum(axis=0), max_abs.max(), len(sums), lane_width_m)
-    result: dict[str, float] = {"episodes": len(episodes), "steps": len(steps)}
+    result: dict[str, float] = {"episodes": len(episodes), "steps": int(sums[:, _COL["count"]].sum())}
     # NaN as the one math.nan, so that two equal results compare equal (as they do once through JSON).
     result.update({name: math.nan if np.isnan(v) else float(v) for name, v in _shown(values, has_leader).items()})
     return {key: result[key] for key in METRIC_KEYS if key in result}
 
 
 def metrics_by_group(
-    steps: pd.DataFrame,
+    steps: pd.DataFrame | None,
     episodes: pd.DataFrame,
     lane_width_m: float,
     target_speed_kmh: float,
@@ -300,7 +363,7 @@ def metrics_by_group(
 ) -> dict[str, np.ndarray]:
     """The metrics of each group of trials, as :func:`compute_metrics` computes them over a group's trials alone.
 
-    :param steps: the per-step log (:data:`STEP_COLUMNS`).
+    :param steps: the per-step log (:data:`STEP_COLUMNS`); None where ``episodes`` has the trial statistics.
     :param episodes: the per-episode log (:data:`EPISODE_COLUMNS`), one row per trial.
     :param lane_width_m: as for :func:`compute_metrics`.
     :param target_speed_kmh: as for :func:`compute_metrics`.
@@ -321,7 +384,7 @@ def metrics_by_group(
 
 
 def bootstrap_draws(
-    steps: pd.DataFrame,
+    steps: pd.DataFrame | None,
     episodes: pd.DataFrame,
     lane_width_m: float,
     target_speed_kmh: float,
@@ -365,7 +428,7 @@ def percentile_interval(draws: np.ndarray, level: float = 0.95) -> tuple[float, 
 
 
 def bootstrap_ci(
-    steps: pd.DataFrame,
+    steps: pd.DataFrame | None,
     episodes: pd.DataFrame,
     lane_width_m: float,
     target_speed_kmh: float,

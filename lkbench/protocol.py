@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from baselines.registry import METHODS, Method
-from lkbench.atomic import write_json, write_with
+from lkbench.atomic import write_json
+from lkbench.evaluation_logs import write_logs
 from lkbench.levels import TrainingLevels, TrialLevels, training_trial_levels
 from lkbench.metrics import bootstrap_ci
 from lkbench.policies import OutsidePolicy, read_model, reload_policy
@@ -189,8 +190,7 @@ def evaluate(
     }
     # The JSON goes first and comes back last, so an evaluation is never read with another one's logs.
     files.json_path.unlink(missing_ok=True)
-    write_with(files.steps_path, lambda tmp: rollout.steps.to_parquet(tmp, index=False))
-    write_with(files.episodes_path, lambda tmp: rollout.episodes.to_parquet(tmp, index=False))
+    write_logs(files, rollout.steps, rollout.episodes, rollout.lane_width_m, rollout.target_speed_kmh)
     write_json(files.json_path, result)
     return result
 

@@ -160,8 +160,9 @@ class EvaluationFiles:
     suffix: str
 
     def finished(self) -> bool:
-        """Whether the evaluation is there: its JSON (written last) and both logs."""
-        return all(path.is_file() for path in (self.json_path, self.steps_path, self.episodes_path))
+        """Whether the evaluation is there: its JSON (written last) and its episode log (its step log too,
+        unless ``lkbench compact`` removed it)."""
+        return self.json_path.is_file() and self.episodes_path.is_file()
 
     @property
     def json_path(self) -> Path:

@@ -64,7 +64,8 @@ def _assert_repeats(committed: pd.DataFrame, logged: pd.DataFrame, machine: dict
     CPU, else the first :data:`FIRST_STEPS` steps of each trial within :data:`TOLERANCE`."""
     committed = committed[committed["trial"] < TRIALS].reset_index(drop=True)
     assert set(committed.columns) <= set(logged.columns)
-    logged = logged[committed.columns]
+    # As the newer log stores them: its floats as float32, the committed float64 ones cast alike.
+    logged, committed = logged[committed.columns], committed.astype(logged[committed.columns].dtypes.to_dict())
     if _same_cpu_kind(machine):
         pd.testing.assert_frame_equal(logged, committed, check_exact=True)
         return
@@ -224,7 +225,8 @@ def test_an_exported_agent_evaluates_exactly_as_its_runs_own_model(method, tiny_
     scenario, row = agent_scenario(card, card.training_scenario()), policy.method("agent:x")
     replay = record_first_trial(row, scenario, outside_driver(policy, row, scenario), tmp_path / "again.mp4")
     logged = pd.read_parquet(run / "eval_steps.parquet")
-    pd.testing.assert_frame_equal(replay.steps, logged[logged["trial"] == 0].reset_index(drop=True))
+    replayed = replay.steps.astype(logged.dtypes.to_dict())  # its floats as the log stores them (float32)
+    pd.testing.assert_frame_equal(replayed, logged[logged["trial"] == 0].reset_index(drop=True))
 
     # Its folder is driven again elsewhere, as any outside policy's is.
     assert main(["eval", str(out), "--scenario", "straight-clear", "--trials", "1", "--json"]) == 0
