@@ -8,6 +8,8 @@ PAPER_PPO=(--set learning_rate=0.0003 --set batch_size=64 --set learning_rate_sc
 .venv/bin/lkbench run --method blip-fuseppo --budget standard --seed 0 --threads 2 "${PAPER_PPO[@]}" --out runs/standard/blip-fuseppo-s0
 .venv/bin/lkbench run --method blip-fuseppo --budget standard --seed 0 --threads 2 --set precision=fp32 "${PAPER_PPO[@]}" \
   --out runs/standard/blip-fuseppo-s0-fp32
-.venv/bin/python results/standard-first/checkpoints.py runs/standard/blip-fuseppo-s0 runs/standard/blip-fuseppo-s0-fp32 \
-  --json results/standard-first/checkpoints.json
+# Every checkpoint and the final model on the protocol's first 20 trials (also kept in each run's checkpoints/).
+.venv/bin/lkbench eval runs/standard/blip-fuseppo-s0 --checkpoints --trials 20 --json > results/standard-first/checkpoints-bf16.json
+.venv/bin/lkbench eval runs/standard/blip-fuseppo-s0-fp32 --checkpoints --trials 20 --json \
+  > results/standard-first/checkpoints-fp32.json
 .venv/bin/lkbench show runs/standard/blip-fuseppo-s0 runs/standard/blip-fuseppo-s0-fp32 > results/standard-first/show.txt
