@@ -12,7 +12,7 @@ from lkbench.scenario import load_scenario
 
 
 def test_bench_env_times_a_highway_env_environment_beside_its_wrapped_copies(capsys, monkeypatch):
-    monkeypatch.setattr("lkbench.bench.BLOCK_STEPS", 5)  # racetrack's own observation takes ~0.1 s a step
+    monkeypatch.setattr("lkbench.bench.harness.BLOCK_STEPS", 5)  # racetrack's own observation takes ~0.1 s a step
     assert main(["bench", "env", "--highway-env", "racetrack-v0", "--seconds", "0.01", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["highway_env"] == "racetrack-v0" and result["sensors"] == "image, lidar, pid"
