@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from baselines.registry import METHODS, REFERENCE_KINDS, method_label
-from lkbench import __version__, claims, generalisation, plots, tables
+from lkbench import __version__, claims, generalisation, lanes, plots, tables
 from lkbench.aggregate import (
     IQM_MIN_SEEDS,
     N_BOOT,
@@ -204,7 +204,7 @@ def _write_home(
     plots.safety_bars(home, path_safety, f"{trained_on}: safety over the evaluation trials (95 % intervals)")
     written.append(path_safety)
     lines += ["", f"![steering]({path.name})", "", f"![safety]({path_safety.name})", ""]
-    return lines + _write_driving_quality(trained_on, home, out, written)
+    return lines + _write_driving_quality(trained_on, home, out, written) + _write_lanes(trained_on, home, out, written)
 
 
 def _write_driving_quality(trained_on: str, home: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
@@ -243,6 +243,30 @@ def _write_driving_quality(trained_on: str, home: list[Aggregate], out: Path, wr
         f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv), [{stem}.tex]({stem}.tex).",
         "",
         f"![driving quality]({stem}.png)",
+        "",
+    ]
+
+
+def _write_lanes(trained_on: str, home: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
+    """Where each method drives in its lane, by start lane (Markdown, CSV); summary lines."""
+    frame, unlogged = lanes.lanes_frame(home)
+    if frame.empty:
+        return []
+    stem = f"lanes_{trained_on}"
+    markdown = lanes.lanes_markdown(_labelled(frame))
+    _write_text(out / f"{stem}.md", markdown, written)
+    _write_csv(out / f"{stem}.csv", frame, written)
+    left_out = ", ".join(f"`{method_label(m)}`" for m in unlogged)
+    note = [f"Not shown: {left_out}, whose logs were written before the start lane was logged.", ""] if unlogged else []
+    return [
+        f"### Where in the lane on `{trained_on}`",
+        "",
+        "The mean signed offset from the lane centre (positive: right of it) of the trials that started in each "
+        "lane (lane 0 the leftmost), mean over seeds [the lowest and the highest seed's], and their RMSE.",
+        "",
+        markdown,
+        *note,
+        f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).",
         "",
     ]
 

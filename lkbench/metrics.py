@@ -117,7 +117,10 @@ _QUALITY_SUMS = (
     "inverse_min_ttc",
     "led_trials",
 )
-_SUMS = _STEP_SUMS + _EPISODE_SUMS + _QUALITY_SUMS
+# The signed offset (positive right), last so that the columns before it kept their places: where in its lane a
+# group of trials drives (metrics_by_group's mean_offset_m).
+_POSITION_SUMS = ("offset",)
+_SUMS = _STEP_SUMS + _EPISODE_SUMS + _QUALITY_SUMS + _POSITION_SUMS
 _SHORTEST_TTC_S = 1e-3  # an overlap's TTC of 0, floored: a finite inverse keeps the bootstrap's product finite
 _COL = {name: i for i, name in enumerate(_SUMS)}
 
@@ -223,6 +226,7 @@ def _trial_stats_from_steps(
         "dspeed2": (speed - target_speed_kmh) ** 2,
         "dsteering": d_steering,
         "dsteering2": d_steering**2,
+        "offset": offset,
     }
     sums = np.zeros((len(trials), len(_SUMS)))
     for name, values in per_step.items():
@@ -368,8 +372,9 @@ def metrics_by_group(
     :param lane_width_m: as for :func:`compute_metrics`.
     :param target_speed_kmh: as for :func:`compute_metrics`.
     :param groups: each episode row's group, integers 0 .. G - 1 (e.g. the codes of ``pandas.factorize``).
-    :return: {name: (G,)}: ``episodes`` (trials per group) and every metric but ``steps``, the leader
-        metrics left out as in :func:`compute_metrics`; NaN for a group without trials.
+    :return: {name: (G,)}: ``episodes`` (trials per group), every metric but ``steps``, the leader
+        metrics left out as in :func:`compute_metrics`, and ``mean_offset_m``, the mean signed offset (m,
+        positive right: where in its lane the group drives); NaN for a group without trials.
     """
     sums, max_abs, has_leader = _trial_stats(steps, episodes, lane_width_m, target_speed_kmh)
     n_groups = int(groups.max()) + 1
@@ -380,7 +385,8 @@ def metrics_by_group(
     trials = np.bincount(groups, minlength=n_groups)
     with np.errstate(divide="ignore", invalid="ignore"):  # a group without trials: NaN
         values = _metrics_from_totals(totals, largest, trials, lane_width_m)
-    return {"episodes": trials, **_shown(values, has_leader)}
+        mean_offset_m = totals[:, _COL["offset"]] / totals[:, _COL["count"]]
+    return {"episodes": trials, **_shown(values, has_leader), "mean_offset_m": mean_offset_m}
 
 
 def bootstrap_draws(

@@ -510,3 +510,19 @@ def test_the_reference_rows_are_labelled_oracle_and_sensors_where_people_read_th
     assert "Reference `oracle` (`pid`): steers and follows on the simulator's ground truth" in summary
     assert "Reference `sensors` (`pid-sensors`): sees only what the learners see" in summary
     assert "- `pid-sensors (reference: sensors)`: budget `quick`, no training" in summary
+
+
+def test_where_in_the_lane_each_method_drives_is_shown_by_start_lane_with_known_answers(tmp_path):
+    runs = tmp_path / "runs"
+    for seed, shift in ((0, 0.0), (1, 0.1)):
+        fake_run(runs, f"ppo-{seed}", seed=seed, offsets=[-0.2 + shift, 0.3, 0.5], conditions={"start_lane": [0, 1, 1]})
+    fake_run(runs, "pid-0", method="pid", offsets=[0.01, 0.01, 0.01])  # an older log: no start lane
+    compare([runs], tmp_path / "out")
+    frame = pd.read_csv(tmp_path / "out" / "lanes_curved-traffic.csv")
+    assert frame[["method", "start_lane", "seeds", "trials"]].values.tolist() == [["ppo", 0, 2, 2], ["ppo", 1, 2, 4]]
+    np.testing.assert_allclose(frame["mean_offset_m"], [-0.15, 0.4])
+    np.testing.assert_allclose(frame[["mean_offset_m_low", "mean_offset_m_high"]], [[-0.2, -0.1], [0.4, 0.4]])
+    np.testing.assert_allclose(frame["rmse_m"], [0.15, np.sqrt((0.3**2 + 0.5**2) / 2)])
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "| ppo | 0 | 2 | 2 | -0.150 [-0.200, -0.100] | 0.150 |" in summary
+    assert "Not shown: `pid (reference: oracle)`, whose logs were written before the start lane was logged." in summary
