@@ -10,14 +10,16 @@ share of the reachable rate the update gets.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch
 from gymnasium import spaces
 from torch import nn
+from torch.profiler import ProfilerActivity, profile
 
-__all__ = ["forward_flops_per_sample", "matmul_gflops", "random_batch", "time_updates"]
+__all__ = ["forward_flops_per_sample", "matmul_gflops", "random_batch", "time_updates", "profile_update"]
 
 
 def _layers(module: nn.Module) -> list[nn.Module]:
@@ -78,22 +80,44 @@ def random_batch(space: spaces.Dict, rows: int, seed: int) -> dict[str, torch.Te
     return batch
 
 
-def time_updates(model: Any, rows: int, updates: int, seed: int = 0) -> float:
-    """Seconds of one minibatch update of ``model``'s policy (PPO's: forward of ``rows`` observations,
-    value and log-probability loss, backward, gradient clipping, the optimiser's step), the median over
-    ``updates`` after one warm-up update."""
+def _updater(model: Any, rows: int, seed: int) -> Callable[[], None]:
+    """One minibatch update of ``model``'s policy on fixed random observations, as a call."""
     policy = model.policy
     policy.set_training_mode(True)
     observations = random_batch(model.observation_space, rows, seed)
-    actions = torch.as_tensor(np.random.default_rng(seed).uniform(-1, 1, (rows, *model.action_space.shape)))
-    times = []
-    for _ in range(updates + 1):
-        started = time.perf_counter()
-        values, log_prob, entropy = policy.evaluate_actions(observations, actions.float())
+    actions = torch.as_tensor(np.random.default_rng(seed).uniform(-1, 1, (rows, *model.action_space.shape))).float()
+
+    def update() -> None:
+        values, log_prob, entropy = policy.evaluate_actions(observations, actions)
         loss = -log_prob.mean() + values.pow(2).mean() - 0.0 * entropy.mean()
         policy.optimizer.zero_grad()
         loss.backward()
         nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
         policy.optimizer.step()
+
+    return update
+
+
+def time_updates(model: Any, rows: int, updates: int, seed: int = 0) -> float:
+    """Seconds of one minibatch update of ``model``'s policy (PPO's: forward of ``rows`` observations,
+    value and log-probability loss, backward, gradient clipping, the optimiser's step), the median over
+    ``updates`` after one warm-up update."""
+    update = _updater(model, rows, seed)
+    times = []
+    for _ in range(updates + 1):
+        started = time.perf_counter()
+        update()
         times.append(time.perf_counter() - started)
     return float(np.median(times[1:]))
+
+
+def profile_update(model: Any, rows: int, updates: int = 5, top: int = 10, seed: int = 0) -> dict[str, float]:
+    """Where a minibatch update's time goes: torch's profiler over ``updates`` updates (after a warm-up), the
+    ``top`` operators by their own time (their children's excluded), in ms per update, largest first."""
+    update = _updater(model, rows, seed)
+    update()
+    with profile(activities=[ProfilerActivity.CPU]) as profiled:
+        for _ in range(updates):
+            update()
+    ranked = sorted(profiled.key_averages(), key=lambda event: event.self_cpu_time_total, reverse=True)
+    return {event.key: event.self_cpu_time_total / 1e3 / updates for event in ranked[:top]}

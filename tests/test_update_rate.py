@@ -5,7 +5,7 @@ import numpy as np
 from stable_baselines3 import PPO
 
 from baselines.fuse_ppo import policy_kwargs
-from lkbench.update_rate import forward_flops_per_sample, matmul_gflops, random_batch, time_updates
+from lkbench.update_rate import forward_flops_per_sample, matmul_gflops, profile_update, random_batch, time_updates
 
 
 class _Tiny(gym.Env):
@@ -41,3 +41,12 @@ def test_the_fused_networks_flops_are_counted_layer_by_layer():
 
 def test_a_matrix_multiply_reaches_a_positive_rate():
     assert matmul_gflops(threads=1, size=256, seconds=0.05) > 0.1
+
+
+def test_the_updates_profile_names_the_convolutions_backward_and_the_optimiser_largest_first():
+    model = PPO("MultiInputPolicy", _Tiny(), n_steps=16, batch_size=8, policy_kwargs=policy_kwargs(), seed=0)
+    profiled = profile_update(model, rows=8, updates=2, top=40)
+    times = list(profiled.values())
+    assert len(profiled) == 40 and all(t >= 0 for t in times) and times == sorted(times, reverse=True)
+    assert {"aten::convolution_backward", "aten::mkldnn_convolution"} & set(profiled), profiled
+    assert any("adam" in op.lower() for op in profiled), profiled

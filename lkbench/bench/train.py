@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import torch
@@ -16,7 +17,13 @@ from lkbench.bench.harness import in_turn
 from lkbench.plan import BUDGETS, RunPlan, plan_run
 from lkbench.protocol import EVAL_BATCH, TORCH_THREADS, method_env
 from lkbench.scenario import Scenario
-from lkbench.update_rate import forward_flops_per_sample, matmul_gflops, random_batch, time_updates
+from lkbench.update_rate import (
+    forward_flops_per_sample,
+    matmul_gflops,
+    profile_update,
+    random_batch,
+    time_updates,
+)
 
 __all__ = ["bench_train"]
 
@@ -123,7 +130,7 @@ def bench_train(
     }
 
 
-def _update_rate(plan: RunPlan, env: gym.Env, threads: int) -> dict[str, float]:
+def _update_rate(plan: RunPlan, env: gym.Env, threads: int) -> dict[str, Any]:
     """The fp32 minibatch update of ``plan``'s policy (an actor-critic's: PPO family, VL-SAFE) against a
     large matrix multiply on the same ``threads``: its ms, GFLOP/s from the network's FLOP count, and the
     share of the multiply's rate it reaches. Empty for a learner without ``evaluate_actions`` (DDPG)."""
@@ -144,4 +151,5 @@ def _update_rate(plan: RunPlan, env: gym.Env, threads: int) -> dict[str, float]:
         "update_gflops": update_gflops,
         "matmul_gflops": reachable,
         "update_over_matmul": update_gflops / reachable,
+        "update_profile_ms": profile_update(model, model.batch_size),
     }
