@@ -343,3 +343,24 @@ def test_a_reader_that_goes_away_gets_no_traceback():
     process.stdout.close()  # before lkbench has printed anything: its first write meets a closed pipe
     _, err = process.communicate(timeout=60)
     assert process.returncode == 0 and b"Traceback" not in err, err.decode()
+
+
+def test_light_commands_and_helps_load_no_torch_nor_the_other_commands_modules():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from lkbench.cli import main\n"
+        "assert main(['scenarios']) == 0 and main(['methods']) == 0\n"
+        "for command in (['scenario', 'validate'], ['methods'], ['run'], ['eval'], ['bench'], ['sweep']):\n"
+        "    try:\n"
+        "        main([*command, '--help'])\n"
+        "    except SystemExit as exited:\n"
+        "        assert exited.code == 0\n"
+        "loaded = ('torch', 'highway_env', 'lkbench.cli.drive', 'lkbench.cli.results', 'lkbench.cli.captioner')\n"
+        "found = [name for name in loaded if name in sys.modules]\n"
+        "assert not found, found\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr

@@ -285,12 +285,12 @@ def test_show_prints_a_value_and_its_interval_to_one_precision(finished, capsys)
 
 
 def test_an_internal_failure_is_one_line_and_exit_1(monkeypatch, capsys):
-    import lkbench.cli as cli
+    import lkbench.cli.scenario as scenario_commands
 
     def broken(args):
         raise RuntimeError("a bug of lkbench's own")
 
-    monkeypatch.setattr(cli, "_cmd_scenarios", broken)
+    monkeypatch.setattr(scenario_commands, "_cmd_scenarios", broken)
     monkeypatch.delenv("LKBENCH_TRACEBACK", raising=False)
     assert main(["scenarios"]) == 1
     _one_line(capsys, "lkbench scenarios: internal error: RuntimeError: a bug of lkbench's own", "LKBENCH_TRACEBACK=1")

@@ -1,0 +1,106 @@
+"""``lkbench show``, ``lkbench compare`` and ``lkbench report``: finished run folders side by side, their
+comparison (tables, figures, findings) and its page."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from lkbench.claims import claims_frame
+from lkbench.cli.common import UsageError, command_line
+from lkbench.compare import compare, metrics_table
+from lkbench.report import write_report
+
+__all__ = ["OPTIONS"]
+
+
+def _cmd_show(args) -> int:
+    try:
+        print(metrics_table([Path(d) for d in args.runs]))
+    except (ValueError, FileNotFoundError) as exc:
+        raise UsageError(str(exc)) from None
+    return 0
+
+
+def _cmd_report(args) -> int:
+    if args.replace and not args.clips:
+        raise UsageError("--replace: only with --clips (the page itself is always made again)")
+    page = write_report(Path(args.dir), clips=args.clips, replace=args.replace, command=command_line())
+    print(f"wrote {page} (open it in a browser: {page.resolve().as_uri()})")
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    report = compare([Path(d) for d in args.runs], Path(args.out), command=command_line())
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "out": str(report.out),
+                    "groups": [
+                        {
+                            "trained_on": a.group.trained_on,
+                            "scenario": a.group.scenario,
+                            "method": a.group.method,
+                            "seeds": a.group.seeds,
+                            "mean": a.mean,
+                            "ci95": a.ci95,
+                            "iqm": a.iqm,
+                        }
+                        for a in report.aggregates
+                    ],
+                    "claims": {
+                        trained_on: json.loads(claims_frame(checks).to_json(orient="records"))  # NaN -> null
+                        for trained_on, checks in report.claims.items()
+                    },
+                    "left_out": [{"what": item.what, "reason": item.reason} for item in report.left_out],
+                    "written": [str(p) for p in report.written],
+                }
+            )
+        )
+        return 0
+    for agg in report.aggregates:
+        g = agg.group
+        where = g.scenario if g.scenario == g.trained_on else f"{g.trained_on} -> {g.scenario}"
+        print(
+            f"grouped {g.method} on {where}: seeds {g.seeds}, rmse_m {agg.mean['rmse_m']:.3f} "
+            f"[{agg.ci95['rmse_m'][0]:.3f}, {agg.ci95['rmse_m'][1]:.3f}]"
+        )
+    for trained_on, checks in report.claims.items():
+        for c in checks:
+            if c.verdict != "not measured":
+                print(
+                    f"finding on {trained_on}: {c.claim.better} < {c.claim.worse} in {c.claim.metric} "
+                    f"({c.claim.name}): {c.verdict}, difference {c.shown_difference}"
+                    + (f"; IQM {c.iqm_verdict}, {c.shown_iqm_difference}" if c.iqm_verdict else "")
+                )
+    for item in report.left_out:
+        print(f"left out {item.what}: {item.reason}")
+    print(f"wrote {len(report.written)} files to {report.out} (start with {report.out / 'summary.md'})")
+    return 0
+
+
+def _show_options(show: argparse.ArgumentParser) -> None:
+    show.add_argument("runs", nargs="+", metavar="DIR")
+    show.set_defaults(func=_cmd_show)
+
+
+def _compare_options(comparison: argparse.ArgumentParser) -> None:
+    comparison.add_argument("runs", nargs="+", metavar="DIR", help="run folders, or folders that hold them")
+    comparison.add_argument("--out", required=True, metavar="DIR")
+    comparison.add_argument("--json", action="store_true", help="print one JSON object of the groups and files")
+    comparison.set_defaults(func=_cmd_compare)
+
+
+def _report_options(report: argparse.ArgumentParser) -> None:
+    report.add_argument("dir", metavar="DIR", help="a folder lkbench compare wrote")
+    report.add_argument(
+        "--clips", action="store_true", help="first drive each method's trial 0 beside pid's (DIR/clips/, minutes)"
+    )
+    report.add_argument("--replace", action="store_true", help="with --clips: make the clips again")
+    report.set_defaults(func=_cmd_report)
+
+
+OPTIONS = {"show": _show_options, "compare": _compare_options, "report": _report_options}
+"""Each command of this module: what adds its options and its handler to its sub-parser."""
