@@ -447,7 +447,8 @@ def _commands(aggs: list[Aggregate]) -> list[str]:
     for agg in aggs:
         for e in agg.group.evaluations:
             if e.suffix:  # evaluations elsewhere record no command; these are their only parameters
-                command = f"lkbench eval {e.folder} --scenario {e.scenario} --trials {e.trials}"
+                elsewhere = "--levels training" if e.levels == "training" else f"--scenario {e.scenario}"
+                command = f"lkbench eval {e.folder} {elsewhere} --trials {e.trials}"
             else:
                 command = shlex.join(e.command) if e.command else f"(not recorded: {e.folder}/config.yaml)"
             if command not in seen:

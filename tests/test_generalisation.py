@@ -62,6 +62,8 @@ def test_the_gap_is_test_minus_training_over_the_same_seeds(tmp_path):
     assert (ppo.rmse_m_gap_low, ppo.rmse_m_gap_high) == pytest.approx((0.2, 0.3))
     assert (ppo.seeds, ppo.gap_seeds, ppo.train_levels, ppo.base_method) == (2, 2, "10", "ppo")
     assert np.isnan(frame.loc["pid (10 training levels)", "rmse_m_gap"])
+    # The command that remakes an evaluation on the training levels asks for them, not for a scenario by that name.
+    assert f"lkbench eval {runs / 'a'} --levels training --trials 4" in (report.out / "summary.md").read_text()
     rows = {row[0]: row for row in _markdown_rows((report.out / f"generalisation_gap_{FAMILY}.md").read_text())}
     assert rows["ppo (10 training levels)"][1:7] == [
         "10",
