@@ -102,6 +102,7 @@ class CompactedRun:
 
     folder: Path
     bytes_before: int
+    """The size of the run's evaluation logs (every step and episode log) before."""
     bytes_after: int
     removed: list[Path] = field(default_factory=list)
     """The step logs removed."""
@@ -109,8 +110,9 @@ class CompactedRun:
     """Evaluations left as they were, each with why (their JSON lacks what the statistics need)."""
 
 
-def _folder_bytes(folder: Path) -> int:
-    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+def _log_bytes(evaluations: list[EvaluationFiles]) -> int:
+    logs = [path for files in evaluations for path in (files.steps_path, files.episodes_path)]
+    return sum(path.stat().st_size for path in logs if path.is_file())
 
 
 def _all_evaluations(run: RunFolder) -> list[EvaluationFiles]:
@@ -146,8 +148,9 @@ def compact_run(folder: Path) -> CompactedRun:
     """
     run = RunFolder(folder)
     run.require_complete()
-    done = CompactedRun(folder, _folder_bytes(folder), 0)
-    for files in _all_evaluations(run):
+    evaluations = _all_evaluations(run)
+    done = CompactedRun(folder, _log_bytes(evaluations), 0)
+    for files in evaluations:
         if not files.finished():
             continue
         why_not = _with_statistics(files)
@@ -158,5 +161,5 @@ def compact_run(folder: Path) -> CompactedRun:
         elif files.steps_path.is_file():
             files.steps_path.unlink()
             done.removed.append(files.steps_path)
-    done.bytes_after = _folder_bytes(folder)
+    done.bytes_after = _log_bytes(evaluations)
     return done

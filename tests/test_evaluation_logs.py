@@ -179,3 +179,22 @@ def test_a_new_evaluation_writes_float32_steps_and_the_statistics_its_json_holds
     from_statistics = compute_metrics(None, episodes, result["lane_width_m"], result["target_speed_kmh"])
     np.testing.assert_equal(from_statistics, {k: result[k] for k in from_statistics})  # NaN equal to NaN
     assert from_statistics["steps"] == len(steps)
+
+
+def test_lkbench_compact_reports_each_folder_and_leaves_unfinished_ones_and_bad_paths_alone(tmp_path, capsys):
+    from lkbench.cli import main
+
+    runs = tmp_path / "runs"
+    old_run(runs, "pid-0", trials=20, steps_per_trial=200)
+    unfinished = old_run(runs, "pid-1")
+    (unfinished / "status.json").write_text(json.dumps({"state": "running"}))
+    assert main(["compact", str(runs)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith(f"{runs / 'pid-0'}: logs ") and lines[0].endswith(", 1 step logs removed")
+    assert lines[1] == f"left as it is {unfinished}: not a finished run (state: running)"
+    assert lines[2].startswith("1 run folders compacted: logs ")
+    assert (unfinished / "eval_steps-night-rain.parquet").is_file()
+    assert main(["compact", str(tmp_path / "nowhere")]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"lkbench compact: {tmp_path / 'nowhere'}: no such folder (allowed: run folders, or folders that hold them)"
+    )

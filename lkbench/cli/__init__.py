@@ -34,6 +34,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "show": ("results", "the metrics of finished run folders side by side (95%% intervals)"),
     "compare": ("results", "tables, figures and summary.md across run folders"),
     "report": ("results", "a comparison folder's page (index.html): tables, findings, clips"),
+    "compact": ("results", "finished run folders reduced to what compare reads, for committing (removes step logs)"),
     "sweep": ("sweep", "methods x scenarios x seeds, resumable, local processes or Ray"),
     "bench": ("bench", "measure speeds, side by side in one run"),
     "captioner": ("captioner", "train the learned captioner (image -> template caption)"),

@@ -1,5 +1,5 @@
-"""``lkbench show``, ``lkbench compare`` and ``lkbench report``: finished run folders side by side, their
-comparison (tables, figures, findings) and its page."""
+"""``lkbench show``, ``lkbench compare``, ``lkbench report`` and ``lkbench compact``: finished run folders side
+by side, their comparison (tables, figures, findings), its page, and the folders reduced to what it reads."""
 
 from __future__ import annotations
 
@@ -7,9 +7,11 @@ import argparse
 import json
 from pathlib import Path
 
+from lkbench.aggregate import find_run_folders
 from lkbench.claims import claims_frame
 from lkbench.cli.common import UsageError, command_line
 from lkbench.compare import compare, metrics_table
+from lkbench.evaluation_logs import compact_run
 from lkbench.report import write_report
 
 __all__ = ["OPTIONS"]
@@ -81,6 +83,26 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _megabytes(size_bytes: int) -> str:
+    return f"{size_bytes / 1e6:.2f} MB"
+
+
+def _cmd_compact(args) -> int:
+    folders, left_out = find_run_folders([Path(d) for d in args.runs])
+    before = after = 0
+    for folder in folders:
+        done = compact_run(folder)
+        before, after = before + done.bytes_before, after + done.bytes_after
+        removed = f", {len(done.removed)} step logs removed" if done.removed else ""
+        print(f"{folder}: logs {_megabytes(done.bytes_before)} -> {_megabytes(done.bytes_after)}{removed}")
+        for why in done.unchanged:
+            print(f"  kept as it was: {why}")
+    for item in left_out:
+        print(f"left as it is {item.what}: {item.reason}")
+    print(f"{len(folders)} run folders compacted: logs {_megabytes(before)} -> {_megabytes(after)}")
+    return 0
+
+
 def _show_options(show: argparse.ArgumentParser) -> None:
     show.add_argument("runs", nargs="+", metavar="DIR")
     show.set_defaults(func=_cmd_show)
@@ -102,5 +124,10 @@ def _report_options(report: argparse.ArgumentParser) -> None:
     report.set_defaults(func=_cmd_report)
 
 
-OPTIONS = {"show": _show_options, "compare": _compare_options, "report": _report_options}
+def _compact_options(compact: argparse.ArgumentParser) -> None:
+    compact.add_argument("runs", nargs="+", metavar="DIR", help="run folders, or folders that hold them")
+    compact.set_defaults(func=_cmd_compact)
+
+
+OPTIONS = {"show": _show_options, "compare": _compare_options, "report": _report_options, "compact": _compact_options}
 """Each command of this module: what adds its options and its handler to its sub-parser."""
