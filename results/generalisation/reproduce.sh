@@ -3,8 +3,9 @@
 # its first seed early, then `lkbench compare`. It takes many hours (each learner's run trains 100,000 steps
 # and drives about 400 evaluation trials); every step is resumable: finished runs are skipped, an
 # interrupted one resumes from its last checkpoint (or the resume point saved at SIGTERM or Ctrl-C).
-# Finished runs are committed as they finish without model.zip and checkpoints; each one's policy is
-# exported beside them as a compact agent (`lkbench agents export`, weights without optimiser state).
+# Finished runs are committed as they finish without model.zip and checkpoints, their logs compacted
+# (`lkbench compact`); each one's policy is exported beside them as a compact agent (`lkbench agents export`,
+# weights without optimiser state).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 LKBENCH=${LKBENCH:-.venv/bin/lkbench}
@@ -28,5 +29,9 @@ for seed in ${SEEDS:-0 1 2}; do
   "$LKBENCH" sweep "$HERE/sweep-levels.yaml" --seeds "$seed"
   export_agents "$HERE/runs" ""
   export_agents "$HERE/runs-learned-captioner" "-learned-captioner"
+  # What is committed of each finished run: its logs reduced to what compare reads (15 MB -> 0.6 MB a run).
+  for runs in "$HERE/runs" "$HERE/runs-learned-captioner"; do
+    [ -d "$runs" ] && "$LKBENCH" compact "$runs"
+  done
 done
 "$LKBENCH" compare "$HERE/runs" "$HERE/runs-learned-captioner" --out "$HERE"
