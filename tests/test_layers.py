@@ -1,8 +1,13 @@
 """The layers of docs/layout.md, read off the source: the semantic package has no import cycle (imports inside
-functions included) and imports nothing above the sensor layer."""
+functions included) and imports nothing above the sensor layer; neither have the packages of the sweep, the
+bench and the method registry a cycle, and the sweep's driver and the registry load no torch."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
+
+import pytest
 
 import lkbench.semantic
 
@@ -19,8 +24,9 @@ def is_module(name: str) -> bool:
     return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
 
 
-def first_party_imports(path: Path) -> set[str]:
-    """Every module of ``lkbench`` or ``baselines`` that the file imports, at the top or inside a function."""
+def first_party_imports(path: Path, package: str = PACKAGE) -> set[str]:
+    """Every module of ``lkbench`` or ``baselines`` that the file of ``package`` imports, at the top or inside a
+    function."""
     found: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Import):
@@ -28,7 +34,7 @@ def first_party_imports(path: Path) -> set[str]:
         elif isinstance(node, ast.ImportFrom):
             module = node.module or ""
             if node.level:  # relative: from the file's package upwards
-                parts = f"{PACKAGE}.{path.stem}".split(".")[: -node.level]
+                parts = f"{package}.{path.stem}".split(".")[: -node.level]
                 module = ".".join([*parts, module] if module else parts)
             # ``from lkbench import device`` imports the module lkbench.device, ``from lkbench import ENV_ID`` lkbench
             found.update(
@@ -37,13 +43,19 @@ def first_party_imports(path: Path) -> set[str]:
     return {name for name in found if name.split(".")[0] in ("lkbench", "baselines")}
 
 
-def semantic_graph() -> dict[str, set[str]]:
+def package_graph(package: str) -> dict[str, set[str]]:
     """The package's modules, each with the modules of the package it imports."""
+    folder = ROOT.joinpath(*package.split("."))
     modules = {
-        PACKAGE if path.stem == "__init__" else f"{PACKAGE}.{path.stem}": first_party_imports(path)
-        for path in sorted(FOLDER.glob("*.py"))
+        package if path.stem == "__init__" else f"{package}.{path.stem}": first_party_imports(path, package)
+        for path in sorted(folder.glob("*.py"))
     }
     return {name: {target for target in imports if target in modules} for name, imports in modules.items()}
+
+
+def semantic_graph() -> dict[str, set[str]]:
+    """The semantic package's modules, each with the modules of the package it imports."""
+    return package_graph(PACKAGE)
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -68,6 +80,24 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 def test_the_semantic_package_has_no_import_cycle():
     cycle = find_cycle(semantic_graph())
     assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+@pytest.mark.parametrize("package", ["lkbench.sweep", "lkbench.bench", "baselines.registry"])
+def test_the_packages_split_by_job_have_no_import_cycle(package):
+    graph = package_graph(package)
+    assert len(graph) > 2, sorted(graph)
+    cycle = find_cycle(graph)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+def test_the_sweep_driver_and_the_registry_load_no_torch():
+    code = (
+        "import sys, lkbench.sweep, baselines.registry\n"
+        "heavy = [m for m in ('torch', 'highway_env', 'stable_baselines3', 'matplotlib') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
 
 
 def test_the_cycle_finder_finds_a_cycle_through_a_function_local_import(tmp_path):
