@@ -48,6 +48,7 @@ def scenarios(tmp_path):
 
 
 def spec(tmp_path, **fields):
+    """A sweep of the tiny scenario; no comparison at its end (tests/test_cli_input.py checks that step)."""
     return sweep_from_dict(
         {
             "methods": ["pid"],
@@ -55,6 +56,7 @@ def spec(tmp_path, **fields):
             "seeds": [0],
             "trials": 1,
             "out": str(tmp_path / "out"),
+            "compare": False,
             **fields,
         },
         "test",
