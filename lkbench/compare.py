@@ -14,6 +14,7 @@ every file written): ``lkbench report`` builds the comparison's page from it and
 
 from __future__ import annotations
 
+import json
 import os
 import shlex
 import time
@@ -21,6 +22,7 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -88,6 +90,31 @@ class CompareReport:
     written: list[Path] = field(default_factory=list)
     claims: dict[str, list[claims.ClaimCheck]] = field(default_factory=dict)
     """The paper's findings checked, per training scenario (where two methods of one were present)."""
+
+    def summary(self) -> dict[str, Any]:
+        """The comparison as one JSON object (``lkbench compare --json``): the groups with their means,
+        intervals and IQMs, the findings per training scenario, what was left out and why, the files written."""
+        return {
+            "out": str(self.out),
+            "groups": [
+                {
+                    "trained_on": a.group.trained_on,
+                    "scenario": a.group.scenario,
+                    "method": a.group.method,
+                    "seeds": a.group.seeds,
+                    "mean": a.mean,
+                    "ci95": a.ci95,
+                    "iqm": a.iqm,
+                }
+                for a in self.aggregates
+            ],
+            "claims": {
+                trained_on: json.loads(claims.claims_frame(checks).to_json(orient="records"))  # NaN -> null
+                for trained_on, checks in self.claims.items()
+            },
+            "left_out": [{"what": item.what, "reason": item.reason} for item in self.left_out],
+            "written": [str(p) for p in self.written],
+        }
 
 
 def _method_order(name: str) -> int:

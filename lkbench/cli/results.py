@@ -8,7 +8,6 @@ import json
 from pathlib import Path
 
 from lkbench.aggregate import find_run_folders
-from lkbench.claims import claims_frame
 from lkbench.cli.common import UsageError, command_line
 from lkbench.compare import compare, metrics_table
 from lkbench.evaluation_logs import compact_run
@@ -36,31 +35,7 @@ def _cmd_report(args) -> int:
 def _cmd_compare(args) -> int:
     report = compare([Path(d) for d in args.runs], Path(args.out), command=command_line())
     if args.json:
-        print(
-            json.dumps(
-                {
-                    "out": str(report.out),
-                    "groups": [
-                        {
-                            "trained_on": a.group.trained_on,
-                            "scenario": a.group.scenario,
-                            "method": a.group.method,
-                            "seeds": a.group.seeds,
-                            "mean": a.mean,
-                            "ci95": a.ci95,
-                            "iqm": a.iqm,
-                        }
-                        for a in report.aggregates
-                    ],
-                    "claims": {
-                        trained_on: json.loads(claims_frame(checks).to_json(orient="records"))  # NaN -> null
-                        for trained_on, checks in report.claims.items()
-                    },
-                    "left_out": [{"what": item.what, "reason": item.reason} for item in report.left_out],
-                    "written": [str(p) for p in report.written],
-                }
-            )
-        )
+        print(json.dumps(report.summary()))
         return 0
     for agg in report.aggregates:
         g = agg.group
