@@ -24,7 +24,6 @@ from lkbench.aggregate import (
 from lkbench.compare import compare
 from lkbench.metrics import compute_metrics
 from lkbench.protocol import EVAL_SEED_BASE
-from lkbench.tables import PAPER_REPORTED
 
 LANE_M = 4.0
 STEPS_PER_TRIAL = 20
@@ -303,7 +302,8 @@ def test_every_table_format_parses_back_to_the_aggregates(tmp_path):
     assert measured.loc["ppo", "rmse_m"] == pytest.approx(0.125) and measured.loc["pid", "seeds"] == 1
     assert measured.loc["ddpg", "rmse_m_low"] == pytest.approx(home["ddpg"].ci95["rmse_m"][0])
     paper = csv[csv.source == "paper"]
-    assert len(paper) == 3 and paper.rmse_m.tolist() == [v["rmse_m"] for _, v in PAPER_REPORTED.values()]
+    # The paper's table: DDPG 0.242 m, VL-SAFE 0.198 m, BLIP-FusePPO 0.110 m.
+    assert paper.rmse_m.tolist() == [0.242, 0.198, 0.110]
     assert all("reported by the paper, not measured here" in m for m in paper.method)
 
     rows = _markdown_rows((out / "table_curved-traffic.md").read_text())

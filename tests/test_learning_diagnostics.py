@@ -46,7 +46,8 @@ def test_action_statistics_of_a_window_are_known_answers(tmp_path):
     diagnostics.close()
     rows = pd.read_csv(tmp_path / "diagnostics.csv").set_index("name")["value"]
     assert rows["actions/steering_mean_rad"] == pytest.approx(0.1)
-    assert rows["actions/steering_std_rad"] == pytest.approx(np.std([0.8, -0.8, 0.0, 0.4]))
+    # Deviations from the mean 0.1: 0.7, -0.9, -0.1, 0.3; squares 0.49 + 0.81 + 0.01 + 0.09 = 1.4, over 4: 0.35.
+    assert rows["actions/steering_std_rad"] == pytest.approx(np.sqrt(0.35))
     assert rows["actions/steering_at_bound_fraction"] == pytest.approx(0.5)
     assert rows["actions/target_speed_mean_kmh"] == pytest.approx(15.0)
     assert rows["actions/target_speed_zero_fraction"] == pytest.approx(0.25)

@@ -78,10 +78,12 @@ def test_each_level_counts_in_its_own_lane_width():
 def test_pooled_offsets_rmse_and_population_std():
     steps, episodes = make_logs([np.array([0.3, -0.1]), np.array([0.3, -0.1, 0.3, -0.1, -0.5])])
     m = compute_metrics(steps, episodes, LANE_M, TARGET_KMH)
-    pooled = np.array([0.3, -0.1, 0.3, -0.1, 0.3, -0.1, -0.5])
-    assert m["rmse_m"] == pytest.approx(np.sqrt(np.mean(pooled**2)))
-    assert m["std_m"] == pytest.approx(np.std(pooled))
-    assert m["mean_abs_offset_m"] == pytest.approx(np.mean(np.abs(pooled)))
+    # Pooled over the 7 steps: 0.3 three times, -0.1 three times, -0.5 once.
+    # Squares 3 x 0.09 + 3 x 0.01 + 0.25 = 0.55: RMSE sqrt(0.55 / 7) = 0.2803.
+    assert m["rmse_m"] == pytest.approx(np.sqrt(0.55 / 7))
+    # Mean (0.9 - 0.3 - 0.5) / 7 = 0.1 / 7; population variance 0.55 / 7 - (0.1 / 7)^2 = 3.84 / 49.
+    assert m["std_m"] == pytest.approx(np.sqrt(3.84) / 7)  # sqrt(3.84 / 49) = 0.2799
+    assert m["mean_abs_offset_m"] == pytest.approx(1.7 / 7)  # (0.9 + 0.3 + 0.5) / 7
     assert m["max_abs_offset_m"] == pytest.approx(0.5)
 
 

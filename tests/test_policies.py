@@ -1,6 +1,8 @@
 """Outside policies: what a SPEC loads as, how it is driven, and every refusal naming what is wrong."""
 
+import hashlib
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -15,7 +17,6 @@ from lkbench.env import LaneKeepingEnv
 from lkbench.policies import (
     DEFAULT_OBSERVATION,
     default_name,
-    file_sha256,
     load_outside_policy,
     observation_keys,
     parse_observation,
@@ -35,6 +36,11 @@ TINY = scenario_from_dict(
     }
 )
 LIDAR_PID = outside_method("lidar-pid", ("lidar", "pid"), "test")
+
+
+def _sha256(path) -> str:
+    """A file's SHA-256 in hex, read whole (the record's hash, by another route than lkbench's)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _saved(tmp_path, cls, name="model", **kwargs):
@@ -87,7 +93,7 @@ def test_observation_option_refuses_unknown_keys(text):
 def test_the_algorithm_is_read_from_the_file_where_it_says(tmp_path):
     ppo = load_outside_policy(str(_saved(tmp_path, PPO, "ppo", n_steps=16, batch_size=16)))
     assert ppo.record["algo"] == "stable_baselines3:PPO" and ppo.drive == "predict"
-    assert ppo.observation == ("lidar", "pid") and ppo.record["sha256"] == file_sha256(tmp_path / "ppo.zip")
+    assert ppo.observation == ("lidar", "pid") and ppo.record["sha256"] == _sha256(tmp_path / "ppo.zip")
     sac = load_outside_policy(str(_saved(tmp_path, SAC, "sac", buffer_size=100)))
     assert sac.record["algo"] == "stable_baselines3:SAC" and isinstance(sac.policy, SAC)
     a2c = _saved(tmp_path, A2C, "a2c")
@@ -144,7 +150,7 @@ def test_what_a_factory_returns_says_how_it_is_driven(module):
     assert load_outside_policy("baselines.classical:LaneKeepingAssistant").drive == "controller"
     function = load_outside_policy(prefix + "function")
     assert function.observation == DEFAULT_OBSERVATION and function.record["kind"] == "factory"
-    assert function.record["sha256"] == file_sha256(function.record["file"])
+    assert function.record["sha256"] == _sha256(function.record["file"])
     assert load_outside_policy(prefix + "function", observation=("lidar",)).observation == ("lidar",)
     for name, message in [
         ("three", r"takes 3 positional arguments \(allowed: obs, or obs and env\)"),

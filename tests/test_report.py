@@ -124,9 +124,10 @@ def test_the_page_shows_every_figure_and_table_sortable_and_the_findings_verdict
     csv = pd.read_csv(report.out / "table_curved-traffic.csv").set_index("method")
     heading, *rows = page.tables[0]
     rmse = {cells[0][0]: cells[[text for text, _ in heading].index("RMSE (m)")] for cells in rows}
-    assert float(rmse["ppo"][1]["data-sort"]) == csv.rmse_m["ppo"]
-    assert rmse["ppo"][0] == f"{csv.rmse_m['ppo']:.3f} [{csv.rmse_m_low['ppo']:.3f}, {csv.rmse_m_high['ppo']:.3f}]"
-    assert rmse["pid (reference: oracle)"][0].startswith(f"{csv.rmse_m['pid']:.3f} [")
+    assert float(rmse["ppo"][1]["data-sort"]) == csv.rmse_m["ppo"] == pytest.approx(0.125)
+    # ppo's two seeds drive at 0.1 and 0.15 m: their mean, and the interval of two resampled seeds spans both.
+    assert rmse["ppo"][0] == "0.125 [0.100, 0.150]"
+    assert rmse["pid (reference: oracle)"][0] == "0.010 [0.010, 0.010]"  # one seed at 0.01 m
 
     verdicts = pd.read_csv(report.out / "claims_curved-traffic.csv").verdict.tolist()
     assert [v for v in page.verdicts if not v[0].isdigit()][: len(verdicts)] == verdicts
