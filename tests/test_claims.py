@@ -83,6 +83,7 @@ def test_a_metric_that_a_methods_logs_cannot_give_is_not_measured_and_says_whose
 def test_every_paper_claim_names_a_known_method_and_a_lower_is_better_metric():
     from baselines.registry import METHODS
 
+    assert PAPER_CLAIMS  # a loop over none would check nothing
     for claim in PAPER_CLAIMS:
         assert {claim.better, claim.worse} <= set(METHODS) and claim.better != claim.worse
         assert claim.metric in ("rmse_m", "failure_rate", "steering_std")

@@ -78,7 +78,9 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 
 def test_the_semantic_package_has_no_import_cycle():
-    cycle = find_cycle(semantic_graph())
+    graph = semantic_graph()
+    assert len(graph) > 2, sorted(graph)
+    cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
 
 
@@ -117,4 +119,5 @@ def test_the_semantic_package_imports_nothing_above_the_sensor_layer():
         )
         for path in sorted(FOLDER.glob("*.py"))
     }
+    assert len(above) > 2 and "channel.py" in above, sorted(above)
     assert {name: found for name, found in above.items() if found} == {}

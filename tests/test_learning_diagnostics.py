@@ -190,6 +190,7 @@ def test_every_departure_from_the_paper_is_listed_with_its_reason():
     from baselines.fuse_ppo import PAPER_PPO_SETTINGS
     from baselines.registry import METHODS, PPOSettings
 
+    departures, ppo_family = 0, 0
     for method in METHODS.values():
         if method.learner is None:
             continue
@@ -197,13 +198,16 @@ def test_every_departure_from_the_paper_is_listed_with_its_reason():
         paper = method.learner.original_settings()
         for departure in method.learner.departures:
             assert getattr(defaults, departure.setting) != departure.original and len(departure.reason) > 40
+            departures += 1
         # Every other setting of the PPO family is the paper's table.
         if isinstance(defaults, PPOSettings):
+            ppo_family += 1
             restored = defaults.model_copy(update=paper).model_dump()
             assert {k: restored[k] for k in PAPER_PPO_SETTINGS if k != "batch_size"} == {
                 k: v for k, v in PAPER_PPO_SETTINGS.items() if k != "batch_size"
             }
             assert restored["batch_size"] == 64
+    assert departures > 0 and ppo_family > 0  # the checks above ran
     done = subprocess.run([sys.executable, "-m", "lkbench.cli", "methods", "--verbose"], capture_output=True, text=True)
     assert done.returncode == 0
     assert "departs from the paper's table: learning_rate=0.0001 (was 0.0003)" in done.stdout

@@ -57,8 +57,10 @@ def test_racetrack_kerbs_run_along_the_outer_edges_and_never_between_the_lanes()
     network = racetrack_network()
     road = derive_road(network)
     kerbs = road.geometry.boundary_segments
+    roads_checked = 0
     for start, ends in network.graph.items():
         for end, (left, right) in ends.items():  # two lanes each, lane 0 on the left
+            roads_checked += 1
             along = np.linspace(0.1, 0.9, 9)
             between = lane_points(left, along * left.length, left.width / 2)
             outside = np.concatenate(
@@ -66,12 +68,15 @@ def test_racetrack_kerbs_run_along_the_outer_edges_and_never_between_the_lanes()
             )
             assert distance_to_segments(between, kerbs).min() > 2.0, (start, end)
             assert distance_to_segments(outside, kerbs).max() < 0.05, (start, end)
+    assert roads_checked == 9  # racetrack-v0: 9 roads of 2 lanes
 
 
 def test_vectorised_lane_points_and_coordinates_are_highway_envs():
     network = racetrack_network()
     rng = np.random.default_rng(0)
-    for lane in (lane for ends in network.graph.values() for lanes in ends.values() for lane in lanes):
+    lanes = [lane for ends in network.graph.values() for lanes in ends.values() for lane in lanes]
+    assert len(lanes) == 18  # racetrack-v0: 9 roads of 2 lanes
+    for lane in lanes:
         assert type(lane) in (StraightLane, CircularLane)
         s = rng.uniform(0.0, lane.length, 20)
         lateral = rng.uniform(-2.5, 2.5, 20)

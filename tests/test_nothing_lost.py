@@ -75,6 +75,7 @@ def _bytes(folder: Path) -> dict[str, bytes]:
 def test_eval_of_a_finished_run_goes_beside_its_own_evaluation(finished, tmp_path, capsys):
     run = shutil.copytree(finished / "ppo", tmp_path / "ppo")
     own = _bytes(run)
+    assert {"eval.json", "eval_steps.parquet", "eval_episodes.parquet"} <= set(own)
     assert main(["eval", str(run), "--trials", "1"]) == 0
     assert f"wrote {run / 'reevaluations' / 'eval-tiny-1trials.json'}" in capsys.readouterr().out
     assert _bytes(run) == own  # the run's own evaluation, byte for byte
@@ -123,6 +124,7 @@ def test_checkpoint_evaluations_of_other_trials_are_refused_before_any_work(fini
 )
 def test_captioner_training_refuses_its_output_before_rendering(finished, tmp_path, capsys, out, needle):
     shipped = {p.name: p.read_bytes() for p in SHIPPED_FOLDER.iterdir() if p.is_file()}
+    assert {"card.json", "weights.pt"} <= set(shipped)
     (tmp_path / "a-file").write_text("x")
     started = time.perf_counter()
     code = main(["captioner", "train", "--out", out.format(run=finished / "pid", file=tmp_path / "a-file" / "w")])

@@ -25,7 +25,10 @@ def _falls_off_both_sides(offsets, total, best):
 
 @pytest.mark.parametrize("name", sorted(shipped_scenarios()))
 def test_every_shipped_lane_peaks_on_its_centre_and_falls_off_both_sides(name):
-    for profile in reward_profile(shipped_scenarios()[name]):
+    scenario = shipped_scenarios()[name]
+    profiles = reward_profile(scenario)
+    assert len(profiles) == scenario.road.lanes  # one profile a lane
+    for profile in profiles:
         assert abs(profile.best_offset_m) <= CENTRED_WITHIN_M, (profile.lane, profile.best_offset_m)
         assert abs(profile.robust_best_offset_m) <= CENTRED_WITHIN_M, (profile.lane, profile.robust_best_offset_m)
         assert _falls_off_both_sides(profile.offsets_m, profile.total, profile.best_offset_m), profile.lane

@@ -48,8 +48,10 @@ def test_arcs_over_90_degrees_are_split_and_chain_continuously():
 def test_offset_reads_back_on_arcs(direction, angle):
     sc = scenario([{"arc": {"radius_m": 50, "angle_deg": angle, "direction": direction}}])
     network = roads.build_network(sc)
+    pieces_checked = 0
     for lane in range(2):
         for piece in lanes_in_order(network, lane):
+            pieces_checked += 1
             assert isinstance(piece, CircularLane) and piece.length > 0
             for s in np.linspace(0, piece.length, 7):
                 for offset in (-1.5, -0.4, 0.0, 0.9):
@@ -57,6 +59,7 @@ def test_offset_reads_back_on_arcs(direction, angle):
                     found, _ = roads.lane_of(network, xy, piece.heading_at(s), lane)
                     s_back, offset_back = found.local_coordinates(xy)
                     assert offset_back == pytest.approx(offset, abs=1e-9)
+    assert pieces_checked == 2 * math.ceil(angle / 90)  # arcs over 90 degrees are split into 90-degree pieces
 
 
 def test_lane_centres_and_radii_follow_the_lane_width():

@@ -105,6 +105,7 @@ def test_wheel_holds_every_module_the_scenarios_the_captioner_weights_and_the_ag
         for path in (ROOT / package).rglob("*.py")
         if "__pycache__" not in path.parts
     }
+    assert {"lkbench/__init__.py", "baselines/__init__.py"} <= modules  # the source was found
     assert modules - names == set(), "modules missing from the wheel: list their package in pyproject.toml"
     scenarios = {f"lkbench/scenarios/{path.name}" for path in (ROOT / "scenarios").glob("*.yaml")}
     assert "lkbench/scenarios/curved-traffic.yaml" in scenarios and scenarios <= names
