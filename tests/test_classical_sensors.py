@@ -95,6 +95,7 @@ def test_it_keeps_a_straight_clear_lane():
 
 def test_its_speed_model_is_the_cars_speed():
     _, speeds, actions, _ = drive(standard("straight-clear"), 80, seed=1)
+    assert len(actions) == 80  # the whole drive, none of it cut short
     model = SpeedModel(SensorSpec.from_scenario(standard("straight-clear")))
     # Its own commands give the car's speeds: the env's servo, integrated as it is.
     keeper_speeds = []

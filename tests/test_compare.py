@@ -352,7 +352,7 @@ def test_the_papers_rows_sit_only_beside_the_scenarios_they_can_be_held_against(
     fake_run(tmp_path / "runs", "reference")
     out = compare([tmp_path / "runs"], tmp_path / "out").out
     assert (pd.read_csv(out / "table_curved-traffic.csv").source == "paper").sum() == 3
-    assert (pd.read_csv(out / "table_straight-clear.csv").source == "measured").all()
+    assert pd.read_csv(out / "table_straight-clear.csv").source.tolist() == ["measured"]  # the one run, no paper row
     assert "reported by the paper" not in (out / "table_straight-clear.md").read_text()
 
 

@@ -178,9 +178,12 @@ def test_traffic_is_placed_without_overlaps_and_sees_leaders_across_pieces():
         lane = v.lane_index[2]
         s, _ = env.network.get_lane(v.lane_index).local_coordinates(v.position)
         by_lane.setdefault(lane, []).append(starts[lane, int(v.lane_index[0])] + s)
+    gaps_checked = 0
     for positions in by_lane.values():
         gaps = np.diff(sorted(positions))
         assert (gaps >= 12.0 - 1e-6).all()
+        gaps_checked += len(gaps)
+    assert gaps_checked > 0  # some lane holds two cars or more
     assert set(by_lane) <= set(range(lanes))
 
 

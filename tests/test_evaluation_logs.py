@@ -64,11 +64,12 @@ def test_every_metric_interval_and_group_from_the_trial_statistics_alone_is_bit_
     assert ("headway_min_s" in compute_metrics(None, carried, LANE_M, TARGET_KMH)) is leader
     both = [(steps, episodes), (None, carried)]
     from_steps, from_stats = (bootstrap_draws(s, e, LANE_M, TARGET_KMH, 50, seed=3) for s, e in both)
-    assert from_steps.keys() == from_stats.keys()
+    assert from_steps.keys() == from_stats.keys() and "rmse_m" in from_steps
     for key in from_steps:
         np.testing.assert_array_equal(from_stats[key], from_steps[key])
     groups = np.array([0, 1, 1, 0])
     by_steps, by_stats = (metrics_by_group(s, e, LANE_M, TARGET_KMH, groups) for s, e in both)
+    assert by_steps.keys() == by_stats.keys() and "rmse_m" in by_steps
     for key in by_steps:
         np.testing.assert_array_equal(by_stats[key], by_steps[key])
 

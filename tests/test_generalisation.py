@@ -162,5 +162,5 @@ def test_real_runs_on_a_family_give_the_gap_the_conditions_and_the_figure(tmp_pa
     assert list(gap.method) == ["pid (1 training level)", "pid"] and list(gap.train_levels) == ["1", "all"]
     assert gap.rmse_m_gap.tolist() == pytest.approx((gap.rmse_m_test - gap.rmse_m_training).tolist())  # one seed
     conditions = pd.read_csv(report.out / "conditions_procedural-family.csv")
-    assert (conditions.groupby("method").trials.sum() == 3).all()
+    assert conditions.groupby("method").trials.sum().to_dict() == {"pid": 3, "pid (1 training level)": 3}
     assert (report.out / "training_levels_procedural-family.png").is_file()

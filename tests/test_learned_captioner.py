@@ -98,7 +98,9 @@ def test_mirrored_frames_get_the_mirrored_scenes_labels():
 def test_the_shipped_weights_load_and_caption_in_the_grammar(shipped, few_frames):
     assert shipped.folder == SHIPPED_FOLDER and shipped.card["view"] == "bev"
     assert (SHIPPED_FOLDER / WEIGHTS_FILE).stat().st_size < 2_000_000
-    for slots in shipped.slots(few_frames.images):
+    predicted = shipped.slots(few_frames.images)
+    assert len(predicted) == len(few_frames.images) == 24
+    for slots in predicted:
         assert all(slots[name] in values for name, values in CAPTION_SLOTS.items())
         # Only captions the template can write: no lane on one lane, no middle lane on two.
         assert (slots["ego_lane"] == "none") == (slots["lanes"] == "one")
@@ -123,8 +125,11 @@ def test_one_frame_through_numpy_gives_the_torch_networks_logits(few_frames):
             parameter.normal_(0.0, 0.2)
         batch = net(torch.from_numpy(few_frames.images))
     single = NumpySlotNet({name: tensor.numpy() for name, tensor in net.state_dict().items()})
+    assert len(few_frames.images) == 24
     for i, frame in enumerate(few_frames.images):
-        for name, logits in zip(CAPTION_SLOTS, single.logits(frame)):
+        every_slot = single.logits(frame)
+        assert len(every_slot) == len(CAPTION_SLOTS)  # zip below would stop at the shorter
+        for name, logits in zip(CAPTION_SLOTS, every_slot):
             expected = batch[name][i].numpy()
             assert np.allclose(logits, expected, rtol=1e-4, atol=1e-3 * np.abs(expected).max()), name
 

@@ -95,7 +95,9 @@ def test_compare_records_its_groups_files_and_provenance_for_the_page(full):
     assert [(report.out / run).resolve() for run in ppo["runs"]] == [tmp_path / "runs" / f"ppo-{s}" for s in (0, 1)]
     assert groups[("pid", "curved-traffic")]["label"] == "pid (reference: oracle)"
     summary = (report.out / "summary.md").read_text()
+    assert "lkbench run --method blip-fuseppo" in record["commands"]
     assert all(command in summary for command in record["commands"])
+    assert record["machines"]["runs_on"] == {"not recorded": 13}  # the synthetic runs record no machine
     assert all(f"- {machine}: {n} run(s)" in summary for machine, n in record["machines"]["runs_on"].items())
     assert [row["method"] for row in record["wall_time"]["rows"]] == [
         g["method"] for g in record["groups"] if g["scenario"] == "curved-traffic"
@@ -110,6 +112,7 @@ def test_the_page_shows_every_figure_and_table_sortable_and_the_findings_verdict
     page = _Page(text)
     record = json.loads((report.out / RECORD).read_text())
     assert sorted(page.images) == sorted(name for name in record["files"] if name.endswith(".png"))
+    assert len(page.images) == 7  # training curves, pid and reward ablations, steering, safety, generalisation, quality
     for target in page.images + page.links:
         assert target.startswith("#") or (report.out / target).is_file(), target
     # Self-contained: an inline style and script, nothing fetched from elsewhere.
@@ -201,6 +204,7 @@ def test_clips_drive_each_methods_trial_0_beside_pids(tiny_comparison):
     assert width == 2 * 128 + 4 and height > 128  # two 32 px cameras drawn at 4x, under their labels
     page = _Page((tiny_comparison / PAGE).read_text())
     assert page.videos == [clip["file"]]
+    assert "summary.md" in page.links
     assert all(link.startswith("#") or (tiny_comparison / link).is_file() for link in page.links)
 
 
