@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The reference comparison (results/standard): the six learned methods x training seeds 0-4, pid and pid-sensors on
+# The reference comparison (results/standard), from its three sweep files (sweep.yaml, sweep-references.yaml,
+# sweep-learned-captioner.yaml): the six learned methods x training seeds 0-4, pid and pid-sensors on
 # curved-traffic at the standard budget (100,000 steps, 64 px camera), 100 evaluation trials each, every
 # checkpoint's deterministic policy on 20 trials (the sample-efficiency figure), and 20 trials each on
 # night-rain, fog-worn-markings and dense-traffic; WORKERS runs at a time (default 2), one torch thread
@@ -31,25 +32,21 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 LKBENCH=${LKBENCH:-.venv/bin/lkbench}
-RUNS=${RUNS:-results/standard/runs}
-LEARNED_RUNS=${LEARNED_RUNS:-results/standard/runs-learned-captioner}
-METHODS=${METHODS:-blip-fuseppo,ppo-pid,ppo,blip-fuseppo-linear,vl-safe,ddpg}
-COMMON=(--scenarios curved-traffic --budget standard --trials 100
-        --eval-scenarios night-rain,fog-worn-markings,dense-traffic --eval-trials 20
-        --workers "${WORKERS:-2}" --no-compare)
-LEARNED=(--set precision=fp32)
+HERE=results/standard
+WORKERS=(--workers "${WORKERS:-2}")
+METHODS=(${METHODS:+--methods "$METHODS"})
 LEARNED_CAPTIONER=${LEARNED_CAPTIONER:-1}
-# The two classical references: pid (the oracle, on ground truth) and pid-sensors (the learners' sensors only).
-[ "$LEARNED_CAPTIONER" = only ] || "$LKBENCH" sweep --methods pid,pid-sensors --seeds 0 --out "$RUNS" "${COMMON[@]}"
+[ "$LEARNED_CAPTIONER" = only ] || "$LKBENCH" sweep "$HERE/sweep-references.yaml" "${WORKERS[@]}"
 for seed in ${SEEDS:-0 1 2 3 4}; do  # seed by seed: every method has its first seeds early, for a partial compare
   if [ "$LEARNED_CAPTIONER" != 0 ]; then  # first: beside blip-fuseppo it answers "do words from the image help"
-    "$LKBENCH" sweep --methods blip-fuseppo --seeds "$seed" --set scenario.semantic.captioner=learned \
-      "${LEARNED[@]}" --out "$LEARNED_RUNS" "${COMMON[@]}"
+    "$LKBENCH" sweep "$HERE/sweep-learned-captioner.yaml" --seeds "$seed" "${WORKERS[@]}"
   fi
   if [ "$LEARNED_CAPTIONER" != only ]; then
-    "$LKBENCH" sweep --methods "$METHODS" --seeds "$seed" "${LEARNED[@]}" --out "$RUNS" "${COMMON[@]}"
+    "$LKBENCH" sweep "$HERE/sweep.yaml" --seeds "$seed" "${METHODS[@]}" "${WORKERS[@]}"
   fi
 done
+RUNS=$HERE/runs
+LEARNED_RUNS=$HERE/runs-learned-captioner
 FOLDERS=("$RUNS")
 [ -d "$LEARNED_RUNS" ] && FOLDERS+=("$LEARNED_RUNS")
 "$LKBENCH" compare "${FOLDERS[@]}" --out results/standard
