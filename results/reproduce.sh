@@ -10,8 +10,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 LKBENCH=${LKBENCH:-.venv/bin/lkbench}
 RUNS=${RUNS:-runs/first-comparison}
-COMMON=(--scenarios curved-traffic --budget quick --trials 100 --eval-scenarios night-rain,fog-worn-markings
-        --eval-trials 20 --out "$RUNS" --workers 2 --no-compare)
-"$LKBENCH" sweep --methods ddpg,blip-fuseppo,ppo-pid,ppo,blip-fuseppo-linear,vl-safe --seeds 0,1,2 "${COMMON[@]}"
-"$LKBENCH" sweep --methods pid --seeds 0 "${COMMON[@]}"
+"$LKBENCH" sweep results/first-comparison/sweep.yaml --out "$RUNS"
+"$LKBENCH" sweep results/first-comparison/sweep-references.yaml --out "$RUNS"
 "$LKBENCH" compare "$RUNS" --out results/first-comparison

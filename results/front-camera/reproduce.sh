@@ -6,6 +6,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 LKBENCH=${LKBENCH:-.venv/bin/lkbench}
-"$LKBENCH" sweep --methods ppo-pid --scenarios paper,paper-front --seeds 0,1 --budget quick \
-  --out results/front-camera/runs --workers "${WORKERS:-1}" --no-compare
+"$LKBENCH" sweep results/front-camera/sweep.yaml --workers "${WORKERS:-1}"
 "$LKBENCH" compare results/front-camera/runs --out results/front-camera
