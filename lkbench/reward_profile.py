@@ -14,6 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display
+import matplotlib.pyplot as plt
 import numpy as np
 
 from lkbench import road as roads
@@ -168,11 +172,6 @@ _TERM_COLOURS = {"lane": "#1f77b4", "center": "#2ca02c", "speed": "#9467bd", "li
 
 def draw_reward_profile(scenario: Scenario, profiles: list[LaneProfile], out: Path) -> Path:
     """One panel per lane: the reward, its weighted terms, the wandering average and the LiDAR minimum."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     fig, axes = plt.subplots(1, len(profiles), figsize=(5.2 * len(profiles), 4.2), squeeze=False, sharey=True)
     for ax, p in zip(axes[0], profiles):
         for name, values in p.weighted.items():

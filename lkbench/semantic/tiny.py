@@ -11,7 +11,21 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
+import torch
+from transformers import (
+    BertTokenizer,
+    BlipConfig,
+    BlipForConditionalGeneration,
+    BlipForImageTextRetrieval,
+    BlipProcessor,
+)
+
 from lkbench.semantic.template import TEMPLATE_VOCABULARY
+
+try:  # transformers 5: the PIL backend (the default one needs torchvision)
+    from transformers import BlipImageProcessorPil as ImageProcessor
+except ImportError:
+    from transformers import BlipImageProcessor as ImageProcessor  # type: ignore[assignment]
 
 __all__ = ["write_tiny_blip", "write_stand_in_vocab", "BERT_UNCASED_SIZE"]
 
@@ -43,20 +57,6 @@ def write_tiny_blip(folder: Path, kind: Literal["captioning", "itm"], vocab: Pat
         ships); None = :func:`write_stand_in_vocab` with the template's words, written into ``folder``.
     :returns: ``folder``, holding the model and its processor, ready for ``from_pretrained(folder)``.
     """
-    import torch
-    from transformers import (
-        BertTokenizer,
-        BlipConfig,
-        BlipForConditionalGeneration,
-        BlipForImageTextRetrieval,
-        BlipProcessor,
-    )
-
-    try:  # transformers 5: the PIL backend (the default one needs torchvision)
-        from transformers import BlipImageProcessorPil as ImageProcessor
-    except ImportError:
-        from transformers import BlipImageProcessor as ImageProcessor  # type: ignore[assignment]
-
     folder = Path(folder)
     if vocab is None:
         vocab = write_stand_in_vocab(folder / "vocab.txt", TEMPLATE_VOCABULARY.words[2:])
