@@ -36,10 +36,13 @@ from baselines.registry import METHODS, Method, method_label
 from lkbench.atomic import write_json
 from lkbench.errors import InputError
 from lkbench.output_paths import check_output_folder
+from lkbench.outside import agent_scenario
+from lkbench.policies import load_outside_policy
 from lkbench.protocol import EVAL_SEED_BASE, evaluation_identity, outside_driver, run_driver
 from lkbench.run_folder import RunFolder, RunInputError, read_json_file
 from lkbench.scenario import Scenario, scenario_from_dict
 from lkbench.shipped_agents import AgentCard, shipped_agents
+from lkbench.video import FirstEpisode, Mp4Writer, SideBySide
 
 __all__ = ["CLIPS_DIR", "CLIPS_RECORD", "CLIPS_FORMAT", "CLIP_CRF", "REFERENCE", "make_clips", "read_clips"]
 
@@ -78,9 +81,6 @@ def _agent_of(config: dict[str, Any], agents: dict[str, AgentCard]) -> AgentCard
 
 def _agent_driver(card: AgentCard, run: RunFolder) -> _Driver:
     """The agent driven as ``lkbench eval --policy agent:NAME`` drives it on the scenario it trained on."""
-    from lkbench.outside import agent_scenario
-    from lkbench.policies import load_outside_policy
-
     policy = load_outside_policy(f"agent:{card.path}")
     scenario = agent_scenario(card, card.training_scenario())
     method = policy.method(f"agent:{card.name}")
@@ -183,8 +183,7 @@ def make_clips(
     :return: the clips' record.
     :raises InputError: ``clips/`` already holds clips and not ``replace``, or it cannot be written.
     """
-    from lkbench.trial_video import drive_first_trial
-    from lkbench.video import FirstEpisode, Mp4Writer, SideBySide
+    from lkbench.trial_video import drive_first_trial  # torch and the environment: not for reading clips
 
     out = check_output_folder(Path(folder) / CLIPS_DIR, "--clips", (CLIPS_RECORD,), replace)
     earlier = read_clips(folder) if replace else None

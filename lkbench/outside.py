@@ -37,7 +37,6 @@ from lkbench.protocol import (
 from lkbench.run_folder import TRAIN_LOG_COLUMNS, RunFolder, RunInputError
 from lkbench.scenario import Scenario, scenario_from_dict
 from lkbench.shipped_agents import AgentCard
-from lkbench.trial_video import record_first_trial
 
 __all__ = ["evaluate_policy", "agent_scenario", "NO_BUDGET", "DEFAULT_TRIALS"]
 
@@ -177,6 +176,8 @@ def evaluate_policy(
         run.write_status("complete", started_unix=started, finished_unix=finished, wall_s=finished - started)
     if video is not None:
         # After the folder is complete: the video is a view of its trial 0, not part of its result.
+        from lkbench.trial_video import record_first_trial  # torch and the environment, as evaluate's
+
         record_first_trial(method, scenario, model, video)
     return result
 

@@ -6,7 +6,8 @@ trial in row 0 on one torch thread (a forward's rows do not mix, so the other ro
 matter; its shape and the row's place do, and they are the evaluation's), a controller one observation
 at a time. So the video shows the drive that the evaluation's per-step log records as trial 0.
 
-Torch and the environment load on the call, as in :mod:`lkbench.protocol`.
+Torch and the environment load with this module: :mod:`lkbench.outside` (``--video``) and
+:mod:`lkbench.clips` import it where they drive.
 """
 
 from __future__ import annotations
@@ -16,8 +17,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
+from baselines.agents import BatchedPolicy
 from baselines.registry import Method
+from lkbench.evaluation import run_episodes
 from lkbench.protocol import (
     EVAL_BATCH,
     EVAL_SEED_BASE,
@@ -27,6 +31,7 @@ from lkbench.protocol import (
     method_env,
 )
 from lkbench.scenario import Scenario
+from lkbench.video import EpisodeRecorder
 
 __all__ = ["drive_first_trial", "record_first_trial"]
 
@@ -57,11 +62,6 @@ def drive_first_trial(method: Method, scenario: Scenario, model: Any, on_step: C
     :param on_step: what takes each frame, e.g. :meth:`lkbench.video.FirstEpisode.on_step`.
     :return: the trial's :class:`~lkbench.evaluation.Rollout` (its per-step log is the evaluation's trial 0).
     """
-    import torch
-
-    from baselines.agents import BatchedPolicy
-    from lkbench.evaluation import run_episodes
-
     driven = evaluation_scenario(scenario)
     env = method_env(method, driven, levels=evaluation_levels(driven), render_mode="rgb_array")
     if model is not None and hasattr(model, "predict"):
@@ -83,8 +83,6 @@ def record_first_trial(method: Method, scenario: Scenario, model: Any, path: Pat
 
     :return: the trial's :class:`~lkbench.evaluation.Rollout`.
     """
-    from lkbench.video import EpisodeRecorder
-
     recorder = EpisodeRecorder(Path(path), fps=scenario.episode.policy_hz)
     rollout = drive_first_trial(method, scenario, model, recorder.on_step)
     recorder.close()  # only a whole drive becomes the video
