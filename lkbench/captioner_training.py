@@ -258,7 +258,6 @@ def fit_slot_net(
     :returns: the mean training loss of each epoch.
     """
     import torch
-    from torch.nn.functional import cross_entropy
 
     torch.manual_seed(settings.seed)
     optimiser = torch.optim.Adam(net.parameters(), lr=settings.learning_rate)
@@ -272,7 +271,10 @@ def fit_slot_net(
         total = 0.0
         for batch in torch.randperm(len(data), generator=order).split(settings.batch_size):
             logits = net(images[batch])
-            heads = [cross_entropy(logits[name], labels[batch, i]) for i, name in enumerate(CAPTION_SLOTS)]
+            heads = [
+                torch.nn.functional.cross_entropy(logits[name], labels[batch, i])
+                for i, name in enumerate(CAPTION_SLOTS)
+            ]
             loss = torch.stack(heads).sum()
             optimiser.zero_grad()
             loss.backward()

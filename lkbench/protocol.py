@@ -16,6 +16,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from baselines.precision import resolve_precision, set_precision
 from baselines.registry import METHODS, Method
 from lkbench.atomic import write_json
 from lkbench.evaluation_logs import write_logs
@@ -212,8 +213,6 @@ def evaluation_identity(config: dict[str, Any], method: Method, steps_trained: i
 
 def _load_for_evaluation(method: Method, path: Path, config: dict[str, Any], identity: dict[str, Any], precision):
     """A run's saved model set to the precision it was trained in, or to ``precision``; recorded in ``identity``."""
-    from baselines.precision import resolve_precision, set_precision
-
     model = load_policy(method, path)
     trained_in = (config["method_settings"] or {}).get("precision", "fp32")
     identity["precision"] = trained_in if precision is None else resolve_precision(precision, "cpu")

@@ -22,11 +22,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from baselines.precision import set_precision
 from lkbench.atomic import write_json, write_with
 from lkbench.errors import InputError
 from lkbench.metrics import METRIC_KEYS
 from lkbench.output_paths import PACKAGE_DIR, check_output_folder
 from lkbench.run_folder import RunFolder, read_json_file
+from lkbench.scenario import Scenario, scenario_from_dict
 
 __all__ = [
     "AGENTS_DIR",
@@ -152,10 +154,8 @@ class AgentCard:
         """Bytes of the agent's two files, weights and card."""
         return int(self.data["weights"]["bytes"]) + self.path.stat().st_size
 
-    def training_scenario(self) -> Any:
+    def training_scenario(self) -> Scenario:
         """The scenario it trained on, as a :class:`~lkbench.scenario.Scenario`."""
-        from lkbench.scenario import scenario_from_dict
-
         return scenario_from_dict(self.scenario, source=f"{AGENT_PREFIX}{self.name} (its training scenario)")
 
     def summary(self) -> dict[str, Any]:
@@ -223,7 +223,6 @@ def load_agent(spec: str | AgentCard) -> Any:
     :raises AgentError: an unknown name, or a card or weights file that is missing or damaged (naming it).
     """
     from baselines.policy_file import PolicyFileError, rebuild_policy
-    from baselines.precision import set_precision
 
     card = spec if isinstance(spec, AgentCard) else agent_card(spec)
     weights = card.weights_path

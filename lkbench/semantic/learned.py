@@ -75,8 +75,7 @@ def build_slot_net(slots: dict[str, tuple[str, ...]] = CAPTION_SLOTS) -> Any:
     Its ``forward`` takes ``(N, INPUT_PX, INPUT_PX, 3)`` uint8 frames and returns ``{slot: (N, values) logits}``.
     About 193,000 parameters. :class:`NumpySlotNet` runs the same weights on one frame at a time.
     """
-    import torch
-    from torch import nn
+    from torch import Tensor, nn
 
     class SlotNet(nn.Module):
         def __init__(self) -> None:
@@ -95,7 +94,7 @@ def build_slot_net(slots: dict[str, tuple[str, ...]] = CAPTION_SLOTS) -> Any:
             )
             self.heads = nn.ModuleDict({name: nn.Linear(HIDDEN, len(values)) for name, values in slots.items()})
 
-        def forward(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:
+        def forward(self, frames: Tensor) -> dict[str, Tensor]:
             x = frames.permute(0, 3, 1, 2).float() / 255.0
             hidden = self.features(x)
             return {name: head(hidden) for name, head in self.heads.items()}
