@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 
 from baselines.registry import METHODS, Method, method_label
 from lkbench.atomic import write_json
@@ -125,14 +126,15 @@ def _same_drive(rollout: Any, run: RunFolder | None) -> bool | None:
     path = run.evaluation().steps_path if run is not None else None
     if path is None or not path.is_file():
         return None
-    logged = pd.read_parquet(path)  # a compacted log (lkbench compact) holds the steering only
+    # A compacted log (lkbench compact) holds the steering only: compare what the log holds.
+    compared = [c for c in ("offset_m", "steering") if c in pq.read_schema(path).names]
+    logged = pd.read_parquet(path, columns=["trial", *compared])
     logged = logged[logged["trial"] == 0]
     driven = rollout.steps
     # The log's floats as it stores them (float32 since the compact logs), against the drive's cast alike.
     return len(driven) == len(logged) and all(
         np.allclose(driven[c].to_numpy().astype(logged[c].dtype), logged[c].to_numpy(), rtol=0, atol=1e-9)
-        for c in ("offset_m", "steering")
-        if c in logged
+        for c in compared
     )
 
 

@@ -157,7 +157,11 @@ def compact_run(folder: Path) -> CompactedRun:
         if why_not is not None:
             done.unchanged.append(f"{files.json_path.relative_to(folder)}: {why_not}")
         elif files == run.evaluation():
-            _rewrite(files.steps_path, read_steps(files, list(COMPARED_STEP_COLUMNS)).astype(_COMPACT_DTYPES))
+            compacted = (
+                files.steps_path.is_file() and tuple(pq.read_schema(files.steps_path).names) == COMPARED_STEP_COLUMNS
+            )
+            if not compacted:  # (a missing one: read_steps names it)
+                _rewrite(files.steps_path, read_steps(files, list(COMPARED_STEP_COLUMNS)).astype(_COMPACT_DTYPES))
         elif files.steps_path.is_file():
             files.steps_path.unlink()
             done.removed.append(files.steps_path)

@@ -38,28 +38,24 @@ def lanes_frame(aggregates: list[Aggregate]) -> tuple[pd.DataFrame, list[str]]:
     out because a seed's episode log has no :data:`LANE_COLUMN`."""
     frames, unlogged = [], []
     for agg in aggregates:
-        per_seed = []
-        for e in agg.group.evaluations:
-            steps, episodes = e.logs()
-            if LANE_COLUMN not in episodes.columns:
-                break
-            per_seed.append(_seed_lanes(steps, episodes, e.lane_width_m, e.target_speed_kmh))
-        else:
-            cells = (
-                pd.concat(per_seed)
-                .groupby("start_lane")
-                .agg(
-                    seeds=("trials", "size"),
-                    trials=("trials", "sum"),
-                    mean_offset_m=("mean_offset_m", "mean"),
-                    mean_offset_m_low=("mean_offset_m", "min"),
-                    mean_offset_m_high=("mean_offset_m", "max"),
-                    rmse_m=("rmse_m", "mean"),
-                )
-            )
-            frames.append(cells.reset_index().assign(method=agg.group.method))
+        logs = [(e, *e.logs()) for e in agg.group.evaluations]
+        if any(LANE_COLUMN not in episodes.columns for _, _, episodes in logs):
+            unlogged.append(agg.group.method)
             continue
-        unlogged.append(agg.group.method)
+        per_seed = [_seed_lanes(steps, episodes, e.lane_width_m, e.target_speed_kmh) for e, steps, episodes in logs]
+        cells = (
+            pd.concat(per_seed)
+            .groupby("start_lane")
+            .agg(
+                seeds=("trials", "size"),
+                trials=("trials", "sum"),
+                mean_offset_m=("mean_offset_m", "mean"),
+                mean_offset_m_low=("mean_offset_m", "min"),
+                mean_offset_m_high=("mean_offset_m", "max"),
+                rmse_m=("rmse_m", "mean"),
+            )
+        )
+        frames.append(cells.reset_index().assign(method=agg.group.method))
     columns = ["method", "start_lane", "seeds", "trials", "mean_offset_m", "mean_offset_m_low"]
     columns += ["mean_offset_m_high", "rmse_m"]
     return (pd.concat(frames)[columns].reset_index(drop=True) if frames else pd.DataFrame(columns=columns)), unlogged
