@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from baselines.classical import LaneKeepingAssistant
 from lkbench.atomic import write_with
@@ -30,7 +31,7 @@ from lkbench.errors import InputError
 from lkbench.plan import CAMERA_VIEW_M
 from lkbench.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict
 from lkbench.semantic.frames import mirror_image
-from lkbench.semantic.learned import INPUT_PX, build_slot_net, network_input, predict, write_weights
+from lkbench.semantic.learned import INPUT_PX, SlotNet, network_input, predict, write_weights
 from lkbench.semantic.template import CAPTION_SLOTS, template_slots
 from lkbench.sensors.scene import SceneFacts
 from lkbench.sensors.suite import ImageSensor
@@ -213,7 +214,7 @@ def condition_frames(count: int, view: str = "bev") -> dict[str, LabelledFrames]
     }
 
 
-def slot_accuracy(net: Any, frames: LabelledFrames) -> dict[str, Any]:
+def slot_accuracy(net: SlotNet, frames: LabelledFrames) -> dict[str, Any]:
     """``{"slot_accuracy": {slot: fraction right}, "exact_match": fraction with every slot right, "frames": N}``."""
     right = predict(net, frames.images) == frames.labels
     return {
@@ -250,15 +251,16 @@ class CaptionerTraining:
 
 
 def fit_slot_net(
-    net: Any, data: LabelledFrames, settings: CaptionerTraining, on_epoch: Callable[[int, float], None] | None = None
+    net: SlotNet,
+    data: LabelledFrames,
+    settings: CaptionerTraining,
+    on_epoch: Callable[[int, float], None] | None = None,
 ) -> list[float]:
     """Train ``net`` on ``data`` (Adam, cosine learning rate, summed cross-entropy of the slots' heads).
 
     :param on_epoch: called with the epoch (from 1) and its mean loss after each epoch.
     :returns: the mean training loss of each epoch.
     """
-    import torch
-
     torch.manual_seed(settings.seed)
     optimiser = torch.optim.Adam(net.parameters(), lr=settings.learning_rate)
     steps = settings.epochs * math.ceil(len(data) / settings.batch_size)
@@ -337,18 +339,21 @@ def train_captioner(
     command: tuple[str, ...] = (),
     log: Callable[[str], None] = print,
     frames_file: Path | None = None,
+    threads: int = 1,
 ) -> dict[str, Any]:
     """Render (or read), label, train and write ``out/weights.pt`` and ``out/card.json``; return the card.
 
     :param frames_file: an ``.npz`` of rendered frames to read (when it exists and was rendered with these
         frames, seed and view) or to write, so that retraining need not render again.
+    :param threads: torch threads of the training.
     :raises ValueError: for a ``frames_file`` rendered with other settings.
     """
+    torch.set_num_threads(threads)
     started = time.time()
     training, validation = _rendered_frames(settings, frames_file, log)
     data = training.with_mirrors()
     log(f"{time.time() - started:.0f} s; training on {len(data)} frames (mirrors included)")
-    net = build_slot_net()
+    net = SlotNet()
 
     def report(epoch: int, loss: float) -> None:
         exact = slot_accuracy(net, validation)["exact_match"]

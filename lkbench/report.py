@@ -27,6 +27,7 @@ from baselines.registry import method_label
 from lkbench import __version__
 from lkbench.atomic import write_with
 from lkbench.claims import checks_from_frame
+from lkbench.clips import make_clips, read_clips
 from lkbench.compare import FIGURES, RECORD, RECORD_FORMAT
 from lkbench.errors import InputError
 from lkbench.run_folder import RunInputError, read_json_file
@@ -612,8 +613,6 @@ def write_report(folder: Path, clips: bool = False, replace: bool = False, comma
     :return: the page's path.
     :raises ReportInputError: ``folder`` is not a comparison (see :func:`read_record`).
     """
-    from lkbench.clips import make_clips, read_clips
-
     folder = Path(folder)
     record = read_record(folder)
     made = make_clips(folder, record, replace, command) if clips else read_clips(folder)

@@ -21,15 +21,8 @@ from lkbench.cli import main
 from lkbench.env import LaneKeepingEnv
 from lkbench.scenario import load_scenario, scenario_from_dict
 from lkbench.semantic import ModelUnavailableError, check_semantic, semantic_sensors, with_captioner
-from lkbench.semantic.learned import (
-    CARD_FILE,
-    SHIPPED_FOLDER,
-    WEIGHTS_FILE,
-    LearnedCaptioner,
-    NumpySlotNet,
-    build_slot_net,
-    write_weights,
-)
+from lkbench.semantic.learned import LearnedCaptioner, NumpySlotNet, SlotNet, write_weights
+from lkbench.semantic.learned_weights import CARD_FILE, SHIPPED_FOLDER, WEIGHTS_FILE
 from lkbench.semantic.template import (
     CAPTION_SLOTS,
     TEMPLATE_VOCABULARY,
@@ -119,7 +112,7 @@ def test_the_shipped_weights_beat_chance_on_frames_they_never_saw(shipped, few_f
 def test_one_frame_through_numpy_gives_the_torch_networks_logits(few_frames):
     import torch
 
-    net = build_slot_net().eval()
+    net = SlotNet().eval()
     with torch.no_grad():
         for parameter in net.parameters():  # weights of a trained net's size, not the tiny initial ones
             parameter.normal_(0.0, 0.2)
@@ -135,13 +128,13 @@ def test_one_frame_through_numpy_gives_the_torch_networks_logits(few_frames):
 
 
 def test_a_few_epochs_on_a_few_frames_lower_the_loss(few_frames):
-    net = build_slot_net()
+    net = SlotNet()
     losses = fit_slot_net(net, few_frames, CaptionerTraining(epochs=6, batch_size=8, learning_rate=2e-3))
     assert len(losses) == 6 and losses[-1] < 0.5 * losses[0]
 
 
 def test_weights_written_and_read_back_are_the_same_network(tmp_path):
-    net = build_slot_net()
+    net = SlotNet()
     card = {"captioner": "learned", "view": "bev", "slots": {k: list(v) for k, v in CAPTION_SLOTS.items()}}
     write_weights(tmp_path, net, card)
     loaded = LearnedCaptioner(tmp_path)

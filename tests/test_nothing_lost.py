@@ -20,7 +20,7 @@ from lkbench.policies import ActionBounds, _checked_action
 from lkbench.run_folder import RunFolder
 from lkbench.runner import execute_run
 from lkbench.scenario import ScenarioError, scenario_from_dict, traffic_capacity
-from lkbench.semantic.learned import SHIPPED_FOLDER
+from lkbench.semantic.learned_weights import SHIPPED_FOLDER
 
 TINY = scenario_from_dict(
     {

@@ -7,16 +7,17 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from lkbench.captioner_training import CaptionerTraining, train_captioner
 from lkbench.cli.common import UsageError, check_cores, command_line
 from lkbench.output_paths import check_output_file, check_output_folder
-from lkbench.semantic.learned import CARD_FILE, WEIGHTS_FILE
+from lkbench.semantic.learned_weights import CARD_FILE, WEIGHTS_FILE
 
 __all__ = ["OPTIONS"]
 
 
 def _cmd_captioner_train(args) -> int:
     check_cores("--threads", args.threads)
+    from lkbench.captioner_training import CaptionerTraining, train_captioner  # highway-env, torch
+
     given = {f.name: getattr(args, f.name) for f in fields(CaptionerTraining) if getattr(args, f.name) is not None}
     settings = CaptionerTraining(**given)  # refuses a count below 1 or a step size not above 0
     out = check_output_folder(args.out, "--out", (WEIGHTS_FILE, CARD_FILE), args.replace)
@@ -25,11 +26,10 @@ def _cmd_captioner_train(args) -> int:
         check_output_file(frames_file, "--frames-file", (".npz",))  # rendered, then written there
     elif frames_file is not None and frames_file.suffix != ".npz":
         raise UsageError(f"--frames-file: {frames_file} (allowed: a path ending in .npz)")
-    import torch  # once the options are checked
-
-    torch.set_num_threads(args.threads)
     try:
-        card = train_captioner(settings, out, command_line(), lambda line: print(line, file=sys.stderr), frames_file)
+        card = train_captioner(
+            settings, out, command_line(), lambda line: print(line, file=sys.stderr), frames_file, args.threads
+        )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     accuracy = card["validation"]

@@ -47,15 +47,10 @@ def _cmd_run(args) -> int:
         threads=args.threads,
         train_levels=args.train_levels,
     )
-    from lkbench.runner import execute_run  # torch and SB3: only once the plan is valid
-
     out = Path(
         args.out or f"runs/{plan.scenario.name}__{plan.method.name}__{plan.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     )
-    # Under the folder's lock, as a sweep or `run --resume` works on it: a sweep that reaches this
-    # folder meanwhile sees it taken instead of resuming a "running" run it thinks has died.
-    with RunFolder(out).claimed("--out"):
-        result = execute_run(plan, out, show_progress=not args.json)
+    result, _ = _execute(plan, out, "--out", args.json, resume=False)
     metrics = {k: v for k, v in result.items() if k != "ci95"}
     if args.json:
         print(json.dumps(result))
@@ -69,18 +64,32 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _execute(plan, out: Path, option: str, quiet: bool, resume: bool) -> tuple[dict, int]:
+    """Train and evaluate ``plan`` into ``out`` (a resume: from where it stopped, which it says first unless
+    ``quiet``); the result and the step training went on from.
+
+    Under the folder's lock (``option`` names the folder in the refusal when another process holds it), as a
+    sweep works on it: a sweep that reaches this folder meanwhile sees it taken instead of resuming a
+    "running" run it thinks has died.
+    """
+    from lkbench.runner import execute_run, resume_point  # torch and SB3: only once the plan is valid
+
+    run = RunFolder(out)
+    steps = 0
+    with run.claimed(option):
+        if resume:
+            _, steps, trained = resume_point(plan, run)
+            if not quiet and run.state() != "complete":
+                doing = "evaluating (training had ended)" if trained else f"from step {steps} of {plan.steps}"
+                print(f"resuming {out}: {doing}", file=sys.stderr)
+        result = execute_run(plan, out, show_progress=not quiet, resume=resume)
+    return result, steps
+
+
 def _resume_run(args) -> int:
     out = Path(args.resume)
-    run = RunFolder(out)
     plan = plan_from_folder(out)
-    from lkbench.runner import execute_run, resume_point  # torch and SB3: only once the folder's plan is read
-
-    _, steps, trained = resume_point(plan, run)
-    with run.claimed("--resume"):
-        if not args.json and run.state() != "complete":
-            doing = "evaluating (training had ended)" if trained else f"from step {steps} of {plan.steps}"
-            print(f"resuming {out}: {doing}", file=sys.stderr)
-        result = execute_run(plan, out, show_progress=not args.json, resume=True)
+    result, steps = _execute(plan, out, "--resume", args.json, resume=True)
     if args.json:
         print(json.dumps(result))
     else:

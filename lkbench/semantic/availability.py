@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib.util
 
 from lkbench.scenario import Scenario
-from lkbench.semantic.learned import learned_folder, read_card
+from lkbench.semantic.learned_weights import learned_folder, read_card
 from lkbench.semantic.models import ModelUnavailableError, check_blip, embedding_missing, resolve_device
 
 __all__ = ["check_semantic"]

@@ -21,7 +21,7 @@ from pydantic import ValidationError
 
 from lkbench.scenario import Scenario, ScenarioError, Semantic, format_errors
 from lkbench.semantic.blip import BlipCaptioner
-from lkbench.semantic.learned import LearnedCaptioner, learned_folder
+from lkbench.semantic.learned_weights import learned_folder
 from lkbench.semantic.models import resolve_device
 from lkbench.semantic.template import TemplateCaptioner
 from lkbench.semantic.vocabulary import Vocabulary
@@ -56,6 +56,8 @@ def build_captioner(settings: Semantic, source: str = "<dict>", view: str = "bev
     if settings.captioner == "template":
         return TemplateCaptioner()
     if settings.captioner == "learned":
+        from lkbench.semantic.learned import LearnedCaptioner  # torch: only for the scenarios that use it
+
         return LearnedCaptioner(learned_folder(settings.model), view, source)
     device = resolve_device(settings.device, source)
     return BlipCaptioner(settings.model, settings.prompt, settings.max_new_tokens, device, source)

@@ -5,26 +5,27 @@ lane count, road shape, the ego's lane, the leader, traffic beside, guardrails, 
 wear) and writes them out as the template captioner would, in its closed vocabulary, so the policy
 side sees the same kind of tokens. It is trained on frames labelled by the template captioner
 (``lkbench captioner train``, :mod:`lkbench.captioner_training`); the weights trained here
-ship inside the package (:data:`SHIPPED_FOLDER`, about 0.4 MB), so it works offline after
-``pip install``.
+ship inside the package (:data:`~lkbench.semantic.learned_weights.SHIPPED_FOLDER`, about 0.4 MB), so it
+works offline after ``pip install``. Their folders and cards: :mod:`lkbench.semantic.learned_weights`.
 
-A weights folder holds ``weights.pt`` (the network's state dict, float16) and ``card.json``
-(what it was trained on, how, and its held-out accuracy).
+This module imports torch: the captioner factory (:func:`~lkbench.semantic.captioners.build_captioner`)
+imports it only when a scenario asks for ``captioner: learned``.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Hashable
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+import torch
+from torch import Tensor, nn
 
 from lkbench.atomic import write_json
-from lkbench.scenario import Semantic
 from lkbench.semantic.frames import image_key
+from lkbench.semantic.learned_weights import CARD_FILE, SHIPPED_FOLDER, WEIGHTS_FILE, read_card
 from lkbench.semantic.models import ModelUnavailableError
 from lkbench.semantic.template import CAPTION_SLOTS, TEMPLATE_VOCABULARY, caption_text, slot_phrases
 from lkbench.semantic.vocabulary import Vocabulary
@@ -32,25 +33,18 @@ from lkbench.sensors.scene import SceneFacts
 
 __all__ = [
     "INPUT_PX",
-    "SHIPPED_FOLDER",
-    "WEIGHTS_FILE",
-    "CARD_FILE",
     "LearnedCaptioner",
+    "SlotNet",
     "NumpySlotNet",
     "choose_values",
-    "build_slot_net",
     "network_input",
-    "learned_folder",
-    "read_card",
+    "predict",
     "read_weights",
     "write_weights",
 ]
 
 INPUT_PX = 64
 """The network reads frames resized (area-averaged) to this many pixels square."""
-SHIPPED_FOLDER = Path(__file__).with_name("learned_captioner")
-"""The weights trained for lkbench's bird's-eye camera, installed with the package."""
-WEIGHTS_FILE, CARD_FILE = "weights.pt", "card.json"
 
 
 def network_input(images: np.ndarray) -> np.ndarray:
@@ -68,42 +62,40 @@ CHANNELS = (32, 64, 64)
 HIDDEN = 128
 
 
-def build_slot_net(slots: dict[str, tuple[str, ...]] = CAPTION_SLOTS) -> Any:
-    """The captioner's network (torch, for training and batches): a 4 x 4 patch embedding, two 3 x 3
-    stride-2 convolutions, one hidden layer, one classifier head per slot; ReLU between them.
+class SlotNet(nn.Module):
+    """The captioner's network (for training and batches): a 4 x 4 patch embedding, two 3 x 3 stride-2
+    convolutions, one hidden layer, one classifier head per slot; ReLU between them.
 
     Its ``forward`` takes ``(N, INPUT_PX, INPUT_PX, 3)`` uint8 frames and returns ``{slot: (N, values) logits}``.
     About 193,000 parameters. :class:`NumpySlotNet` runs the same weights on one frame at a time.
+
+    :param slots: the heads' slots and their values (the template grammar's).
     """
-    from torch import Tensor, nn
 
-    class SlotNet(nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            side = INPUT_PX // PATCH_PX // 4
-            self.features = nn.Sequential(
-                nn.Conv2d(3, CHANNELS[0], PATCH_PX, stride=PATCH_PX),
-                nn.ReLU(),
-                nn.Conv2d(CHANNELS[0], CHANNELS[1], 3, stride=2, padding=1),
-                nn.ReLU(),
-                nn.Conv2d(CHANNELS[1], CHANNELS[2], 3, stride=2, padding=1),
-                nn.ReLU(),
-                nn.Flatten(),
-                nn.Linear(CHANNELS[2] * side * side, HIDDEN),
-                nn.ReLU(),
-            )
-            self.heads = nn.ModuleDict({name: nn.Linear(HIDDEN, len(values)) for name, values in slots.items()})
+    def __init__(self, slots: dict[str, tuple[str, ...]] = CAPTION_SLOTS) -> None:
+        super().__init__()
+        side = INPUT_PX // PATCH_PX // 4
+        self.features = nn.Sequential(
+            nn.Conv2d(3, CHANNELS[0], PATCH_PX, stride=PATCH_PX),
+            nn.ReLU(),
+            nn.Conv2d(CHANNELS[0], CHANNELS[1], 3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(CHANNELS[1], CHANNELS[2], 3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.Flatten(),
+            nn.Linear(CHANNELS[2] * side * side, HIDDEN),
+            nn.ReLU(),
+        )
+        self.heads = nn.ModuleDict({name: nn.Linear(HIDDEN, len(values)) for name, values in slots.items()})
 
-        def forward(self, frames: Tensor) -> dict[str, Tensor]:
-            x = frames.permute(0, 3, 1, 2).float() / 255.0
-            hidden = self.features(x)
-            return {name: head(hidden) for name, head in self.heads.items()}
-
-    return SlotNet()
+    def forward(self, frames: Tensor) -> dict[str, Tensor]:
+        x = frames.permute(0, 3, 1, 2).float() / 255.0
+        hidden = self.features(x)
+        return {name: head(hidden) for name, head in self.heads.items()}
 
 
 class NumpySlotNet:
-    """The network of :func:`build_slot_net` on one frame in numpy: each layer one matrix product.
+    """The network of :class:`SlotNet` on one frame in numpy: each layer one matrix product.
 
     One frame through torch costs ~1-2 ms of per-operator overhead on this CPU; the same arithmetic
     as a few numpy matrix products takes a fraction of that (``lkbench bench captioner``).
@@ -174,11 +166,9 @@ def choose_values(logits: list[np.ndarray]) -> np.ndarray:
     return chosen
 
 
-def predict(net: Any, images: np.ndarray, batch: int = 512) -> np.ndarray:
+def predict(net: SlotNet, images: np.ndarray, batch: int = 512) -> np.ndarray:
     """(N, slots) value indices :func:`choose_values` picks from the torch ``net``'s logits on ``images``
     (N, INPUT_PX, INPUT_PX, 3) of :func:`network_input`, ``batch`` frames per forward pass."""
-    import torch
-
     rows = []
     with torch.inference_mode():
         for start in range(0, len(images), batch):
@@ -187,10 +177,8 @@ def predict(net: Any, images: np.ndarray, batch: int = 512) -> np.ndarray:
     return np.concatenate(rows) if rows else np.zeros((0, len(CAPTION_SLOTS)), np.int64)
 
 
-def write_weights(folder: Path, net: Any, card: dict[str, Any]) -> None:
+def write_weights(folder: Path, net: SlotNet, card: dict[str, Any]) -> None:
     """Write ``net``'s weights (float16) and ``card`` into ``folder``, each file atomically."""
-    import torch
-
     folder.mkdir(parents=True, exist_ok=True)
     state = {name: tensor.detach().to(torch.float16) for name, tensor in net.state_dict().items()}
     partial = folder / f".{WEIGHTS_FILE}.partial"
@@ -199,52 +187,16 @@ def write_weights(folder: Path, net: Any, card: dict[str, Any]) -> None:
     write_json(folder / CARD_FILE, card)
 
 
-def learned_folder(model: str) -> Path:
-    """The weights folder ``semantic.model`` names for ``captioner: learned``: left at its default (a BLIP
-    id, which means nothing here) it is :data:`SHIPPED_FOLDER`, else the folder itself."""
-    return SHIPPED_FOLDER if model == Semantic.model_fields["model"].default else Path(model).expanduser()
-
-
-def read_card(folder: Path, view: str, source: str = "<dict>") -> dict[str, Any]:
-    """The card of a weights folder, checked without loading the weights: both files there, the card
-    readable, its slots this lkbench's template grammar, and trained on camera view ``view``.
-
-    :raises ModelUnavailableError: naming what is wrong and what to do.
-    """
-
-    def unavailable(why: str) -> ModelUnavailableError:
-        return ModelUnavailableError(
-            [
-                f"{source}: semantic.model: {str(folder)!r} is not a learned captioner for this scenario: {why} "
-                f"(allowed: a folder written by `lkbench captioner train --view {view} --out DIR`, or semantic.model "
-                f"left at its default: the weights shipped with lkbench, trained on the bev camera)"
-            ]
-        )
-
-    if not (folder / WEIGHTS_FILE).is_file() or not (folder / CARD_FILE).is_file():
-        raise unavailable(f"no {WEIGHTS_FILE} and {CARD_FILE} there")
-    try:
-        card = json.loads((folder / CARD_FILE).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise unavailable(f"its {CARD_FILE} does not read ({type(exc).__name__}: {exc})") from None
-    if {name: tuple(values) for name, values in card.get("slots", {}).items()} != CAPTION_SLOTS:
-        raise unavailable("its slots are not this lkbench's template grammar (retrain it)")
-    if card.get("view") != view:
-        raise unavailable(f"it was trained on the {card.get('view')!r} camera, not {view!r}")
-    return card
-
-
-def read_weights(folder: Path, view: str = "bev", source: str = "<dict>") -> tuple[Any, dict[str, Any]]:
+def read_weights(folder: Path, view: str = "bev", source: str = "<dict>") -> tuple[SlotNet, dict[str, Any]]:
     """``(network in eval mode, card)`` from a weights folder written by :func:`write_weights` (see :func:`read_card`).
 
-    :raises ModelUnavailableError: when the card does not pass :func:`read_card` or the weights do not load.
+    :raises ModelUnavailableError: when the card does not pass
+        :func:`~lkbench.semantic.learned_weights.read_card` or the weights do not load.
     """
-    import torch
-
     card = read_card(folder, view, source)
     try:
         state = torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True)
-        net = build_slot_net()
+        net = SlotNet()
         net.load_state_dict({name: tensor.float() for name, tensor in state.items()})
     except (OSError, RuntimeError, ValueError) as exc:
         raise ModelUnavailableError(
@@ -261,7 +213,7 @@ class LearnedCaptioner:
 
     ``two lane road curving sharply left, left lane, car close ahead, night, rain.``
 
-    :param folder: weights written by ``lkbench captioner train``; None = :data:`SHIPPED_FOLDER`.
+    :param folder: weights written by ``lkbench captioner train``; None = the shipped weights.
     :param view: the scenario's ``camera.view``; weights trained on another view are refused.
     :param source: scenario file, for error lines.
     :raises ModelUnavailableError: when the weights do not load or were trained on another view.
