@@ -1,9 +1,11 @@
 """The layers of docs/layout.md, read off the source: the semantic package has no import cycle (imports inside
 functions included) and imports nothing above the sensor layer; neither have the packages of the sweep, the
 bench and the method registry a cycle; the sweep's driver, the registry and the semantic package load no torch;
-and an import inside a function is one of a heavy or optional package (or of a module of ours that loads one)."""
+an import inside a function is one of a heavy or optional package (or of a module of ours that loads one); and
+the core (scenario to metrics, the sensors, the wrappers) imports neither baselines nor an orchestration module."""
 
 import ast
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -152,3 +154,36 @@ def test_the_semantic_package_imports_nothing_above_the_sensor_layer():
     }
     assert len(above) > 2 and "channel.py" in above, sorted(above)
     assert {name: found for name, found in above.items() if found} == {}
+
+
+def orchestration_modules() -> set[str]:
+    """The orchestration modules docs/layout.md names (``the orchestration modules of `lkbench` (...)``)."""
+    text = (ROOT / "docs" / "layout.md").read_text(encoding="utf-8")
+    listed = text.split("the orchestration modules of `lkbench`", 1)[1].split(")", 1)[0]
+    return {f"lkbench.{name}" for name in re.findall(r"`(\w+)`", listed)}
+
+
+def test_the_core_imports_neither_the_agents_nor_the_orchestration():
+    orchestration = orchestration_modules()
+    assert {"lkbench.protocol", "lkbench.cli", "lkbench.sweep"} <= orchestration, sorted(orchestration)
+    core = [
+        path
+        for path in sorted((ROOT / "lkbench").rglob("*.py"))
+        if (
+            "lkbench." + path.relative_to(ROOT / "lkbench").parts[0].removesuffix(".py") not in orchestration
+            and path.name != "__init__.py"  # lkbench/__init__.py: the gymnasium registration alone
+        )
+        or path.parent.name in ("sensors", "semantic")
+    ]
+    assert len(core) > 20 and ROOT / "lkbench" / "env.py" in core, core
+    upward = {}
+    for path in core:
+        package = ".".join(path.relative_to(ROOT).parent.parts)
+        found = sorted(
+            name
+            for name in first_party_imports(path, package)
+            if name.startswith("baselines") or any(name == m or name.startswith(m + ".") for m in orchestration)
+        )
+        if found:
+            upward[str(path.relative_to(ROOT))] = found
+    assert upward == {}
