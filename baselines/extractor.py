@@ -59,13 +59,16 @@ def _box(observation_space: spaces.Dict, key: str, ndim: int) -> spaces.Box:
 def _image_branch(space: spaces.Box) -> tuple[nn.Module, int]:
     """The CNN of a channel-first image space and its flattened output width (by a dummy forward)."""
     channels = space.shape[0]
+    # In-place ReLUs: the convolutions' backward reads their inputs, not their outputs, so each activation can
+    # overwrite its convolution's output, sparing a 4-27 MB tensor a layer at batch 128 (the same numbers, bit
+    # for bit; the update about 10 % faster on an AVX2 CPU, `lkbench bench train`).
     cnn = nn.Sequential(
         nn.Conv2d(channels, 32, kernel_size=3, stride=2, padding=1),
-        nn.ReLU(),
+        nn.ReLU(inplace=True),
         nn.Conv2d(32, 64, kernel_size=3, stride=2, padding=1),
-        nn.ReLU(),
+        nn.ReLU(inplace=True),
         nn.Conv2d(64, 64, kernel_size=3, stride=2, padding=1),
-        nn.ReLU(),
+        nn.ReLU(inplace=True),
         nn.Flatten(),
     )
     with th.no_grad():
