@@ -1,13 +1,16 @@
-"""Atomic writes: a result file either is complete or is not there.
+"""Atomic writes: a result file either is complete or is not there; JSON that any parser reads.
 
 Everything is written to a temporary file in the destination folder and renamed into place
 (``os.replace`` is atomic on one file system), so an interrupted run never leaves half a file
-under a final name.
+under a final name. JSON is strict (:func:`json_text`): a value that is not a finite number (an
+interval without an upper bound, a metric no trial could give) is ``null``, not Python's ``NaN`` or
+``Infinity``, which strict parsers (``jq``, JavaScript's) refuse.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -17,7 +20,7 @@ from typing import Any
 
 import yaml
 
-__all__ = ["atomic_path", "write_json", "write_yaml", "write_with"]
+__all__ = ["atomic_path", "json_text", "write_json", "write_yaml", "write_with"]
 
 
 def _umask() -> int:
@@ -51,9 +54,25 @@ def write_with(path: Path, writer: Callable[[Path], Any]) -> Path:
     return Path(path)
 
 
+def _finite(data: Any) -> Any:
+    """``data`` with every float that is not finite replaced by None, in dicts, lists and tuples."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {key: _finite(value) for key, value in data.items()}
+    if isinstance(data, list | tuple):
+        return [_finite(value) for value in data]
+    return data
+
+
+def json_text(data: Any, indent: int | None = None) -> str:
+    """``data`` as strict JSON: a float that is not finite (NaN, an infinite bound) is ``null``."""
+    return json.dumps(_finite(data), indent=indent, allow_nan=False)
+
+
 def write_json(path: Path, data: Any) -> Path:
-    """Write ``data`` as indented JSON, atomically."""
-    return write_with(path, lambda tmp: tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8"))
+    """Write ``data`` as indented strict JSON (:func:`json_text`), atomically."""
+    return write_with(path, lambda tmp: tmp.write_text(json_text(data, indent=2) + "\n", encoding="utf-8"))
 
 
 def write_yaml(path: Path, data: Any) -> Path:

@@ -15,6 +15,7 @@ every file written): ``lkbench report`` builds the comparison's page from it and
 from __future__ import annotations
 
 import json
+import math
 import os
 import shlex
 import time
@@ -706,6 +707,11 @@ def _with_metrics_from_logs(folder: Path, data: dict) -> tuple[dict, list[str]]:
     return {**data, **{key: metrics[key] for key in added}, "ci95": intervals}, added
 
 
+def _shown(value: float | None) -> str:
+    """A metric or bound as ``show`` prints it: 4 significant digits; ``-`` for none (JSON's null: not finite)."""
+    return "-" if value is None or math.isnan(value) else f"{value:.4g}"
+
+
 def metrics_table(folders: list[Path]) -> str:
     """A Markdown table: one column per run (method, seed, budget, steps, precision), one row per metric.
 
@@ -730,8 +736,8 @@ def metrics_table(folders: list[Path]) -> str:
                 cells.append("-")
                 continue
             value, ci = r[key], r.get("ci95", {}).get(key)
-            text = f"{value:.4g}" if isinstance(value, float) else str(value)
-            cells.append(f"{text} [{ci[0]:.4g}, {ci[1]:.4g}]" if ci else text)  # one precision for value and interval
+            text = _shown(value) if value is None or isinstance(value, float) else str(value)
+            cells.append(f"{text} [{_shown(ci[0])}, {_shown(ci[1])}]" if ci else text)  # one precision for both
         lines.append(f"| {key} | " + " | ".join(cells) + " |")
     if recomputed:
         shown = ", ".join(key for key in METRIC_KEYS if key in recomputed)

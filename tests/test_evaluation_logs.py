@@ -178,7 +178,10 @@ def test_a_new_evaluation_writes_float32_steps_and_the_statistics_its_json_holds
     assert {steps[c].dtype for c in ("t", "offset_m", "steering", "speed_kmh")} == {np.dtype(np.float32)}
     result = json.loads(files.json_path.read_text())
     from_statistics = compute_metrics(None, episodes, result["lane_width_m"], result["target_speed_kmh"])
-    np.testing.assert_equal(from_statistics, {k: result[k] for k in from_statistics})  # NaN equal to NaN
+    # The JSON writes a metric that is not a number (no car ahead: no headway) as null.
+    written = {k: np.nan if result[k] is None else result[k] for k in from_statistics}
+    assert any(result[k] is None for k in from_statistics)
+    np.testing.assert_equal(from_statistics, written)  # NaN equal to NaN
     assert from_statistics["steps"] == len(steps)
 
 

@@ -445,3 +445,27 @@ def test_a_run_folder_in_the_package_is_refused_and_leaves_nothing_there(capsys,
     assert main([part.format(out=PACKAGE_DIR / "mine") for part in argv]) == 2
     _one_line(capsys, "--out: ", "is inside the lkbench package")
     assert sorted(p.name for p in PACKAGE_DIR.iterdir()) == before  # not even a lock file beside it
+
+
+def _strict_json(text: str):
+    """``text`` parsed as strict JSON: Python's NaN and Infinity are refused, as jq and JavaScript refuse them."""
+
+    def refuse(constant: str):
+        raise AssertionError(f"not JSON: {constant}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_results_are_strict_json_with_null_for_what_is_not_a_number(finished, tmp_path, capsys):
+    # On an empty road no car is ahead: the leader metrics have no value.
+    written = _strict_json((finished / "pid" / "eval.json").read_text(encoding="utf-8"))
+    assert written["ttc_min_s"] is None and written["headway_min_s"] is None
+    assert isinstance(written["rmse_m"], float)
+    assert main(["show", str(finished / "pid")]) == 0
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| ttc_min_s |"))
+    assert row.split("|")[2].strip().startswith("-"), row
+    road = tmp_path / "tiny.yaml"
+    road.write_text(json.dumps(TINY.model_dump(mode="json", exclude_none=True)), encoding="utf-8")
+    assert main(["drive", "--scenario", str(road), "--episodes", "1", "--json"]) == 0
+    printed = _strict_json(capsys.readouterr().out)
+    assert printed["ttc_min_s"] is None and isinstance(printed["rmse_m"], float)

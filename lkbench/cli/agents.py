@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
+from lkbench.atomic import json_text
 from lkbench.shipped_agents import AGENTS_DIR, export_agent, shipped_agents
 
 __all__ = ["OPTIONS"]
@@ -18,7 +18,7 @@ def _size(size_bytes: int) -> str:
 def _cmd_agents(args) -> int:
     agents = shipped_agents()
     if args.json:
-        print(json.dumps({"folder": str(AGENTS_DIR), "agents": [card.summary() for card in agents.values()]}))
+        print(json_text({"folder": str(AGENTS_DIR), "agents": [card.summary() for card in agents.values()]}))
         return 0
     for card in agents.values():
         steps = f"{card.steps:,} steps"
@@ -42,7 +42,7 @@ def _cmd_agents(args) -> int:
 def _cmd_agents_export(args) -> int:
     card = export_agent(Path(args.run), args.name, Path(args.out) if args.out else None, args.replace)
     if args.json:
-        print(json.dumps(card.summary()))
+        print(json_text(card.summary()))
     else:
         listed = card.path.parent.resolve() == AGENTS_DIR.resolve()
         use = f"lkbench agents lists it; --policy agent:{card.name}" if listed else f"--policy agent:{card.path}"

@@ -6,10 +6,10 @@ The measurements (torch, highway-env) are imported once the options have been ch
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from baselines.registry import get_method
+from lkbench.atomic import json_text
 from lkbench.cli.common import UsageError, check_cores
 from lkbench.device import resolve_device
 from lkbench.scenario import load_scenario
@@ -66,7 +66,7 @@ def _cmd_bench(args) -> int:
         model=Path(args.model) if args.model else None,
     )
     if args.json:
-        print(json.dumps(result))
+        print(json_text(result))
     else:
         for key, value in _flat(result).items():
             if isinstance(value, list):

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Callable
 from pathlib import Path
 
 from baselines.classical import random_controller
 from baselines.registry import METHODS
+from lkbench.atomic import json_text
 from lkbench.cli.common import UsageError, print_metrics
 from lkbench.env import LaneKeepingEnv
 from lkbench.evaluation import run_episodes
@@ -45,7 +45,7 @@ def _cmd_drive(args) -> int:
     if recorder:
         recorder.close()
     if args.json:
-        print(json.dumps(metrics))
+        print(json_text(metrics))
     else:
         print_metrics(f"{args.controller} on {scenario.name}: {args.episodes} episode(s), seed {args.seed}", metrics)
         reasons = rollout.episodes["end_reason"].value_counts().to_dict()

@@ -4,10 +4,10 @@ by side, their comparison (tables, figures, findings), its page, and the folders
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from lkbench.aggregate import find_run_folders
+from lkbench.atomic import json_text
 from lkbench.cli.common import UsageError, command_line
 from lkbench.compare import compare, metrics_table
 from lkbench.evaluation_logs import compact_run
@@ -35,7 +35,7 @@ def _cmd_report(args) -> int:
 def _cmd_compare(args) -> int:
     report = compare([Path(d) for d in args.runs], Path(args.out), command=command_line())
     if args.json:
-        print(json.dumps(report.summary()))
+        print(json_text(report.summary()))
         return 0
     for agg in report.aggregates:
         g = agg.group

@@ -7,11 +7,11 @@ bad option is refused at once.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
+from lkbench.atomic import json_text
 from lkbench.cli.common import UsageError, check_cores, command_line, print_metrics
 from lkbench.output_paths import check_output_file
 from lkbench.outside import evaluate_policy
@@ -53,7 +53,7 @@ def _cmd_run(args) -> int:
     result, _ = _execute(plan, out, "--out", args.json, resume=False)
     metrics = {k: v for k, v in result.items() if k != "ci95"}
     if args.json:
-        print(json.dumps(result))
+        print(json_text(result))
     else:
         print_metrics(
             f"{plan.method.name} on {plan.scenario.name}: {plan.steps if plan.method.trains else 0} "
@@ -91,7 +91,7 @@ def _resume_run(args) -> int:
     plan = plan_from_folder(out)
     result, steps = _execute(plan, out, "--resume", args.json, resume=True)
     if args.json:
-        print(json.dumps(result))
+        print(json_text(result))
     else:
         print_metrics(
             f"{plan.method.name} on {plan.scenario.name} (resumed from step {steps})",
@@ -207,7 +207,7 @@ def _eval_policy(args) -> int:
 def _print_evaluation(result: dict, as_json: bool, origin: str | None = None) -> None:
     """``origin``: where the policy learned, for a person (default: the run's training scenario)."""
     if as_json:
-        print(json.dumps(result))
+        print(json_text(result))
         return
     origin = origin or f"trained on {result['trained_on']}"
     print_metrics(
@@ -222,7 +222,7 @@ CHECKPOINT_COLUMNS = ("steps_trained", "rmse_m", "departure_rate", "collision_ra
 def _print_checkpoints(results: list[dict], as_json: bool) -> None:
     """One row per evaluated stage of training (or one JSON object ``{"checkpoints": [...]}``)."""
     if as_json:
-        print(json.dumps({"checkpoints": results}))
+        print(json_text({"checkpoints": results}))
         return
     print(f"{results[0]['method']} seed {results[0]['seed']}: {results[0]['trials']} trials per stage of training")
     print("  ".join(f"{name:>14}" for name in CHECKPOINT_COLUMNS))

@@ -7,11 +7,11 @@ pictures and the reward profile (highway-env, matplotlib) are imported by the ac
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 import yaml
 
+from lkbench.atomic import json_text
 from lkbench.cli.common import UsageError, split
 from lkbench.levels import TEST_LEVELS, check_level, held_out, level_scenario
 from lkbench.output_paths import check_output_file
@@ -96,7 +96,7 @@ def _cmd_reward_profile(args) -> int:
     out = draw_reward_profile(scenario, profiles, output)
     summary = profile_summary(profiles)
     if args.json:
-        print(json.dumps(summary))
+        print(json_text(summary))
         return 0
     for lane, facts in summary["lanes"].items():
         print(
