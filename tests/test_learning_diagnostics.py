@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from lkbench import protocol
+from lkbench.atomic import json_text
 from lkbench.compare import compare
 from lkbench.plan import plan_from_folder, plan_run
 from lkbench.run_folder import RunFolder, RunInputError, normalizer_beside
@@ -68,8 +69,9 @@ def test_checkpoints_are_evaluated_once_each_and_listed(tmp_path, monkeypatch):
     assert (out / "checkpoints" / "eval-64.json").is_file() and (
         out / "checkpoints" / "eval_steps-96.parquet"
     ).is_file()
-    # As JSON: a metric without data (no car ahead: the headways) is NaN, which equals nothing in Python.
-    assert json.dumps(RunFolder(out).checkpoint_evaluations()) == json.dumps(results)
+    # As JSON: a metric without data (no car ahead: the headways) is NaN here, null in the files.
+    assert json_text(RunFolder(out).checkpoint_evaluations()) == json_text(results)
+    assert any(value is None for value in RunFolder(out).checkpoint_evaluations()[0].values())
 
     def no_second_evaluation(*args, **kwargs):
         raise AssertionError("an evaluation already made was made again")
@@ -78,7 +80,7 @@ def test_checkpoints_are_evaluated_once_each_and_listed(tmp_path, monkeypatch):
     shutil.copyfile(out / "checkpoints" / "model_64_steps.zip", out / "checkpoints" / "model_96_steps.zip")
     assert [r["checkpoint"] for r in protocol.evaluate_checkpoints(out, trials=2)][-1] == "model.zip"
     monkeypatch.setattr(protocol, "evaluate", no_second_evaluation)
-    assert json.dumps(protocol.evaluate_checkpoints(out, trials=2)) == json.dumps(results)
+    assert json_text(protocol.evaluate_checkpoints(out, trials=2)) == json_text(results)
     with pytest.raises(RunInputError, match="evaluated with 2 trials, which --trials 3 would replace"):
         protocol.evaluate_checkpoints(out, trials=3)  # another trial count would replace them: refused
     with pytest.raises(AssertionError):
