@@ -269,10 +269,14 @@ def rerun_command(config: dict) -> tuple[str, ...]:
 
 def shown_method(method: str, config: dict) -> str:
     """The name a run's evaluations are grouped and shown under: the method's, with ``(captioner C)``
-    when it observes the captions and its scenario's captioner is not ``template`` (the default), and
-    ``(N training levels)`` when it trained on a scenario family's first N levels (not on every one)."""
+    when it observes the captions and its scenario's captioner is not ``template`` (the default),
+    ``(N training levels)`` when it trained on a scenario family's first N levels (not on every one), and
+    ``(CAPS temporal T, spatial S)`` when it learned with the smoothness terms on (those that are)."""
     levels = config.get("train_levels")
     shown = f"{method} ({levels} training level{'s' * (levels != 1)})" if levels is not None else method
+    settings = config.get("method_settings") or {}
+    caps = [f"{term} {settings[f'caps_{term}']:g}" for term in ("temporal", "spatial") if settings.get(f"caps_{term}")]
+    shown += f" (CAPS {', '.join(caps)})" * bool(caps)
     captioner = ((config.get("scenario") or {}).get("semantic") or {}).get("captioner", "template")
     try:
         observes_captions = get_method(method).uses_semantic
