@@ -744,13 +744,20 @@ def _resolve(path: Path, shown: str, chain: tuple[Path, ...]) -> dict:
     if parent_ref is None:
         return data
     if not isinstance(parent_ref, str) or not parent_ref:
-        raise ScenarioError([f"{shown}: extends: {parent_ref!r} has the wrong type (allowed: a relative file path)"])
+        raise ScenarioError(
+            [f"{shown}: extends: {parent_ref!r} has the wrong type (allowed: a relative file path or a shipped name)"]
+        )
     parent = (path.parent / parent_ref).resolve()
+    shipped = SCENARIO_DIR / f"{parent_ref}.yaml"
+    if not parent.is_file() and Path(parent_ref).name == parent_ref and shipped.is_file():
+        parent = shipped.resolve()  # a bare name, e.g. curved-traffic: the shipped scenario (from any folder)
     if parent in chain or parent == path:
         cycle = " -> ".join(p.name for p in chain + (path, parent))
         raise ScenarioError([f"{shown}: extends: cycle {cycle} (allowed: a chain without repeats)"])
     if not parent.is_file():
-        raise ScenarioError([f"{shown}: extends: {parent_ref!r} not found (looked for {parent})"])
+        raise ScenarioError(
+            [f"{shown}: extends: {parent_ref!r} not found (looked for {parent}; allowed: a file or a shipped name)"]
+        )
     base = _resolve(parent, str(parent), chain + (path,))
     return deep_merge(base, data)
 

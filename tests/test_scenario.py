@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from lkbench.scenario import SCENARIO_DIR, ScenarioError, load_scenario, shipped_scenarios
+from lkbench.scenario import SCENARIO_DIR, ScenarioError, load_scenario, scenario_from_dict, shipped_scenarios
 
 MINIMAL = {"name": "tiny", "road": {"segments": [{"straight": {"length_m": 100}}]}}
 
@@ -154,6 +154,20 @@ def test_several_problems_are_all_reported(write_yaml):
     problems = problems_of(write_yaml("tiny.yaml", {**MINIMAL, "traffic": {"vehicles": -1, "behaviour": "idm"}}))
     assert len(problems) == 2
     assert any("traffic.vehicles" in p for p in problems) and any("did you mean 'behavior'" in p for p in problems)
+
+
+def test_extends_a_shipped_name_from_any_folder_unless_a_file_beside_it_has_it(write_yaml, tmp_path):
+    write_yaml("fog.yaml", {"name": "fog", "extends": "curved-traffic", "conditions": {"weather": "fog"}})
+    fog, shipped = load_scenario(tmp_path / "fog.yaml"), load_scenario("curved-traffic")
+    assert (fog.conditions.weather, shipped.conditions.weather) == ("fog", "clear")
+    assert fog.traffic == shipped.traffic and fog.road == shipped.road
+    write_yaml("curved-traffic", {**MINIMAL, "name": "local"})  # a file of that name beside it comes first
+    assert load_scenario(tmp_path / "fog.yaml").road == scenario_from_dict(MINIMAL).road
+    write_yaml("lost.yaml", {**MINIMAL, "name": "lost", "extends": "no-such-scenario"})
+    assert problems_of(tmp_path / "lost.yaml") == [
+        f"{tmp_path / 'lost.yaml'}: extends: 'no-such-scenario' not found (looked for {tmp_path / 'no-such-scenario'}; "
+        "allowed: a file or a shipped name)"
+    ]
 
 
 def test_extends_cycle_and_missing_file(write_yaml, tmp_path):

@@ -2,7 +2,7 @@
 
 It holds every module, the shipped scenarios, the learned captioner's weights and the shipped agents;
 installed, it lists the scenarios and the agents, drives a scenario by name, captions with the shipped
-weights and acts with a shipped agent. The fresh environment sees this
+weights, acts with a shipped agent and validates a user's scenario that extends a shipped one by name. The fresh environment sees this
 one's dependencies through a ``.pth`` line naming this environment's site-packages (the ``.pth`` files
 there, this environment's editable install of lkbench among them, are not read that way), so nothing is
 downloaded.
@@ -148,3 +148,10 @@ def test_installed_wheel_runs_outside_the_source_tree(installed, tmp_path):
     acted = json.loads(_run([str(python), "-c", ACT], cwd, env))
     assert Path(acted["folder"]) == site / "lkbench" / "agents" and len(acted["action"]) == 2
     assert list(cwd.iterdir()) == []  # nothing written where it was run
+
+    # A user's own scenario, in their folder, building on a shipped one by name.
+    own = tmp_path / "own"
+    own.mkdir()
+    (own / "foggy.yaml").write_text("name: foggy\nextends: curved-traffic\nconditions: {weather: fog}\n")
+    validated = _run([str(lkbench), "scenario", "validate", str(own / "foggy.yaml")], cwd, env)
+    assert "ok (foggy, 411 m, 2 lanes, 8 vehicles)" in validated
