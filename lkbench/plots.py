@@ -237,8 +237,9 @@ def generalisation_heatmap(
         "failure_rate": ("failure rate", "{:.2f}"),
     }
     rates = ("departure_rate", "failure_rate")
+    # One panel above the other: side by side, six scenarios made a strip too wide to read at a page's width.
     fig, axes = plt.subplots(
-        1, len(panels), figsize=(len(panels) * (1.6 * len(scenarios) + 2.5), 0.5 * len(methods) + 2.5)
+        len(panels), 1, figsize=(1.6 * len(scenarios) + 3.5, len(panels) * (0.5 * len(methods) + 2.4))
     )
     for ax, (key, (label, fmt)) in zip(axes, panels.items()):
         values = np.full((len(methods), len(scenarios)), np.nan)
@@ -261,14 +262,14 @@ def generalisation_heatmap(
                 fontsize=8,
                 color="white" if not np.isnan(v) and image.norm(v) > 0.5 else "black",
             )
-        trials = [int(frame[frame.scenario == s].trials.max()) for s in scenarios]
-        ax.set_xticks(
-            range(len(scenarios)), [f"{s}\n({n} trials)" for s, n in zip(scenarios, trials)], rotation=20, ha="right"
-        )
+        ax.set_xticks(range(len(scenarios)), [])
         ax.set_yticks(range(len(methods)), methods)
-        ax.set_xlabel("evaluated on")
         ax.set_title(label)
         fig.colorbar(image, ax=ax, shrink=0.8)
+    trials = [int(frame[frame.scenario == s].trials.max()) for s in scenarios]
+    labels = [f"{s}\n({n} trials)" for s, n in zip(scenarios, trials)]
+    axes[-1].set_xticks(range(len(scenarios)), labels, rotation=20, ha="right")  # the panels share the columns
+    axes[-1].set_xlabel("evaluated on")
     fig.suptitle(title)
     save_figure(fig, path)
 
