@@ -3,9 +3,9 @@
 It holds every module, the shipped scenarios, the learned captioner's weights and the shipped agents;
 installed, it lists the scenarios and the agents, drives a scenario by name, captions with the shipped
 weights, acts with a shipped agent and validates a user's scenario that extends a shipped one by name.
-The fresh environment sees this one's dependencies through a ``.pth`` line naming this environment's site-packages (the ``.pth`` files
-there, this environment's editable install of lkbench among them, are not read that way), so nothing is
-downloaded.
+The fresh environment sees this one's dependencies through a ``.pth`` line naming this environment's
+site-packages (the ``.pth`` files there, this environment's editable install of lkbench among them, are not
+read that way), so nothing is downloaded.
 """
 
 from __future__ import annotations
