@@ -6,12 +6,17 @@ the largest single cost of an environment step. :class:`LaneLookupNetwork` evalu
 distance for all straight and circular lanes in a few numpy operations and returns the same
 index. Rounding can differ from highway-env's scalar arithmetic in the last bits, so where the
 best lanes are within :data:`TIE_M` of each other, highway-env's own per-lane distance decides
-between them, and the answer is always the one highway-env would give.
+between them, and the answer is always the one highway-env would give. While the road moves its
+vehicles (:meth:`LaneLookupNetwork.lanes_after_moving`), their look-ups are answered together after
+the last one has moved, one array operation for all of them.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, StraightLane
@@ -83,27 +88,46 @@ class _LaneTable:
             turn=stack(circular, "direction"),
         )
 
-    def distances(self, position: np.ndarray, heading: float | None) -> np.ndarray:
-        """highway-env's ``distance_with_heading`` (weight 1) to every lane, shape (n,)."""
-        x, y = float(position[0]), float(position[1])
-        distance = np.empty(len(self.indexes))
+    def distances(self, xy: np.ndarray, heading: np.ndarray | None) -> np.ndarray:
+        """highway-env's ``distance_with_heading`` (weight 1) from each of the points ``xy`` (p, 2), headed
+        ``heading`` (p,) (or None: no heading term), to every lane, shape (p, lanes)."""
+        x, y = xy[:, :1], xy[:, 1:]
+        heading = None if heading is None else heading[:, None]
+        distance = np.empty((len(xy), len(self.indexes)))
         if len(self.straight):
             dx, dy = x - self.start[:, 0], y - self.start[:, 1]
             along = dx * self.direction[:, 0] + dy * self.direction[:, 1]
             across = dx * self.direction_lateral[:, 0] + dy * self.direction_lateral[:, 1]
-            distance[self.straight] = self._outside(along, across, self.straight_length, heading, self.straight_heading)
+            distance[:, self.straight] = self._outside(
+                along, across, self.straight_length, heading, self.straight_heading
+            )
         if len(self.circular):
             dx, dy = x - self.center[:, 0], y - self.center[:, 1]
             phase = self.start_phase + _wrap_to_pi(np.arctan2(dy, dx) - self.start_phase)
             along = self.turn * (phase - self.start_phase) * self.radius
             across = self.turn * (self.radius - np.hypot(dx, dy))
             lane_heading = self.turn * along / self.radius + self.start_phase + np.pi / 2 * self.turn
-            distance[self.circular] = self._outside(along, across, self.circular_length, heading, lane_heading)
+            distance[:, self.circular] = self._outside(along, across, self.circular_length, heading, lane_heading)
         return distance
+
+    def closest(self, xy: np.ndarray, heading: np.ndarray | None) -> list[LaneIndex]:
+        """The lane highway-env's look-up picks for each of the points ``xy`` (p, 2) headed ``heading`` (p,)."""
+        distance = self.distances(xy, heading)
+        near = distance <= distance.min(axis=1, keepdims=True) + TIE_M
+        found = []
+        for point, row in enumerate(near):
+            candidates = np.flatnonzero(row)
+            best = int(candidates[0])
+            if len(candidates) > 1:  # within rounding of each other: highway-env's own distance decides
+                at = None if heading is None else float(heading[point])
+                exact = [self.lanes[i].distance_with_heading(xy[point], at) for i in candidates]
+                best = int(candidates[int(np.argmin(exact))])
+            found.append(self.indexes[best])
+        return found
 
     @staticmethod
     def _outside(
-        along: np.ndarray, across: np.ndarray, length: np.ndarray, heading: float | None, lane_heading: np.ndarray
+        along: np.ndarray, across: np.ndarray, length: np.ndarray, heading: np.ndarray | None, lane_heading: np.ndarray
     ) -> np.ndarray:
         # |lateral| + how far before the start or past the end (at most one is positive) + heading error
         distance = np.abs(across) + np.maximum(np.maximum(along - length, -along), 0.0)
@@ -123,20 +147,52 @@ class LaneLookupNetwork(RoadNetwork):
         super().__init__()
         self._table: _LaneTable | None = None
         self._table_built = False
+        # While vehicles move (lanes_after_moving): each one by its position array, and the look-ups it asked.
+        self._moving: dict[int, Any] | None = None
+        self._asked: list[tuple[Any, float]] = []
 
     def add_lane(self, _from: str, _to: str, lane: AbstractLane) -> None:
         super().add_lane(_from, _to, lane)
         self._table_built = False
 
-    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None) -> LaneIndex:
+    def _lane_table(self) -> _LaneTable | None:
         if not self._table_built:
             self._table, self._table_built = _LaneTable.of(self), True
-        table = self._table
+        return self._table
+
+    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None) -> LaneIndex:
+        table = self._lane_table()
         if table is None:
             return super().get_closest_lane_index(position, heading)
-        distance = table.distances(np.asarray(position, dtype=float), heading)
-        near = np.flatnonzero(distance <= distance.min() + TIE_M)
-        if len(near) == 1:
-            return table.indexes[int(near[0])]
-        exact = [table.lanes[i].distance_with_heading(position, heading) for i in near]
-        return table.indexes[int(near[int(np.argmin(exact))])]
+        moving = None if self._moving is None else self._moving.get(id(position))
+        if moving is not None and heading is not None:
+            self._asked.append((moving, float(heading)))
+            return moving.lane_index  # for now: lanes_after_moving sets the answer once every vehicle has moved
+        xy = np.asarray(position, dtype=float).reshape(1, 2)
+        return table.closest(xy, None if heading is None else np.array([float(heading)]))[0]
+
+    @contextmanager
+    def lanes_after_moving(self, vehicles: list) -> Iterator[None]:
+        """Answer the lane look-ups of ``vehicles`` while they move all together, after the last one has moved.
+
+        highway-env's ``Vehicle.step`` moves a vehicle and then looks up its closest lane, one vehicle after the
+        other, each from its own position and heading alone. Within this block such a look-up (known by the
+        vehicle's position array) returns the vehicle's lane before the move; on leaving it, every vehicle that
+        asked gets the lane index and lane its own look-up would have given, computed for all at once. The road
+        must not record history meanwhile (a recorded state would hold the lane before the move).
+        """
+        table = self._lane_table()
+        if table is None or self._moving is not None:
+            yield
+            return
+        self._moving, self._asked = {id(vehicle.position): vehicle for vehicle in vehicles}, []
+        try:
+            yield
+            asked = self._asked
+        finally:
+            self._moving, self._asked = None, []
+        if asked:
+            xy = np.array([vehicle.position for vehicle, _ in asked], dtype=float).reshape(-1, 2)
+            found = table.closest(xy, np.array([heading for _, heading in asked]))
+            for (vehicle, _), lane_index in zip(asked, found):
+                vehicle.lane_index, vehicle.lane = lane_index, self.get_lane(lane_index)

@@ -19,6 +19,7 @@ answers are always the ones highway-env would give.
 from __future__ import annotations
 
 import math
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,8 @@ from highway_env.road.lane import AbstractLane, CircularLane, StraightLane
 from highway_env.road.road import LaneIndex, Road
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
+
+from lkbench.lane_lookup import LaneLookupNetwork
 
 __all__ = ["TrafficRoad", "TIE_M"]
 
@@ -161,8 +164,11 @@ class TrafficRoad(Road):
     def step(self, dt: float) -> None:
         """highway-env's step: every vehicle moves, then each pair that may touch is checked for a collision."""
         self._projections, self._projected_entities = {}, ()  # they move
-        for vehicle in self.vehicles:
-            vehicle.step(dt)
+        # Their lane look-ups answered together once all have moved (the same answers, one array operation).
+        together = isinstance(self.network, LaneLookupNetwork) and not self.record_history
+        with self.network.lanes_after_moving(self.vehicles) if together else nullcontext():
+            for vehicle in self.vehicles:
+                vehicle.step(dt)
         entities = self.vehicles + self.objects
         movers = len(self.vehicles)
         if movers == 0 or len(entities) < 2:
