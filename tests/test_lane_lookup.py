@@ -68,3 +68,34 @@ def test_other_lane_types_use_highway_envs_loop():
     for position in ([50.0, 19.0], [10.0, 3.0], [90.0, 9.0]):
         point = np.array(position)
         assert network.get_closest_lane_index(point, 0.1) == highway_env_answer(network, point, 0.1)
+
+
+def test_the_lanes_of_vehicles_moving_together_are_those_each_would_look_up_alone():
+    from highway_env.vehicle.kinematics import Vehicle
+
+    from lkbench.traffic_road import TrafficRoad
+
+    network = build_network(load_scenario("curved-traffic"))
+    rng = np.random.default_rng(3)
+    lanes = [lane for ends in network.graph.values() for lanes in ends.values() for lane in lanes]
+    moved = 0
+    for _ in range(20):
+        road = TrafficRoad(network)
+        for lane in rng.choice(len(lanes), 8):
+            s = rng.uniform(0, lanes[lane].length)
+            heading = lanes[lane].heading_at(s) + rng.uniform(-0.3, 0.3)
+            vehicle = Vehicle(road, lanes[lane].position(s, rng.uniform(-3, 3)), heading, rng.uniform(0, 15))
+            vehicle.action = {"steering": rng.uniform(-0.5, 0.5), "acceleration": 0.0}
+            road.vehicles.append(vehicle)
+        before = [vehicle.lane_index for vehicle in road.vehicles]
+        with network.lanes_after_moving(road.vehicles):  # asked about while they move: the lane before the move
+            assert network.get_closest_lane_index(road.vehicles[0].position, 0.0) == before[0]
+            assert network.get_closest_lane_index(road.vehicles[0].position.copy(), 0.0) == highway_env_answer(
+                network, road.vehicles[0].position, 0.0
+            )  # not a moving vehicle's position: answered at once
+        road.step(1.0)  # long steps, so that lanes change
+        for vehicle, was in zip(road.vehicles, before):
+            alone = highway_env_answer(network, vehicle.position, vehicle.heading)
+            assert vehicle.lane_index == alone and vehicle.lane is network.get_lane(alone)
+            moved += was != alone
+    assert moved > 10
