@@ -271,12 +271,16 @@ def shown_method(method: str, config: dict) -> str:
     """The name a run's evaluations are grouped and shown under: the method's, with ``(captioner C)``
     when it observes the captions and its scenario's captioner is not ``template`` (the default),
     ``(N training levels)`` when it trained on a scenario family's first N levels (not on every one), and
-    ``(CAPS temporal T, spatial S)`` when it learned with the smoothness terms on (those that are)."""
+    ``(CAPS temporal T, spatial S)`` when it learned with the smoothness terms on (those that are), and
+    ``(headway reward M s)`` when its scenario's reward has the headway term (not the paper's reward)."""
     levels = config.get("train_levels")
     shown = f"{method} ({levels} training level{'s' * (levels != 1)})" if levels is not None else method
     settings = config.get("method_settings") or {}
     caps = [f"{term} {settings[f'caps_{term}']:g}" for term in ("temporal", "spatial") if settings.get(f"caps_{term}")]
     shown += f" (CAPS {', '.join(caps)})" * bool(caps)
+    headway = ((config.get("scenario") or {}).get("reward") or {}).get("headway")
+    if headway:
+        shown += f" (headway reward {headway['min_s']:g} s)"
     captioner = ((config.get("scenario") or {}).get("semantic") or {}).get("captioner", "template")
     try:
         observes_captions = get_method(method).uses_semantic

@@ -228,7 +228,7 @@ def test_bench_captioner_reports_every_condition(tmp_path):
     assert result["ms_per_caption"] > 0
 
 
-def test_compare_shows_a_run_with_another_captioner_or_with_caps_as_its_own_row():
+def test_compare_shows_a_run_with_another_captioner_caps_or_reward_as_its_own_row():
     from lkbench.aggregate import shown_method
 
     learned = {"scenario": {"semantic": {"captioner": "learned"}}}
@@ -237,6 +237,8 @@ def test_compare_shows_a_run_with_another_captioner_or_with_caps_as_its_own_row(
     assert shown_method("ppo-pid", learned) == "ppo-pid"  # it does not observe the captions
     caps = {"method_settings": {"caps_temporal": 0.1, "caps_spatial": 0.0, "caps_spatial_sigma": 0.05}, **learned}
     assert shown_method("blip-fuseppo", caps) == "blip-fuseppo (CAPS temporal 0.1) (captioner learned)"
-    plain = {"method_settings": {"caps_temporal": 0.0, "caps_spatial": 0.0}}
+    plain = {"method_settings": {"caps_temporal": 0.0, "caps_spatial": 0.0}, "scenario": {"reward": {"headway": None}}}
     assert shown_method("ddpg", plain) == "ddpg"
+    headway = {"scenario": {"reward": {"headway": {"min_s": 1.5, "weight": 0.3}}}}
+    assert shown_method("blip-fuseppo", headway) == "blip-fuseppo (headway reward 1.5 s)"
     assert shown_method("my-policy", learned) == "my-policy"  # an outside policy keeps its user's name

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Remakes results/driving-quality (issue 41's experiments): sweep-caps.yaml (blip-fuseppo, vl-safe and ddpg with
-# both CAPS terms at 0.1) and sweep-headway.yaml (blip-fuseppo trained on curved-traffic-headway), seeds 0-2 at the
+# both CAPS terms at 0.1) and sweep-headway.yaml (blip-fuseppo trained with the headway term), seeds 0-2 at the
 # standard budget, two runs side by side, then `lkbench compare` of them beside results/standard's seeds 0-2 of the
 # same methods and pid (the runs without: nothing in their code path has changed since, and their committed logs
 # hold what the driving-quality metrics need). Many hours (a CAPS update forwards up to three times the
