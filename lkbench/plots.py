@@ -239,7 +239,10 @@ def generalisation_heatmap(
     rates = ("departure_rate", "failure_rate")
     # One panel above the other: side by side, six scenarios made a strip too wide to read at a page's width.
     fig, axes = plt.subplots(
-        len(panels), 1, figsize=(1.6 * len(scenarios) + 3.5, len(panels) * (0.5 * len(methods) + 2.4))
+        len(panels),
+        1,
+        figsize=(1.6 * len(scenarios) + 3.5, len(panels) * (0.5 * len(methods) + 2.4)),
+        layout="constrained",  # room for the figure's title above the first panel's
     )
     for ax, (key, (label, fmt)) in zip(axes, panels.items()):
         values = np.full((len(methods), len(scenarios)), np.nan)
