@@ -109,8 +109,10 @@ def _cmd_reward_profile(args) -> int:
 
 
 def _cmd_scenarios(args) -> int:
-    for name, scenario in shipped_scenarios().items():
-        print(f"{name:<20} {scenario.description}")
+    shipped = shipped_scenarios()
+    width = max(map(len, shipped))  # the names in one column, the longest one included
+    for name, scenario in shipped.items():
+        print(f"{name:<{width}}  {scenario.description}")
     return 0
 
 
