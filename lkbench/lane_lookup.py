@@ -88,17 +88,16 @@ class _LaneTable:
             turn=stack(circular, "direction"),
         )
 
-    def distances(self, xy: np.ndarray, heading: np.ndarray | None) -> np.ndarray:
-        """highway-env's ``distance_with_heading`` (weight 1) from each of the points ``xy`` (p, 2), headed
-        ``heading`` (p,) (or None: no heading term), to every lane, shape (p, lanes)."""
-        x, y = xy[:, :1], xy[:, 1:]
-        heading = None if heading is None else heading[:, None]
-        distance = np.empty((len(xy), len(self.indexes)))
+    def distances(self, x: Any, y: Any, heading: Any) -> np.ndarray:
+        """highway-env's ``distance_with_heading`` (weight 1) to every lane: from one point (``x``, ``y`` and
+        ``heading`` floats, ``heading`` None for no heading term), shape (lanes,); or from p points (each a
+        (p, 1) column), shape (p, lanes). One point as floats: numpy's scalar arithmetic costs least."""
+        distance = np.empty((len(self.indexes),) if np.ndim(x) == 0 else (len(x), len(self.indexes)))
         if len(self.straight):
             dx, dy = x - self.start[:, 0], y - self.start[:, 1]
             along = dx * self.direction[:, 0] + dy * self.direction[:, 1]
             across = dx * self.direction_lateral[:, 0] + dy * self.direction_lateral[:, 1]
-            distance[:, self.straight] = self._outside(
+            distance[..., self.straight] = self._outside(
                 along, across, self.straight_length, heading, self.straight_heading
             )
         if len(self.circular):
@@ -107,27 +106,29 @@ class _LaneTable:
             along = self.turn * (phase - self.start_phase) * self.radius
             across = self.turn * (self.radius - np.hypot(dx, dy))
             lane_heading = self.turn * along / self.radius + self.start_phase + np.pi / 2 * self.turn
-            distance[:, self.circular] = self._outside(along, across, self.circular_length, heading, lane_heading)
+            distance[..., self.circular] = self._outside(along, across, self.circular_length, heading, lane_heading)
         return distance
 
-    def closest(self, xy: np.ndarray, heading: np.ndarray | None) -> list[LaneIndex]:
-        """The lane highway-env's look-up picks for each of the points ``xy`` (p, 2) headed ``heading`` (p,)."""
-        distance = self.distances(xy, heading)
-        near = distance <= distance.min(axis=1, keepdims=True) + TIE_M
-        found = []
-        for point, row in enumerate(near):
-            candidates = np.flatnonzero(row)
-            best = int(candidates[0])
-            if len(candidates) > 1:  # within rounding of each other: highway-env's own distance decides
-                at = None if heading is None else float(heading[point])
-                exact = [self.lanes[i].distance_with_heading(xy[point], at) for i in candidates]
-                best = int(candidates[int(np.argmin(exact))])
-            found.append(self.indexes[best])
-        return found
+    def closest(self, x: Any, y: Any, heading: Any) -> list[LaneIndex]:
+        """The lane highway-env's look-up picks for each point (as :meth:`distances` takes them)."""
+        distance = self.distances(x, y, heading)
+        if distance.ndim == 1:
+            return [self._pick(distance, x, y, heading)]
+        headings = [None] * len(distance) if heading is None else heading[:, 0].tolist()
+        return [self._pick(row, x[i, 0], y[i, 0], headings[i]) for i, row in enumerate(distance)]
+
+    def _pick(self, distance: np.ndarray, x: float, y: float, heading: float | None) -> LaneIndex:
+        """The lane of the least ``distance`` (lanes,) from the point (x, y); lanes within rounding of it are
+        decided by highway-env's own distance."""
+        candidates = np.flatnonzero(distance <= distance.min() + TIE_M)
+        if len(candidates) > 1:
+            exact = [self.lanes[i].distance_with_heading(np.array([x, y]), heading) for i in candidates]
+            return self.indexes[int(candidates[int(np.argmin(exact))])]
+        return self.indexes[int(candidates[0])]
 
     @staticmethod
     def _outside(
-        along: np.ndarray, across: np.ndarray, length: np.ndarray, heading: np.ndarray | None, lane_heading: np.ndarray
+        along: np.ndarray, across: np.ndarray, length: np.ndarray, heading: Any, lane_heading: np.ndarray
     ) -> np.ndarray:
         # |lateral| + how far before the start or past the end (at most one is positive) + heading error
         distance = np.abs(across) + np.maximum(np.maximum(along - length, -along), 0.0)
@@ -168,8 +169,7 @@ class LaneLookupNetwork(RoadNetwork):
         if moving is not None and heading is not None:
             self._asked.append((moving, float(heading)))
             return moving.lane_index  # for now: lanes_after_moving sets the answer once every vehicle has moved
-        xy = np.asarray(position, dtype=float).reshape(1, 2)
-        return table.closest(xy, None if heading is None else np.array([float(heading)]))[0]
+        return table.closest(float(position[0]), float(position[1]), None if heading is None else float(heading))[0]
 
     @contextmanager
     def lanes_after_moving(self, vehicles: list) -> Iterator[None]:
@@ -193,6 +193,6 @@ class LaneLookupNetwork(RoadNetwork):
             self._moving, self._asked = None, []
         if asked:
             xy = np.array([vehicle.position for vehicle, _ in asked], dtype=float).reshape(-1, 2)
-            found = table.closest(xy, np.array([heading for _, heading in asked]))
+            found = table.closest(xy[:, :1], xy[:, 1:], np.array([[heading] for _, heading in asked]))
             for (vehicle, _), lane_index in zip(asked, found):
                 vehicle.lane_index, vehicle.lane = lane_index, self.get_lane(lane_index)
