@@ -158,7 +158,8 @@ def driving_quality(aggregates: list[Aggregate], path: Path, title: str, referen
     that no method has a value for says why instead."""
     methods = [a.group.method for a in aggregates]
     columns = len(DRIVING_QUALITY_PANELS) // 2
-    fig, axes = plt.subplots(2, columns, figsize=(columns * (0.62 * len(methods) + 1.8), 8.6))
+    # At least 12.5 in wide: with two or three methods the title and the panels' two-line titles were cut off.
+    fig, axes = plt.subplots(2, columns, figsize=(max(columns * (0.62 * len(methods) + 1.8), 12.5), 8.6))
     x = np.arange(len(methods))
     for ax, (key, (label, unit)) in zip(axes.ravel(), DRIVING_QUALITY_PANELS.items()):
         smoothness = key in list(DRIVING_QUALITY_PANELS)[:columns]
