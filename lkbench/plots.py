@@ -113,7 +113,9 @@ def safety_bars(aggregates: list[Aggregate], path: Path, title: str) -> None:
     }
     methods = [a.group.method for a in aggregates]
     width = 0.8 / len(keys)
-    fig, ax = plt.subplots(figsize=(1.2 * len(methods) + 4, 4.5))
+    # Constrained: the legend beside the axes and the title both inside the figure (with two methods the title
+    # was cut off).
+    fig, ax = plt.subplots(figsize=(max(1.2 * len(methods) + 4, 8.0), 4.5), layout="constrained")
     for i, (key, label) in enumerate(keys.items()):
         mean = np.array([a.mean[key] for a in aggregates])
         low = np.array([a.ci95[key][0] for a in aggregates])
