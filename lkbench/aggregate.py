@@ -275,13 +275,14 @@ def shown_method(method: str, config: dict) -> str:
     ``(headway reward M s)`` when its scenario's reward has the headway term (not the paper's reward)."""
     levels = config.get("train_levels")
     shown = f"{method} ({levels} training level{'s' * (levels != 1)})" if levels is not None else method
-    settings = config.get("method_settings") or {}
+    settings, scenario = config.get("method_settings") or {}, config.get("scenario") or {}
     caps = [f"{term} {settings[f'caps_{term}']:g}" for term in ("temporal", "spatial") if settings.get(f"caps_{term}")]
-    shown += f" (CAPS {', '.join(caps)})" * bool(caps)
-    headway = ((config.get("scenario") or {}).get("reward") or {}).get("headway")
+    if caps:
+        shown += f" (CAPS {', '.join(caps)})"
+    headway = (scenario.get("reward") or {}).get("headway")
     if headway:
         shown += f" (headway reward {headway['min_s']:g} s)"
-    captioner = ((config.get("scenario") or {}).get("semantic") or {}).get("captioner", "template")
+    captioner = (scenario.get("semantic") or {}).get("captioner", "template")
     try:
         observes_captions = get_method(method).uses_semantic
     except UnknownMethod:  # an outside policy, named by its user, or a plugin not installed here
