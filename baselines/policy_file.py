@@ -4,8 +4,9 @@ The record (:func:`describe_policy`) names the policy's class and holds its cons
 JSON: spaces (``Dict`` of ``Box``) as their bounds, shape and dtype, classes (the feature extractor,
 the activation, the optimiser) as ``module:qualname``, the rest as they are. The weights are the
 policy's ``state_dict`` saved by ``torch.save`` and read back with ``weights_only=True``, so reading
-them runs no pickled code. Neither holds an optimiser's state, a replay buffer or a rollout buffer:
-only what acting (and fine-tuning from these weights) needs.
+them runs no pickled code. Neither holds an optimiser's state, a replay buffer, a rollout buffer or the
+target networks of an off-policy learner (TD3, DDPG, SAC): only what acting (and fine-tuning from these
+weights) needs; a rebuilt policy's target networks start as copies of its online ones, as a new one's do.
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ __all__ = ["describe_policy", "rebuild_policy", "policy_weights", "PolicyFileErr
 
 _SKIPPED = frozenset({"lr_schedule"})
 """Constructor parameters not recorded: the learning-rate schedule is training's (a constant stands in)."""
+_TARGETS = {"actor_target": "actor", "critic_target": "critic"}
+"""stable-baselines3's target networks and the online network each one lags behind: read by training alone
+(the critic's bootstrap targets), so not exported; half of a DDPG policy's weights."""
 
 
 class PolicyFileError(ValueError):
@@ -116,11 +120,12 @@ def describe_policy(policy: BasePolicy) -> dict[str, Any]:
 
 
 def policy_weights(policy: BasePolicy) -> bytes:
-    """``policy``'s ``state_dict`` as the bytes of a ``torch.save`` file (the same bytes for the same weights).
+    """``policy``'s ``state_dict`` as the bytes of a ``torch.save`` file (the same bytes for the same weights),
+    without its target networks.
 
     :raises PolicyFileError: a floating-point weight that is not float32 (exact results need the weights as trained).
     """
-    state = policy.state_dict()
+    state = {key: value for key, value in policy.state_dict().items() if key.split(".")[0] not in _TARGETS}
     other = sorted({str(t.dtype) for t in state.values() if t.is_floating_point() and t.dtype != torch.float32})
     if other:
         raise PolicyFileError(f"weights of dtype {', '.join(other)} (allowed: float32)")
@@ -140,7 +145,7 @@ def rebuild_policy(record: dict[str, Any], weights: Path) -> BasePolicy:
     so loading a policy leaves the caller's random stream where it was.
 
     :raises PolicyFileError: a class that does not import, parameters it does not take, a weights file that
-        is not a ``state_dict`` of exactly this network's tensors.
+        is not a ``state_dict`` of exactly this network's tensors (less its target networks, or with them).
     """
     cls = _imported(str(record.get("class")))
     if not issubclass(cls, BasePolicy):
@@ -160,8 +165,16 @@ def rebuild_policy(record: dict[str, Any], weights: Path) -> BasePolicy:
     if not isinstance(state, dict):
         raise PolicyFileError(f"holds a {type(state).__name__}, not a state_dict")
     try:
-        policy.load_state_dict(state, strict=True)
+        keys = policy.load_state_dict(state, strict=False)
     except RuntimeError as exc:
         raise PolicyFileError(f"not this network's weights ({' '.join(str(exc).split())[:300]})") from None
+    missing = [key for key in keys.missing_keys if key.split(".")[0] not in _TARGETS]
+    for problem, names in (("missing", missing), ("unexpected", keys.unexpected_keys)):
+        if names:
+            shown = ", ".join(names[:3])
+            raise PolicyFileError(f"not this network's weights ({len(names)} tensors {problem}: {shown})")
+    for target, online in _TARGETS.items():
+        if any(key.startswith(f"{target}.") for key in keys.missing_keys):
+            getattr(policy, target).load_state_dict(getattr(policy, online).state_dict())
     policy.set_training_mode(False)
     return policy

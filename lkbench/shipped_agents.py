@@ -1,11 +1,12 @@
 """Shipped agents: trained policies that come with lkbench, each a weights file and a JSON card.
 
 An agent is the final policy of one finished run (``lkbench agents export RUN_DIR --name NAME``): its
-network's ``state_dict`` (``NAME.pt``, float32, no optimiser state, no buffers of training) and its card
-(``NAME.json``): the method and settings it was trained with, its observation, the scenario it trained on
-(whose sensing, reward and termination its evaluations keep), budget, steps, seed, the run's committed
-evaluations (metrics with their 95 % intervals, per scenario), the run folder it came from, the machine it
-trained on, the weights' SHA-256 and size, and how to rebuild its network (:mod:`baselines.policy_file`).
+network's ``state_dict`` (``NAME.pt``, float32, no optimiser state, no buffers of training, no target
+networks) and its card (``NAME.json``): the method and settings it was trained with, its observation,
+the scenario it trained on (whose sensing, reward and termination its evaluations keep), budget, steps,
+seed, the run's committed evaluations (metrics with their 95 % intervals, per scenario), the run folder it
+came from, the machine it trained on, the weights' SHA-256 and size, and how to rebuild its network
+(:mod:`baselines.policy_file`).
 
 The catalogue is the folder :data:`AGENTS_DIR` inside the package (the wheel ships it). ``agent:NAME``
 names a shipped agent wherever a policy is accepted (``lkbench eval --policy``), ``agent:PATH.json`` an

@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 import torch
 
+from baselines.policy_file import PolicyFileError, rebuild_policy
 from baselines.precision import cpu_model, kernel_isa
 from lkbench.cli import main
 from lkbench.metrics import METRIC_KEYS
@@ -234,3 +235,18 @@ def test_an_exported_agent_evaluates_exactly_as_its_runs_own_model(method, tiny_
 
     assert main(["agents", "export", str(run), "--name", f"tiny-{method}", "--out", str(tmp_path / "agents")]) == 2
     _one_error_line(capsys, "--out: ", "already holds tiny-", "--replace")
+
+
+def test_a_ddpg_agent_leaves_its_target_networks_out_and_rebuilds_them_from_the_online_ones(tiny_runs, tmp_path):
+    out = tmp_path / "agents"
+    for method in ("ppo", "ddpg"):
+        assert main(["agents", "export", str(tiny_runs / method), "--name", f"tiny-{method}", "--out", str(out)]) == 0
+    weights = torch.load(out / "tiny-ddpg.pt", weights_only=True)
+    assert not [key for key in weights if key.startswith(("actor_target.", "critic_target."))]
+    policy = load_agent(f"agent:{out / 'tiny-ddpg.json'}")
+    for target, online in ((policy.actor_target, policy.actor), (policy.critic_target, policy.critic)):
+        for (name, value), (_, copied) in zip(online.state_dict().items(), target.state_dict().items(), strict=True):
+            assert torch.equal(value, copied), name
+    # Another network's weights are refused, naming what does not fit.
+    with pytest.raises(PolicyFileError, match=r"not this network's weights \(\d+ tensors missing: "):
+        rebuild_policy(agent_card(f"agent:{out / 'tiny-ddpg.json'}").data["policy"], out / "tiny-ppo.pt")
