@@ -10,8 +10,9 @@ eval_training_levels: true
 eval_scenarios: [curved-traffic, night-rain, fog-worn-markings, dense-traffic]
 eval_trials: 20
 eval_trials_per_scenario: {curved-traffic: 100}
+# One run at a time on one core, beside reproduce.sh's other lane (sweep.yaml's runs) on the other.
 workers: 1
-threads: 2
+threads: 1
 compare: false
 out: results/generalisation/runs-learned-captioner
 set: [precision=fp32, scenario.semantic.captioner=learned]

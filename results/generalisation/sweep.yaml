@@ -12,9 +12,11 @@ eval_training_levels: true
 eval_scenarios: [curved-traffic, night-rain, fog-worn-markings, dense-traffic]
 eval_trials: 20
 eval_trials_per_scenario: {curved-traffic: 100}
-# One run at a time on both cores: its training's torch threads, its evaluation's processes.
+# One run at a time on one core (its training's torch thread, its evaluation's process), beside reproduce.sh's
+# other lane on the other core. Seed 0's five runs trained with threads: 2 (before 2026-12-24, their status.json):
+# a run repeats bit for bit only with its own thread count, so a remake trains those anew, another draw of each.
 workers: 1
-threads: 2
+threads: 1
 compare: false
 out: results/generalisation/runs
 # Every seed in one precision, whatever the CPU (auto would pick bf16 on AMX machines only).
