@@ -31,6 +31,11 @@ _TARGETS = {"actor_target": "actor", "critic_target": "critic"}
 (the critic's bootstrap targets), so not exported; half of a DDPG policy's weights."""
 
 
+def _network(key: str) -> str:
+    """The sub-network a ``state_dict`` key belongs to (``actor_target.mu.0.weight``: ``actor_target``)."""
+    return key.split(".")[0]
+
+
 class PolicyFileError(ValueError):
     """A record or weights file that does not rebuild a policy; the message says what is wrong."""
 
@@ -125,7 +130,7 @@ def policy_weights(policy: BasePolicy) -> bytes:
 
     :raises PolicyFileError: a floating-point weight that is not float32 (exact results need the weights as trained).
     """
-    state = {key: value for key, value in policy.state_dict().items() if key.split(".")[0] not in _TARGETS}
+    state = {key: value for key, value in policy.state_dict().items() if _network(key) not in _TARGETS}
     other = sorted({str(t.dtype) for t in state.values() if t.is_floating_point() and t.dtype != torch.float32})
     if other:
         raise PolicyFileError(f"weights of dtype {', '.join(other)} (allowed: float32)")
@@ -168,13 +173,12 @@ def rebuild_policy(record: dict[str, Any], weights: Path) -> BasePolicy:
         keys = policy.load_state_dict(state, strict=False)
     except RuntimeError as exc:
         raise PolicyFileError(f"not this network's weights ({' '.join(str(exc).split())[:300]})") from None
-    missing = [key for key in keys.missing_keys if key.split(".")[0] not in _TARGETS]
+    missing = [key for key in keys.missing_keys if _network(key) not in _TARGETS]
     for problem, names in (("missing", missing), ("unexpected", keys.unexpected_keys)):
         if names:
             shown = ", ".join(names[:3])
             raise PolicyFileError(f"not this network's weights ({len(names)} tensors {problem}: {shown})")
-    for target, online in _TARGETS.items():
-        if any(key.startswith(f"{target}.") for key in keys.missing_keys):
-            getattr(policy, target).load_state_dict(getattr(policy, online).state_dict())
+    for target in {_network(key) for key in keys.missing_keys} & _TARGETS.keys():
+        getattr(policy, target).load_state_dict(getattr(policy, _TARGETS[target]).state_dict())
     policy.set_training_mode(False)
     return policy

@@ -16,7 +16,7 @@ HERE=results/generalisation
 SEEDS=${SEEDS:-0 1 2}
 # Each finished learner's policy as a compact agent in $HERE/agents (evaluate it with
 # --policy agent:$HERE/agents/NAME.json), once: procedural-family__ppo__seed1__levels10 -> procedural-ppo-seed1-levels10.
-export_agents() {  # RUNS_FOLDER NAME_SUFFIX
+export_and_compact() {  # RUNS_FOLDER NAME_SUFFIX
   for run in "$1"/procedural-family__*; do
     case "$run" in *__pid__* | *__pid-sensors__*) continue ;; esac
     grep -q '"state": "complete"' "$run/status.json" 2>/dev/null || continue
@@ -31,15 +31,15 @@ export_agents() {  # RUNS_FOLDER NAME_SUFFIX
 learners() {
   for seed in $SEEDS; do
     "$LKBENCH" sweep "$HERE/sweep.yaml" --seeds "$seed"
-    export_agents "$HERE/runs" ""
+    export_and_compact "$HERE/runs" ""
   done
 }
 variants() {
   for seed in $SEEDS; do
     "$LKBENCH" sweep "$HERE/sweep-learned-captioner.yaml" --seeds "$seed"
-    export_agents "$HERE/runs-learned-captioner" "-learned-captioner"
+    export_and_compact "$HERE/runs-learned-captioner" "-learned-captioner"
     "$LKBENCH" sweep "$HERE/sweep-levels.yaml" --seeds "$seed"
-    export_agents "$HERE/runs-levels" ""
+    export_and_compact "$HERE/runs-levels" ""
   done
 }
 "$LKBENCH" sweep "$HERE/sweep-references.yaml"  # pid and pid-sensors: evaluations only, minutes
