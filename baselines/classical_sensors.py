@@ -3,7 +3,8 @@
 It sees what the learners see and nothing else: each step's observation (the camera image, the LiDAR
 scan, the PID feature) and its own commands. Settings come from the scenario's sensing sections (the
 camera, the LiDAR, the lane width the detector assumes, the actions' limits, the policy period, the
-target speed), never from its road, its traffic or the simulator (:class:`SensorSpec` holds no more).
+target speed), never from its road, its traffic or the simulator (:class:`SensorSpec` holds no more); on a
+scenario family, from the level it drives (the registry builds one controller per level).
 
 Perception: lkbench's own Hough detector (:mod:`lkbench.sensors.lane_detector`) on the observation's
 image, unsmoothed, gives each frame's lane offset, heading error and, where the paint allows, the

@@ -20,8 +20,9 @@ from baselines.classical_sensors import (
 )
 from baselines.registry import METHODS
 from lkbench.cli import main
+from lkbench.levels import TrialLevels
 from lkbench.plan import budget_scenario
-from lkbench.protocol import evaluation_scenario, method_env
+from lkbench.protocol import EVAL_SEED_BASE, evaluation_scenario, method_env
 from lkbench.scenario import load_scenario, scenario_from_dict
 from lkbench.sensors.lane_detector import LaneEstimate
 from lkbench.sensors.lidar import LidarScanner, normalise
@@ -213,3 +214,20 @@ def test_lkbench_runs_and_evaluates_it_under_the_protocol(tmp_path):
     result = json.loads((out / "eval.json").read_text())
     assert result["method"] == "pid-sensors" and result["trials"] == 2 and result["steps_trained"] == 0
     assert result["rmse_m"] < 0.06 and result["failure_rate"] == 0.0
+
+
+def test_on_a_family_each_level_is_driven_by_a_controller_built_for_that_level():
+    # The family's own lane width (4.0 m) is no level's: the detector would assume the wrong width.
+    family = evaluation_scenario(budget_scenario(load_scenario("procedural-family"), "standard"))
+    assert isinstance(METHOD.build_controller(standard("curved-traffic")), SensorLaneKeeper)
+    act = METHOD.build_controller(family)
+    env = method_env(METHOD, family, levels=TrialLevels(EVAL_SEED_BASE))
+    widths = []
+    for trial in (0, 1):
+        obs, _ = env.reset(seed=EVAL_SEED_BASE + trial)
+        act.reset()
+        act(obs, env)
+        widths.append(act.level_controller.spec.lane_width_m)
+        assert widths[-1] == env.unwrapped.scenario.road.lane_width_m != family.road.lane_width_m
+    env.close()
+    assert widths[0] != widths[1]

@@ -23,6 +23,7 @@ from baselines.registry.methods import (
     REFERENCE_KINDS,
     VL_SAFE,
     Learner,
+    LevelController,
     Method,
     method_label,
     outside_method,
@@ -41,6 +42,7 @@ from baselines.registry.settings import (
 __all__ = [
     "Method",
     "Learner",
+    "LevelController",
     "Departure",
     "METHODS",
     "MIRROR_PPO",

@@ -16,6 +16,7 @@ from baselines.registry.settings import DDPGSettings, PPOSettings, VLSafeSetting
 
 __all__ = [
     "Learner",
+    "LevelController",
     "MIRROR_PPO",
     "VL_SAFE",
     "DDPG",
@@ -32,6 +33,31 @@ def _resolve(path: str) -> Any:
     """``module:attribute`` imported now (the learners' torch code loads on first use, not on import)."""
     module, _, attribute = path.partition(":")
     return getattr(importlib.import_module(module), attribute)
+
+
+class LevelController:
+    """A classical controller on a scenario family, built for each episode from the level it drives.
+
+    A controller takes its settings from the scenario it is built for (``pid-sensors``: the lane width its
+    detector assumes, the speed the car starts at); a family's own fields are no level's, so each level
+    gets a controller of its own, as the environment's sensors do. Call it as ``act(obs, env)``.
+
+    :param factory: builds the controller of one concrete scenario.
+    """
+
+    def __init__(self, factory: Any):
+        self.factory = factory
+        self.level_controller: Any = None
+        self.level_scenario: Any = None
+
+    def reset(self) -> None:
+        """Forget the episode: the next step builds the controller of the level the reset drew."""
+        self.level_controller = None
+
+    def __call__(self, obs: Any, env: Any) -> Any:
+        if self.level_controller is None or env.scenario is not self.level_scenario:
+            self.level_controller, self.level_scenario = self.factory(env.scenario), env.scenario
+        return self.level_controller(obs, env)
 
 
 @dataclass(frozen=True)
@@ -170,10 +196,12 @@ class Method:
         return self._learner().load(path, device=device, **kwargs)
 
     def build_controller(self, scenario) -> Any:
-        """A classical method's controller for ``scenario`` (:attr:`controller` imported now)."""
+        """A classical method's controller for ``scenario`` (:attr:`controller` imported now); on a scenario
+        family, one that is built again for each episode's level (:class:`LevelController`)."""
         if self.controller is None:
             raise ValueError(f"method {self.name} has no classical controller")
-        return _resolve(self.controller)(scenario)
+        factory = _resolve(self.controller)
+        return LevelController(factory) if scenario.family is not None else factory(scenario)
 
     @property
     def label(self) -> str:
