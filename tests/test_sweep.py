@@ -142,6 +142,11 @@ def test_a_broken_scenario_stops_the_sweep_before_any_run_and_finished_runs_are_
     assert (tmp_path / "out" / "tiny__pid__seed0" / "status.json").read_text() == finished
     record = json.loads((tmp_path / "out" / "sweep.json").read_text())
     assert len(record["outcomes"]) == 2 and record["spec"]["methods"] == ["pid"]
+    # An evaluation on another scenario cut short before its JSON (written last) is made again.
+    (tmp_path / "out" / "tiny__pid__seed1" / "eval-tiny.json").unlink()
+    third = {os.path.basename(o.folder): o.state for o in run_sweep(sweep, show=False)}
+    assert third == {"tiny__pid__seed0": "skipped", "tiny__pid__seed1": "done"}
+    assert (tmp_path / "out" / "tiny__pid__seed1" / "eval-tiny.json").is_file()
 
 
 def test_each_other_scenario_is_driven_with_its_own_trials_and_runs_fit_the_cores(tmp_path, scenarios):

@@ -278,7 +278,7 @@ def run_task(task: Task) -> Outcome:
             state: OutcomeState = _train_or_resume(task, folder)
             for other, trials in task.eval_scenarios:
                 scenario = load_scenario(other)
-                if not run.evaluation(scenario.name).episodes_path.is_file():
+                if not run.evaluation(scenario.name).finished():
                     trials = trials or read_json_file(run.evaluation().json_path)["trials"]
                     evaluate_run(folder, trials=trials, other=scenario, workers=task.threads)
                     state = "done"
