@@ -38,6 +38,7 @@ __all__ = [
     "check_level",
     "evaluation_name",
     "evaluated_on_label",
+    "driven_on_note",
 ]
 
 TEST_LEVELS = 100_000
@@ -253,3 +254,15 @@ def evaluated_on_label(scenario_name: str, trained_on: str, evaluated_on: list[s
         return scenario_name
     family = evaluation_name(trained_on, "training") in evaluated_on
     return f"{scenario_name} (test levels)" if family else f"{scenario_name} (trained on)"
+
+
+def driven_on_note(scenario_name: str, trained_on: str, evaluated_on: list[str]) -> str:
+    """What an evaluation drove, said beside its name in the report's headings: the scenario trained on, a
+    family's test levels or its training levels (where ``evaluated_on`` holds both), or another scenario."""
+    on_training_levels = evaluation_name(trained_on, "training")
+    if scenario_name == on_training_levels:
+        return "the levels trained on"
+    if scenario_name != trained_on:
+        return "another scenario"
+    family = on_training_levels in evaluated_on
+    return "its test levels, which no training drew" if family else "the scenario trained on"

@@ -30,6 +30,7 @@ from lkbench.claims import checks_from_frame
 from lkbench.clips import make_clips, read_clips
 from lkbench.compare import FIGURES, RECORD, RECORD_FORMAT
 from lkbench.errors import InputError
+from lkbench.levels import driven_on_note
 from lkbench.run_folder import RunInputError, read_json_file
 from lkbench.tables import DRIVING_QUALITY_METRICS, MATRIX_METRICS, TABLE_METRICS, interval_cell
 from lkbench.termination import FAILURES, EndReason
@@ -450,8 +451,9 @@ def _section(folder: Path, trained_on: str, files: Sequence[str], section: _Sect
     for name in tables:
         frame = pd.read_csv(folder / name)
         if section.by_scenario and "scenario" in frame.columns:
+            driven_on = [str(name) for name in frame["scenario"].unique()]
             for scenario, part in frame.groupby("scenario", sort=False):
-                shown = "the scenario trained on" if scenario == trained_on else "another scenario"
+                shown = driven_on_note(str(scenario), trained_on, driven_on)
                 rendered.append(f"<h4>Driven on {_code(str(scenario))} ({shown})</h4>")
                 rendered.append(_table(part.drop(columns="scenario")))
         else:

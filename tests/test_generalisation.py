@@ -170,7 +170,7 @@ def test_real_runs_on_a_family_give_the_gap_the_conditions_and_the_figure(tmp_pa
 
 
 def test_a_plain_scenario_trained_on_is_marked_so_and_a_family_its_test_levels():
-    from lkbench.levels import evaluated_on_label
+    from lkbench.levels import driven_on_note, evaluated_on_label
 
     plain = ["curved-traffic", "night-rain"]
     assert evaluated_on_label("curved-traffic", "curved-traffic", plain) == "curved-traffic (trained on)"
@@ -178,3 +178,8 @@ def test_a_plain_scenario_trained_on_is_marked_so_and_a_family_its_test_levels()
     family = [FAMILY, "night-rain", ON_TRAINING]
     assert evaluated_on_label(FAMILY, FAMILY, family) == f"{FAMILY} (test levels)"
     assert evaluated_on_label(ON_TRAINING, FAMILY, family) == ON_TRAINING
+    # the report's headings say the same in words
+    assert driven_on_note("curved-traffic", "curved-traffic", plain) == "the scenario trained on"
+    assert driven_on_note("night-rain", "curved-traffic", plain) == "another scenario"
+    assert driven_on_note(FAMILY, FAMILY, family) == "its test levels, which no training drew"
+    assert driven_on_note(ON_TRAINING, FAMILY, family) == "the levels trained on"
