@@ -451,7 +451,7 @@ def _section(folder: Path, trained_on: str, files: Sequence[str], section: _Sect
     for name in tables:
         frame = pd.read_csv(folder / name)
         if section.by_scenario and "scenario" in frame.columns:
-            driven_on = [str(name) for name in frame["scenario"].unique()]
+            driven_on = [str(scenario) for scenario in frame["scenario"].unique()]
             for scenario, part in frame.groupby("scenario", sort=False):
                 shown = driven_on_note(str(scenario), trained_on, driven_on)
                 rendered.append(f"<h4>Driven on {_code(str(scenario))} ({shown})</h4>")
