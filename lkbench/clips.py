@@ -1,7 +1,7 @@
 """Each method's trial 0 beside ``pid``'s, for a comparison's page (``lkbench report DIR --clips``).
 
 For every method trained and evaluated on one scenario of a comparison, trial 0 of the protocol is driven
-again with the camera recorded (:func:`~lkbench.trial_video.drive_first_trial`) and written beside
+again with the camera recorded (:func:`~lkbench.trial_video.drive_trial`) and written beside
 ``pid``'s drive of the same trial: one MP4 per method, ``DIR/clips/SCENARIO__METHOD.mp4``, the method on the
 left, each panel under its label (:class:`~lkbench.video.SideBySide`). ``DIR/clips/clips.json`` records
 what drove each clip, how each drive ended and whether the method's drive is the one its evaluation
@@ -185,7 +185,7 @@ def make_clips(
     :return: the clips' record.
     :raises InputError: ``clips/`` already holds clips and not ``replace``, or it cannot be written.
     """
-    from lkbench.trial_video import drive_first_trial  # torch and the environment: not for reading clips
+    from lkbench.trial_video import drive_trial  # torch and the environment: not for reading clips
 
     out = check_output_folder(Path(folder) / CLIPS_DIR, "--clips", (CLIPS_RECORD,), replace)
     earlier = read_clips(folder) if replace else None
@@ -214,7 +214,7 @@ def make_clips(
             pid = _Driver(METHODS[REFERENCE], drivers[0][1].scenario, None, 0, "its controller", None)
         log.info("clips: %s driving trial 0 on %s", REFERENCE, trained_on)
         frames: list[np.ndarray] = []
-        pid_rollout = drive_first_trial(pid.method, pid.scenario, pid.model, FirstEpisode(frames.append).on_step)
+        pid_rollout = drive_trial(pid.method, pid.scenario, pid.model, FirstEpisode(frames.append).on_step)
         right = _summary(pid_rollout, pid.run)
         for group, driver in drivers:
             name = f"{CLIPS_DIR}/{_slug(trained_on)}__{_slug(group['method'])}.mp4"
@@ -222,9 +222,7 @@ def make_clips(
             labels = (f"{group['label']} seed {driver.seed}", method_label(REFERENCE))
             with Mp4Writer(Path(folder) / name, driver.scenario.episode.policy_hz, CLIP_CRF) as writer:
                 beside = SideBySide(writer, frames, labels)
-                rollout = drive_first_trial(
-                    driver.method, driver.scenario, driver.model, FirstEpisode(beside.append).on_step
-                )
+                rollout = drive_trial(driver.method, driver.scenario, driver.model, FirstEpisode(beside.append).on_step)
                 beside.finish()
             clips.append(
                 {

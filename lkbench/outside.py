@@ -90,6 +90,7 @@ def evaluate_policy(
     command: tuple[str, ...] = (),
     replace: bool = False,
     video: Path | None = None,
+    video_trial: int = 0,
 ) -> dict[str, Any]:
     """Evaluate ``policy`` on ``scenario`` with the protocol and write the run folder ``out``; returns the
     evaluation (``eval.json``). Bad input is a :class:`RunInputError` raised before anything is written.
@@ -104,8 +105,9 @@ def evaluate_policy(
     :param workers: processes that step a ``predict`` policy's environments (the results do not depend on it).
     :param replace: replace a finished run folder at ``out`` (one whose evaluation failed or was interrupted is
         started over without it: it holds no result), and an existing ``video``.
-    :param video: an MP4 file (outside ``out``) to write the camera of trial 0 to, driven again after the
-        evaluation exactly as it drove it (:mod:`lkbench.trial_video`).
+    :param video: an MP4 file (outside ``out``) to write the camera of trial ``video_trial`` to, driven again
+        after the evaluation exactly as it drove it (:mod:`lkbench.trial_video`).
+    :param video_trial: which of the evaluation's trials the video shows (its number in the logs).
     """
     from lkbench.semantic import check_semantic
 
@@ -131,6 +133,8 @@ def evaluate_policy(
     model = outside_driver(policy, method, scenario)
     if video is not None:
         video = _checked_video(Path(video), Path(out), replace)
+        if not 0 <= video_trial < trials:
+            raise RunInputError(f"--video-trial: {video_trial} (allowed: 0..{trials - 1}, a trial of this evaluation)")
 
     run = RunFolder(out)
     run.create(start_over=True, replace=replace)
@@ -175,10 +179,10 @@ def evaluate_policy(
         finished = time.time()
         run.write_status("complete", started_unix=started, finished_unix=finished, wall_s=finished - started)
     if video is not None:
-        # After the folder is complete: the video is a view of its trial 0, not part of its result.
-        from lkbench.trial_video import record_first_trial  # torch and the environment, as evaluate's
+        # After the folder is complete: the video is a view of one of its trials, not part of its result.
+        from lkbench.trial_video import record_trial  # torch and the environment, as evaluate's
 
-        record_first_trial(method, scenario, model, video)
+        record_trial(method, scenario, model, video, video_trial)
     return result
 
 

@@ -222,7 +222,13 @@ def test_a_model_of_another_camera_is_refused_before_any_trial(runs, tmp_path, c
         (["--policy", PID, "--budget", "huge"], "--budget: 'huge' (allowed: smoke, quick, standard, paper)"),
         (["--policy", PID, "--set", "learning_rate=1"], "--set: learning_rate: an outside policy has no settings"),
         (["--policy", PID, "--checkpoints"], "--policy: not with --checkpoints"),
+        (["--policy", PID, "--video-trial", "1"], "--video-trial: only with --video OUT.mp4"),
+        (
+            ["--policy", PID, "--trials", "2", "--video", "/tmp/lkbench-never-written.mp4", "--video-trial", "2"],
+            "--video-trial: 2 (allowed: 0..1, a trial of this evaluation)",
+        ),
         (["somewhere", "--name", "mine"], "--name: only with --policy SPEC"),
+        (["somewhere", "--video-trial", "1"], "--video-trial: only with --policy SPEC"),
         ([], "a run folder DIR, or --policy SPEC, is required"),
     ],
 )

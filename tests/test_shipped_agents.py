@@ -20,7 +20,7 @@ from lkbench.policies import load_outside_policy
 from lkbench.protocol import EVAL_BATCH, EVAL_SEED_BASE, method_env, outside_driver
 from lkbench.runner import execute_run
 from lkbench.shipped_agents import AGENTS_DIR, agent_card, load_agent
-from lkbench.trial_video import record_first_trial
+from lkbench.trial_video import record_trial
 from tests.test_runner import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -224,10 +224,15 @@ def test_an_exported_agent_evaluates_exactly_as_its_runs_own_model(method, tiny_
     # The video's drive is the evaluation's trial 0.
     policy = load_outside_policy(f"agent:{card_path}")
     scenario, row = agent_scenario(card, card.training_scenario()), policy.method("agent:x")
-    replay = record_first_trial(row, scenario, outside_driver(policy, row, scenario), tmp_path / "again.mp4")
+    replay = record_trial(row, scenario, outside_driver(policy, row, scenario), tmp_path / "again.mp4")
     logged = pd.read_parquet(run / "eval_steps.parquet")
     replayed = replay.steps.astype(logged.dtypes.to_dict())  # its floats as the log stores them (float32)
     pd.testing.assert_frame_equal(replayed, logged[logged["trial"] == 0].reset_index(drop=True))
+    # And trial 1's (reset with its own seed, in its own row of the batch), numbered 0 in its rollout.
+    replay = record_trial(row, scenario, outside_driver(policy, row, scenario), tmp_path / "one.mp4", trial=1)
+    second = logged[logged["trial"] == 1].reset_index(drop=True).assign(trial=0)
+    assert len(second) > 0
+    pd.testing.assert_frame_equal(replay.steps.astype(logged.dtypes.to_dict()), second)
 
     # Its folder is driven again elsewhere, as any outside policy's is.
     assert main(["eval", str(out), "--scenario", "straight-clear", "--trials", "1", "--json"]) == 0

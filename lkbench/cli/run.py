@@ -101,7 +101,7 @@ def _resume_run(args) -> int:
     return 0
 
 
-POLICY_ONLY = ("algo", "vecnormalize", "observation", "name", "seed", "budget", "set", "out", "video")
+POLICY_ONLY = ("algo", "vecnormalize", "observation", "name", "seed", "budget", "set", "out", "video", "video_trial")
 """Options of ``lkbench eval`` that only an outside policy (``--policy``) takes."""
 
 
@@ -111,7 +111,7 @@ def _cmd_eval(args) -> int:
     check_cores("--workers", args.workers)
     if args.policy is not None:
         return _eval_policy(args)
-    given = [f"--{name}" for name in POLICY_ONLY if getattr(args, name) is not None]
+    given = [f"--{name.replace('_', '-')}" for name in POLICY_ONLY if getattr(args, name) is not None]
     if given:
         raise UsageError(f"{', '.join(given)}: only with --policy SPEC (a run folder records its own)")
     if args.run is None:
@@ -170,8 +170,11 @@ def _eval_policy(args) -> int:
     refused += ["--precision"] * (args.precision is not None)
     if refused:
         raise UsageError(f"--policy: not with {', '.join(refused)} (an outside policy is evaluated into --out)")
+    if args.video_trial is not None and not args.video:
+        raise UsageError("--video-trial: only with --video OUT.mp4 (it says which trial the video shows)")
     if args.video:
         check_output_file(args.video, "--video", (".mp4",), args.replace)
+    video_trial = args.video_trial or 0
     given = load_scenario(args.scenario) if args.scenario else None
     observation = None if args.observation is None else parse_observation(args.observation)
     policy = load_outside_policy(args.policy, args.algo, args.vecnormalize, observation)
@@ -197,10 +200,11 @@ def _eval_policy(args) -> int:
             command=command_line(),
             replace=args.replace,
             video=Path(args.video) if args.video else None,
+            video_trial=video_trial,
         )
     _print_evaluation(result, args.json, policy.origin)
     if not args.json:
-        print(f"wrote {out}" + (f" and {args.video} (the camera of trial 0)" if args.video else ""))
+        print(f"wrote {out}" + (f" and {args.video} (the camera of trial {video_trial})" if args.video else ""))
     return 0
 
 
@@ -335,7 +339,13 @@ def _eval_options(evaluate: argparse.ArgumentParser) -> None:
         "--set", action="append", metavar="scenario.SECTION.FIELD=VALUE", help="change a scenario field, as for run"
     )
     outside.add_argument("--out", metavar="DIR", help="run folder (default runs/SCENARIO__NAME__seedS__TIME)")
-    outside.add_argument("--video", metavar="OUT.mp4", help="also write an MP4 of the camera during trial 0")
+    outside.add_argument("--video", metavar="OUT.mp4", help="also write an MP4 of the camera during one trial")
+    outside.add_argument(
+        "--video-trial",
+        type=int,
+        metavar="N",
+        help="with --video: the trial it shows, as numbered in the logs (default 0; on a family, test level N)",
+    )
     evaluate.set_defaults(func=_cmd_eval)
 
 
