@@ -252,17 +252,21 @@ def evaluated_on_label(scenario_name: str, trained_on: str, evaluated_on: list[s
     marked ``(trained on)``, or ``(test levels)`` where it is a family (its training levels are a column too)."""
     if scenario_name != trained_on:
         return scenario_name
-    family = evaluation_name(trained_on, "training") in evaluated_on
-    return f"{scenario_name} (test levels)" if family else f"{scenario_name} (trained on)"
+    return f"{scenario_name} (test levels)" if _is_family(trained_on, evaluated_on) else f"{scenario_name} (trained on)"
+
+
+def _is_family(trained_on: str, evaluated_on: list[str]) -> bool:
+    """Whether the scenario trained on is a family: its training levels are among the evaluations."""
+    return evaluation_name(trained_on, "training") in evaluated_on
 
 
 def driven_on_note(scenario_name: str, trained_on: str, evaluated_on: list[str]) -> str:
     """What an evaluation drove, said beside its name in the report's headings: the scenario trained on, a
     family's test levels or its training levels (where ``evaluated_on`` holds both), or another scenario."""
-    on_training_levels = evaluation_name(trained_on, "training")
-    if scenario_name == on_training_levels:
+    if scenario_name == evaluation_name(trained_on, "training"):
         return "the levels trained on"
     if scenario_name != trained_on:
         return "another scenario"
-    family = on_training_levels in evaluated_on
-    return "its test levels, which no training drew" if family else "the scenario trained on"
+    if _is_family(trained_on, evaluated_on):
+        return "its test levels, which no training drew"
+    return "the scenario trained on"

@@ -48,14 +48,14 @@ class LevelController:
     def __init__(self, factory: Any):
         self.factory = factory
         self.level_controller: Any = None
-        self.level_scenario: Any = None
+        self.level_scenario: Any = None  # what level_controller was built for; None: build on the next step
 
     def reset(self) -> None:
         """Forget the episode: the next step builds the controller of the level the reset drew."""
-        self.level_controller = None
+        self.level_scenario = None
 
     def __call__(self, obs: Any, env: Any) -> Any:
-        if self.level_controller is None or env.scenario is not self.level_scenario:
+        if env.scenario is not self.level_scenario:
             self.level_controller, self.level_scenario = self.factory(env.scenario), env.scenario
         return self.level_controller(obs, env)
 
