@@ -339,13 +339,23 @@ def test_a_run_trained_before_the_sweep_adds_no_speed_and_no_time(tmp_path):
     assert line.endswith(" 0 training steps/s"), line  # and no time left from a 240 s "run"
 
 
-def test_a_resumed_run_counts_its_earlier_parts_in_the_time_left(tmp_path):
+def test_a_resumed_run_counts_its_earlier_parts_in_the_time_left(tmp_path, scenarios):
+    first, second = plan_tasks(spec(tmp_path, seeds=[0, 1]))
     progress = _Progress(total=2, workers=1)
-    folder = tmp_path / "resumed"
-    folder.mkdir()
-    RunFolder(folder).write_status("complete", started_unix=time.time(), earlier_wall_s=3000.0)
-    progress.outcomes.append(Outcome(str(folder), "done", 600.0))  # the part after the resume
-    assert progress.line([], []).endswith("~60 min left")  # 3,600 s a run, not 600
+    RunFolder(first.folder).write_status("complete", started_unix=time.time(), earlier_wall_s=3000.0)
+    progress.outcomes.append(Outcome(first.folder, "done", 600.0))  # the part after the resume
+    assert progress.line([], [second]).endswith("~60 min left")  # 3,600 s a run, not 600
+
+
+def test_each_run_left_is_timed_by_its_own_methods_finished_runs(tmp_path, scenarios):
+    # scenario-major: pid's seeds 0-2, then ppo's
+    pid_0, pid_1, pid_2, ppo_0, ppo_1, ppo_2 = plan_tasks(spec(tmp_path, methods=["pid", "ppo"], seeds=[0, 1, 2]))
+    progress = _Progress(total=6, workers=1, method_of={t.folder: t.method for t in (pid_0, ppo_0, ppo_2)})
+    for task, wall_s in ((pid_0, 60.0), (ppo_0, 3000.0), (ppo_2, 3000.0)):
+        RunFolder(task.folder).write_status("complete", started_unix=time.time())
+        progress.outcomes.append(Outcome(task.folder, "done", wall_s))
+    # 2 x 60 s + 3,000 s, not 3 runs of the mean 2,020 s (101 min)
+    assert progress.line([ppo_1], [pid_1, pid_2]).endswith("~52 min left")
 
 
 def test_two_sweeps_share_one_open_pool_of_workers(tmp_path, scenarios):

@@ -62,7 +62,7 @@ def run_sweep(
         owned = backend is None
         if backend is None:
             backend = open_backend(spec.backend, spec.workers, spec.address)
-        progress = _Progress(len(tasks), spec.workers)
+        progress = _Progress(len(tasks), spec.workers, method_of={t.folder: t.method for t in tasks})
         queue: list[Task] = list(tasks)
         running: dict = {}  # backend handle -> its task
         first_submit = last_outcome = time.perf_counter()  # the loop submits its first tasks at once
