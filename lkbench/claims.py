@@ -25,6 +25,7 @@ from lkbench.metrics import percentile_interval
 __all__ = [
     "Claim",
     "ClaimCheck",
+    "LEARNED_CAPTIONS",
     "PAPER_CLAIMS",
     "check_claims",
     "any_measured",
@@ -45,17 +46,45 @@ class Claim:
     paper: str
     """What the paper says, in a few words."""
     better: str
-    """The method the paper finds better."""
+    """The method the paper finds better, as ``compare`` shows it (a method, or a variant such as
+    ``blip-fuseppo (captioner learned)``)."""
     worse: str
     """The method it is compared with."""
     metric: str
     """A metric key of ``lkbench.metrics.METRIC_KEYS`` where lower is better."""
 
 
+LEARNED_CAPTIONS = "blip-fuseppo (captioner learned)"
+"""BLIP-FusePPO with ``semantic.captioner: learned``, as ``compare`` names its runs."""
+
 PAPER_CLAIMS = (
     Claim("ordering", "BLIP-FusePPO tracks the lane better than VL-SAFE", "blip-fuseppo", "vl-safe", "rmse_m"),
     Claim("ordering", "VL-SAFE tracks the lane better than DDPG", "vl-safe", "ddpg", "rmse_m"),
     Claim("VLM ablation", "the caption tokens lower the tracking error", "blip-fuseppo", "ppo-pid", "rmse_m"),
+    # "accurate and stable LK even under noisy or adversarial conditions" (the paper): fewer failed trials
+    Claim(
+        "VLM ablation",
+        "the caption tokens make lane keeping more stable (fewer failed trials)",
+        "blip-fuseppo",
+        "ppo-pid",
+        "failure_rate",
+    ),
+    # The same two with the captions read from the camera image: the template captioner reads the simulator's
+    # truth about the weather and the light, which no camera-only agent could know.
+    Claim(
+        "VLM ablation, learned captions",
+        "the caption tokens lower the tracking error",
+        LEARNED_CAPTIONS,
+        "ppo-pid",
+        "rmse_m",
+    ),
+    Claim(
+        "VLM ablation, learned captions",
+        "the caption tokens make lane keeping more stable (fewer failed trials)",
+        LEARNED_CAPTIONS,
+        "ppo-pid",
+        "failure_rate",
+    ),
     Claim("PID ablation", "the PID feature lowers the tracking error", "ppo-pid", "ppo", "rmse_m"),
     # "abrupt policy failures" (the paper): every trial that ends in a failure, not only by departing
     Claim("PID ablation", "the PID feature prevents collapsed behaviour", "ppo-pid", "ppo", "failure_rate"),

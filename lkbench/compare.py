@@ -67,7 +67,7 @@ FIGURES = {
         "non-linear (paper) against linear reward; each return on its own reward",
     ),
     "captioner_ablation": (
-        ("blip-fuseppo", "blip-fuseppo (captioner learned)"),
+        ("blip-fuseppo", claims.LEARNED_CAPTIONS),
         "captions from ground truth (template) against captions from the image (learned)",
     ),
 }

@@ -5,9 +5,10 @@ import json
 
 import pandas as pd
 import pytest
+import yaml
 
 from lkbench.aggregate import aggregate
-from lkbench.claims import PAPER_CLAIMS, Claim, check_claims, claims_markdown
+from lkbench.claims import LEARNED_CAPTIONS, PAPER_CLAIMS, Claim, check_claims, claims_markdown
 from lkbench.compare import compare
 from tests.test_compare import _markdown_rows, fake_run, groups_of
 
@@ -85,7 +86,9 @@ def test_every_paper_claim_names_a_known_method_and_a_lower_is_better_metric():
 
     assert PAPER_CLAIMS  # a loop over none would check nothing
     for claim in PAPER_CLAIMS:
-        assert {claim.better, claim.worse} <= set(METHODS) and claim.better != claim.worse
+        # a variant is its method's name with what sets it apart: "blip-fuseppo (captioner learned)"
+        methods = {name.split(" (")[0] for name in (claim.better, claim.worse)}
+        assert methods <= set(METHODS) and claim.better != claim.worse
         assert claim.metric in ("rmse_m", "failure_rate", "steering_std")
 
 
@@ -130,3 +133,19 @@ def test_the_cli_prints_each_checked_finding_and_its_json_holds_them(tmp_path, c
     checks = json.loads(capsys.readouterr().out)["claims"]["curved-traffic"]
     assert checks[0]["verdict"] == "holds" and checks[1]["verdict"] == "not measured"
     assert checks[1]["difference"] is None  # NaN written as null: valid JSON
+
+
+def test_the_captions_claims_are_checked_with_the_learned_captioner_too(tmp_path):
+    runs = tmp_path / "runs"
+    for seed in range(2):
+        fake_run(runs, f"ppo-pid-{seed}", method="ppo-pid", seed=seed, offsets=[0.2, 0.2])
+        fake_run(runs, f"blip-fuseppo-{seed}", method="blip-fuseppo", seed=seed, offsets=[0.2, 0.2])
+        learned = fake_run(runs, f"learned-{seed}", method="blip-fuseppo", seed=seed, offsets=[0.1, 0.1])
+        config = yaml.safe_load((learned / "config.yaml").read_text())
+        config["scenario"] = {"semantic": {"captioner": "learned"}}
+        (learned / "config.yaml").write_text(yaml.safe_dump(config))
+    frame = pd.read_csv(compare([runs], tmp_path / "out").out / "claims_curved-traffic.csv")
+    verdicts = {(r.better, r.metric): r.verdict for r in frame.itertuples() if r.worse == "ppo-pid"}
+    assert verdicts[("blip-fuseppo", "rmse_m")] == "not separated"  # the template captions: equal offsets
+    assert verdicts[(LEARNED_CAPTIONS, "rmse_m")] == "holds"  # the learned ones: 0.1 against 0.2 m
+    assert verdicts[(LEARNED_CAPTIONS, "failure_rate")] == "not separated"  # no trial failed
