@@ -19,5 +19,5 @@ workers: 1
 threads: 1
 compare: false
 out: results/generalisation/runs
-# Every seed in one precision, whatever the CPU (auto would pick bf16 on AMX machines only).
+# Every seed in one precision, whatever the CPU (auto picks bf16 where the CPU computes it natively: AMX, AVX512-BF16).
 set: [precision=fp32]
