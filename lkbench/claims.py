@@ -19,7 +19,7 @@ from typing import Literal
 
 import pandas as pd
 
-from lkbench.aggregate import Aggregate
+from lkbench.aggregate import Aggregate, shown_method
 from lkbench.metrics import percentile_interval
 
 __all__ = [
@@ -54,8 +54,9 @@ class Claim:
     """A metric key of ``lkbench.metrics.METRIC_KEYS`` where lower is better."""
 
 
-LEARNED_CAPTIONS = "blip-fuseppo (captioner learned)"
-"""BLIP-FusePPO with ``semantic.captioner: learned``, as ``compare`` names its runs."""
+LEARNED_CAPTIONS = shown_method("blip-fuseppo", {"scenario": {"semantic": {"captioner": "learned"}}})
+"""BLIP-FusePPO with ``semantic.captioner: learned``, as ``compare`` names its runs: ``blip-fuseppo (captioner
+learned)``."""
 
 PAPER_CLAIMS = (
     Claim("ordering", "BLIP-FusePPO tracks the lane better than VL-SAFE", "blip-fuseppo", "vl-safe", "rmse_m"),

@@ -144,6 +144,7 @@ def test_the_captions_claims_are_checked_with_the_learned_captioner_too(tmp_path
         config = yaml.safe_load((learned / "config.yaml").read_text())
         config["scenario"] = {"semantic": {"captioner": "learned"}}
         (learned / "config.yaml").write_text(yaml.safe_dump(config))
+    assert LEARNED_CAPTIONS == "blip-fuseppo (captioner learned)"  # the name docs/running.md gives
     frame = pd.read_csv(compare([runs], tmp_path / "out").out / "claims_curved-traffic.csv")
     verdicts = {(r.better, r.metric): r.verdict for r in frame.itertuples() if r.worse == "ppo-pid"}
     assert verdicts[("blip-fuseppo", "rmse_m")] == "not separated"  # the template captions: equal offsets
