@@ -5,8 +5,9 @@ of the paper's three methods, the PID and reward ablations, steering box plots, 
 driving-quality table and figure (steering smoothness, following the car ahead); where
 models were also driven on other scenarios, the generalisation matrix and its heat map; on a scenario
 family, its generalisation protocol (:mod:`lkbench.generalisation`: training against test levels, the test
-levels by condition, test error against the number of training levels); how the trials ended (the share
-of each end reason) on every scenario. Every file is written atomically;
+levels by condition, test error against the number of training levels) and, where the same methods
+were also trained on one scenario, the two side by side; how the trials ended (the share of each end reason)
+on every scenario. Every file is written atomically;
 what was left out is listed with the reason in the summary. Last, ``comparison.json`` (:data:`RECORD`) holds
 the same provenance as data (groups and their run folders, what was left out, wall times, machines, commands,
 every file written): ``lkbench report`` builds the comparison's page from it and the files.
@@ -451,6 +452,36 @@ def _write_conditions(trained_on: str, tests: list[Aggregate], out: Path, writte
     ]
 
 
+def _write_family_against_one(aggs: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
+    """Each method trained on a family beside the same method trained on one scenario, on the scenarios both
+    were driven on (:func:`~lkbench.generalisation.family_against_one_frame`): a table per scenario trained on
+    instead, one file per family; summary lines, none without such a pair."""
+    frame, mismatched = generalisation.family_against_one_frame(aggs)
+    lines: list[str] = []
+    for family, rows in frame.groupby("family", sort=False) if not frame.empty else ():
+        stem = f"family_against_one_{family}"
+        _write_csv(out / f"{stem}.csv", rows, written)
+        tables = [
+            generalisation.family_against_one_markdown(_labelled(pair))
+            for _, pair in rows.groupby("one_scenario", sort=False)
+        ]
+        _write_text(out / f"{stem}.md", f"{generalisation.AGAINST_ONE_INTERVAL}.\n\n" + "\n".join(tables), written)
+        instead = ", ".join(f"`{one}`" for one in dict.fromkeys(rows["one_scenario"]))
+        lines += [
+            f"## Trained on `{family}` against trained on one scenario ({instead})",
+            "",
+            "What training on the family's levels changes, method by method, on the scenarios that the runs trained "
+            f"on one scenario were driven on too; {generalisation.AGAINST_ONE_INTERVAL}.",
+            "",
+            *tables,
+            f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).",
+            "",
+        ]
+    if mismatched:
+        lines += ["Not set side by side, their protocols differ:", "", *(f"- {line}" for line in mismatched), ""]
+    return lines
+
+
 def _write_end_reasons(trained_on: str, aggs: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
     frame = tables.end_reasons_frame(aggs)
     stem = f"end_reasons_{trained_on}"
@@ -652,6 +683,7 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
         if generalisation.on_test_levels(home):
             lines += _write_family(trained_on, mine, out, written)
         lines += _write_end_reasons(trained_on, mine, out, written)
+    lines += _write_family_against_one(aggregates, out, written)
     lines += ["## Left out", ""]
     lines += [f"- `{item.what}`: {item.reason}" for item in left_out] or ["Nothing: every evaluation found was used."]
     wall_time, machines, commands = _wall_time_record(aggregates), _machine_record(aggregates), _commands(aggregates)

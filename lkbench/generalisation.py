@@ -10,7 +10,10 @@ draws) and, with ``lkbench eval DIR --levels training``, on the levels it traine
 - the **conditions** (:func:`conditions_frame`): the test levels broken down by lighting x weather x marking
   wear (in :data:`WEAR_BINS`) from the episode logs' per-trial columns, RMSE and failure rate per cell;
 - their figures: test RMSE and failure rate against the number of training levels
-  (:func:`training_levels_figure`), and the failure rate per condition cell (:func:`conditions_heatmap`).
+  (:func:`training_levels_figure`), and the failure rate per condition cell (:func:`conditions_heatmap`);
+- **the family against one scenario** (:func:`family_against_one_frame`): a method trained on the family and the
+  same method trained on one scenario, driven on the same scenarios, side by side with the difference and its
+  interval (what training on the distribution changes on the scenarios both were driven on).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from lkbench.aggregate import N_BOOT, Aggregate, Evaluation, PairedDifference, paired_difference
-from lkbench.metrics import metrics_by_group
+from lkbench.metrics import metrics_by_group, percentile_interval
 from lkbench.plots import save_figure
 from lkbench.scenario import Lighting, Weather
 from lkbench.tables import TABLE_METRICS, interval_cell, markdown_table
@@ -43,6 +46,11 @@ __all__ = [
     "conditions_markdown",
     "training_levels_figure",
     "conditions_heatmap",
+    "AGAINST_ONE_METRICS",
+    "AGAINST_ONE_INTERVAL",
+    "families",
+    "family_against_one_frame",
+    "family_against_one_markdown",
 ]
 
 GAP_METRICS = {key: TABLE_METRICS[key] for key in ("rmse_m", "departure_rate", "failure_rate")}
@@ -61,6 +69,15 @@ WEAR_BINS = ("< 0.25", "0.25-0.5", ">= 0.5")
 """The marking-wear bins' names, in the order of :data:`WEAR_EDGES`."""
 CONDITION_COLUMNS = ("lighting", "weather", "marking_wear")
 """The episode log's per-trial columns the test levels are broken down by (logs written before them lack them)."""
+AGAINST_ONE_METRICS = {key: TABLE_METRICS[key] for key in ("rmse_m", "failure_rate")}
+"""The metrics of the family-against-one-scenario table: key -> (heading, number format)."""
+AGAINST_ONE_INTERVAL = (
+    f"mean over seeds [95 % interval]; the difference is trained on the family minus trained on the one scenario, "
+    f"its interval the percentile interval of the differences of the two groups' two-level bootstrap replicates "
+    f"({N_BOOT} each; the two are different runs, so drawn apart); *better* or *worse* (for training on the "
+    "family) where the interval is below or above 0, *not separated* where it holds 0"
+)
+"""What the family-against-one-scenario table's values, intervals and verdicts are (its caption)."""
 _CELL = list(CONDITION_COLUMNS)
 _CONDITION_METRICS = {"rmse_m": TABLE_METRICS["rmse_m"], "failure_rate": TABLE_METRICS["failure_rate"]}
 
@@ -286,3 +303,83 @@ def conditions_heatmap(frame: pd.DataFrame, path: Path, title: str) -> None:
     fig.colorbar(image, ax=axes, shrink=min(0.9, 3.0 / lines), label="failure rate")
     fig.suptitle(f"{title}\ncell: failure rate (colour), RMSE, test trials n; blank: no test level there")
     save_figure(fig, path)
+
+
+def families(aggregates: list[Aggregate]) -> list[str]:
+    """The training scenarios among ``aggregates`` that are scenario families: evaluated on their own test levels
+    (a run trained on one scenario may be driven on a family's test levels too)."""
+    tests = on_test_levels(aggregates)
+    return list(dict.fromkeys(a.group.trained_on for a in tests if a.group.scenario == a.group.trained_on))
+
+
+def _against_verdict(low: float, high: float) -> str:
+    # Every metric of the table is better lower: an interval below 0 is the family's gain.
+    return "better" if high < 0 else "worse" if low > 0 else "not separated"
+
+
+def family_against_one_frame(aggregates: list[Aggregate]) -> tuple[pd.DataFrame, list[str]]:
+    """A row per family, scenario trained on instead, scenario driven on and learned method, where the method
+    trained on the family and the same method trained on that one scenario were both driven on it under one protocol
+    (trials and evaluation seeds): :data:`AGAINST_ONE_METRICS` of each, and their difference with its interval
+    and verdict (:data:`AGAINST_ONE_INTERVAL`).
+
+    :param aggregates: every aggregate of a comparison.
+    :return: the frame (columns family, one_scenario, scenario, method, seeds_family, seeds_one, trials; per
+        metric ``KEY_one``, ``KEY_family``, ``KEY_difference`` with ``_low`` and ``_high``, and ``KEY_verdict``),
+        in the order of ``aggregates``; and a line for each pair left out because its protocols differ.
+    """
+    by_key = {(a.group.trained_on, a.group.scenario, a.group.method): a for a in aggregates}
+    trained_on_family = families(aggregates)
+    rows, left_out = [], []
+    for family in trained_on_family:
+        for one in aggregates:
+            group = one.group
+            # A method that lkbench does not train (a classical reference) drives alike whatever it "trained on".
+            if group.trained_on in trained_on_family or group.first.steps_trained == 0:
+                continue
+            mine = by_key.get((family, group.scenario, group.method))
+            if mine is None:
+                continue
+            protocols = [(a.group.first.trials, a.group.first.eval_seed_base) for a in (mine, one)]
+            if protocols[0] != protocols[1]:
+                left_out.append(
+                    f"`{group.method}` on `{group.scenario}`: trained on `{family}` {protocols[0][0]} trials from "
+                    f"seed {protocols[0][1]}, on `{group.trained_on}` {protocols[1][0]} from {protocols[1][1]}"
+                )
+                continue
+            row = {
+                "family": family,
+                "one_scenario": group.trained_on,
+                "scenario": group.scenario,
+                "method": group.method,
+                "seeds_family": len(mine.group.evaluations),
+                "seeds_one": len(group.evaluations),
+                "trials": group.first.trials,
+            }
+            for key in AGAINST_ONE_METRICS:
+                _put(row, f"{key}_one", one, key)
+                _put(row, f"{key}_family", mine, key)
+                low, high = percentile_interval(mine.mean_draws[key] - one.mean_draws[key])
+                row[f"{key}_difference"] = mine.mean[key] - one.mean[key]
+                row[f"{key}_difference_low"], row[f"{key}_difference_high"] = low, high
+                row[f"{key}_verdict"] = _against_verdict(low, high)
+            rows.append(row)
+    return pd.DataFrame(rows), left_out
+
+
+def family_against_one_markdown(frame: pd.DataFrame) -> str:
+    """The rows of one (family, scenario trained on instead) pair of :func:`family_against_one_frame` as
+    Markdown: per metric, trained on the one scenario, on the family, the difference and its verdict."""
+    family, one = frame["family"].iloc[0], frame["one_scenario"].iloc[0]
+    header = ["Method", "Driven on", f"Seeds ({family} / {one})", "Trials"]
+    parts = (f"trained on {one}", f"trained on {family}", "difference", "verdict")
+    header += [f"{heading}, {part}" for heading, _ in AGAINST_ONE_METRICS.values() for part in parts]
+    rows = []
+    for _, row in frame.iterrows():
+        driven_on = f"{row['scenario']} (test levels)" if row["scenario"] == family else str(row["scenario"])
+        cells = [str(row["method"]), driven_on, f"{row['seeds_family']} / {row['seeds_one']}", str(row["trials"])]
+        for key, (_, fmt) in AGAINST_ONE_METRICS.items():
+            cells += [interval_cell(row, f"{key}_one", fmt), interval_cell(row, f"{key}_family", fmt)]
+            cells += [interval_cell(row, f"{key}_difference", fmt.replace("{:", "{:+")), str(row[f"{key}_verdict"])]
+        rows.append(cells)
+    return markdown_table(header, rows)

@@ -133,6 +133,16 @@ _SECTIONS = (
         ("training_levels", "conditions"),
     ),
     _Section(
+        "against-one",
+        "against one scenario",
+        "Trained on the family against trained on one scenario",
+        "Each learned method trained on the family beside the same method trained on one scenario, on the "
+        "scenarios both were driven on: mean over seeds [95 % interval], the difference (family minus one "
+        "scenario) with its interval, and whether training on the family did better, worse or not separably.",
+        ("family_against_one",),
+        by_scenario=True,
+    ),
+    _Section(
         "end-reasons",
         "end reasons",
         "How the trials end",

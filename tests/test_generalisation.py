@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 from lkbench.compare import compare
+from lkbench.report import write_report
 from tests.test_compare import _markdown_rows, fake_run
 
 FAMILY = "fam"
@@ -183,3 +184,56 @@ def test_a_plain_scenario_trained_on_is_marked_so_and_a_family_its_test_levels()
     assert driven_on_note("night-rain", "curved-traffic", plain) == "another scenario"
     assert driven_on_note(FAMILY, FAMILY, family) == "its test levels, which no training drew"
     assert driven_on_note(ON_TRAINING, FAMILY, family) == "the levels trained on"
+
+
+def test_a_method_trained_on_the_family_is_set_beside_itself_trained_on_one_scenario(tmp_path):
+    family, one = tmp_path / "family", tmp_path / "one"
+    for seed in (0, 1):
+        run = family_run(family, f"ppo-{seed}", seed, None, [0.2] * 4)
+        fake_run(family, run.name, seed=seed, offsets=[0.3] * 4, trained_on=FAMILY, suffix="-curved-traffic")
+        fake_run(family, run.name, seed=seed, offsets=[0.3] * 2, scenario="fog", trained_on=FAMILY, suffix="-fog")
+    for seed in (0, 1, 2):
+        fake_run(one, f"ppo-{seed}", seed=seed, offsets=[0.1] * 4, departed=[True, True, False, False])
+        # Driven on the family's test levels too: a row of its own, and still not a family trained on.
+        on_family = {"scenario": FAMILY, "trained_on": "curved-traffic", "suffix": f"-{FAMILY}", "levels": "test"}
+        fake_run(one, f"ppo-{seed}", seed=seed, offsets=[0.6] * 4, **on_family)
+        fake_run(
+            one, f"ppo-{seed}", seed=seed, offsets=[0.5] * 4, scenario="fog", trained_on="curved-traffic", suffix="-fog"
+        )
+    # A classical reference drives alike whatever it "trained on": no row of its own.
+    fake_run(family, "pid", method="pid", offsets=[0.05] * 4, trained_on=FAMILY, suffix="-curved-traffic")
+    fake_run(one, "pid", method="pid", offsets=[0.05] * 4)
+    report = compare([family, one], tmp_path / "out")
+    frame = pd.read_csv(report.out / f"family_against_one_{FAMILY}.csv")
+    assert list(zip(frame.method, frame.scenario)) == [("ppo", "curved-traffic"), ("ppo", FAMILY)]
+    assert frame.rmse_m_difference[1] == pytest.approx(-0.4) and frame.rmse_m_verdict[1] == "better"
+    row = frame.iloc[0]
+    assert (row.seeds_family, row.seeds_one, row.trials) == (2, 3, 4)
+    # Constant offsets: each side's RMSE is the same in every bootstrap replicate, and so is their difference.
+    assert (row.rmse_m_one, row.rmse_m_family, row.rmse_m_difference) == pytest.approx((0.1, 0.3, 0.2))
+    assert (row.rmse_m_difference_low, row.rmse_m_difference_high) == pytest.approx((0.2, 0.2))
+    assert row.rmse_m_verdict == "worse"
+    # Half of the one-scenario trials fail, none on the family: a gain whose interval stays below 0.
+    assert row.failure_rate_difference == pytest.approx(-0.5) and row.failure_rate_difference_high < 0
+    assert row.failure_rate_verdict == "better"
+    summary = (report.out / "summary.md").read_text()
+    assert f"## Trained on `{FAMILY}` against trained on one scenario (`curved-traffic`)" in summary
+    rows = _markdown_rows((report.out / f"family_against_one_{FAMILY}.md").read_text())
+    assert rows[0][:8] == ["ppo", "curved-traffic", "2 / 3", "4", "0.100 [0.100, 0.100]", "0.300 [0.300, 0.300]"] + [
+        "+0.200 [+0.200, +0.200]",
+        "worse",
+    ]
+    page = write_report(report.out).read_text()
+    assert f'id="{FAMILY}-against-one"' in page and "<h4>Driven on <code>curved-traffic</code>" in page
+    # Fog was driven for 2 trials after the family and 4 after the one scenario: not set side by side, and said.
+    assert (
+        "- `ppo` on `fog`: trained on `fam` 2 trials from seed 1000000, on `curved-traffic` 4 from 1000000" in summary
+    )
+
+
+def test_without_a_family_and_a_scenario_trained_on_there_is_nothing_to_set_side_by_side(tmp_path):
+    fake_run(tmp_path / "runs", "ppo", offsets=[0.1] * 2)
+    family_run(tmp_path / "runs", "fam-ppo", 0, None, [0.2] * 2, method="ddpg")
+    report = compare([tmp_path / "runs"], tmp_path / "out")
+    assert not list(report.out.glob("family_against_one_*"))
+    assert "against trained on" not in (report.out / "summary.md").read_text()

@@ -52,4 +52,7 @@ status=0
 wait "$learners_pid" || status=$?
 wait "$variants_pid" || status=$?
 [ "$status" -eq 0 ] || exit "$status"
-"$LKBENCH" compare "$HERE/runs" "$HERE/runs-learned-captioner" "$HERE/runs-levels" --out "$HERE"
+# With results/standard's runs (the same methods trained on curved-traffic alone, driven on the same named
+# scenarios): what training on the family changes, method by method (family_against_one_*.md).
+"$LKBENCH" compare "$HERE/runs" "$HERE/runs-learned-captioner" "$HERE/runs-levels" results/standard/runs \
+  results/standard/runs-learned-captioner --out "$HERE"
