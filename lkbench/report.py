@@ -53,8 +53,30 @@ _HEADINGS = {
     "trials": "Trials",
     "steps_trained": "Training steps",
 }
-_HIDDEN_COLUMNS = ("source", "trained_on")
-"""Columns the page does not show: a row's source is in its method's label, the training scenario in the section."""
+_HEADINGS.update(
+    train_levels="Training levels",
+    base_method="Method (every count of levels)",
+    gap_seeds="Seeds (gap)",
+    trials_training="Trials (training levels)",
+    trials_test="Trials (test levels)",
+    one_scenario="Trained on instead",
+    seeds_family="Seeds (family)",
+    seeds_one="Seeds (one scenario)",
+)
+_PARTS = {
+    "training": "training levels",
+    "test": "test levels",
+    "gap": "gap",
+    "one": "trained on one scenario",
+    "family": "trained on the family",
+    "difference": "difference",
+    "verdict": "verdict",
+}
+"""The parts of a table that shows a metric several times (``rmse_m_test``, ``rmse_m_gap``): suffix -> heading."""
+_SIGNED_PARTS = ("gap", "difference")
+_HIDDEN_COLUMNS = ("source", "trained_on", "family")
+"""Columns the page does not show: a row's source is in its method's label, the training scenario (or family) in
+the section."""
 
 
 class ReportInputError(InputError):
@@ -286,9 +308,18 @@ def read_record(folder: Path) -> dict[str, Any]:
     return record
 
 
+def _metric_part(key: str) -> tuple[str, str]:
+    """A column's metric and its part (``rmse_m_gap`` -> ``rmse_m``, ``gap``); the column and ``""`` otherwise."""
+    metric, _, part = key.rpartition("_")
+    return (metric, part) if metric in _FORMATS and part in _PARTS else (key, "")
+
+
 def _column_heading(key: str) -> str:
     if key.endswith("_iqm"):
         return f"IQM {_column_heading(key.removesuffix('_iqm'))}"
+    metric, part = _metric_part(key)
+    if part:
+        return f"{_HEADINGS[metric]}, {_PARTS[part]}"
     return _HEADINGS.get(key, key.replace("_", " "))
 
 
@@ -316,8 +347,11 @@ def _cell(row: pd.Series, key: str, interval: bool) -> str:
     if value is None or pd.isna(value):
         return '<td data-sort="">-</td>'
     number = float(value)
-    fmt = _FORMATS.get(key.removesuffix("_iqm"), "{:.3g}")
-    if number.is_integer() and key not in _FORMATS and not key.endswith("_iqm"):
+    metric, part = _metric_part(key.removesuffix("_iqm"))
+    fmt = _FORMATS.get(metric, "{:.3g}")
+    if part in _SIGNED_PARTS:
+        fmt = fmt.replace("{:", "{:+")
+    if number.is_integer() and metric not in _FORMATS and not key.endswith("_iqm"):
         text = str(int(number))  # counts (seeds, trials, steps) read back as floats where a row has none
     elif interval:
         text = interval_cell(row, key.removesuffix("_iqm"), fmt, "_iqm" if key.endswith("_iqm") else "")

@@ -225,6 +225,8 @@ def test_a_method_trained_on_the_family_is_set_beside_itself_trained_on_one_scen
     ]
     page = write_report(report.out).read_text()
     assert f'id="{FAMILY}-against-one"' in page and "<h4>Driven on <code>curved-traffic</code>" in page
+    # Each metric's part named, in the metric's own format, a difference signed.
+    assert "<th>RMSE (m), difference</th>" in page and ">+0.200 [+0.200, +0.200]</td>" in page
     # Fog was driven for 2 trials after the family and 4 after the one scenario: not set side by side, and said.
     assert (
         "- `ppo` on `fog`: trained on `fam` 2 trials from seed 1000000, on `curved-traffic` 4 from 1000000" in summary
