@@ -38,6 +38,7 @@ __all__ = [
     "AgentCard",
     "AgentError",
     "shipped_agents",
+    "agents_in",
     "read_card",
     "agent_card",
     "load_agent",
@@ -185,10 +186,18 @@ def read_card(path: Path) -> AgentCard:
     return AgentCard(Path(path), data)
 
 
+def agents_in(folder: Path) -> dict[str, AgentCard]:
+    """The agents whose cards are in ``folder`` (``lkbench agents export --out`` wrote them), by name, in name
+    order; :class:`AgentError` for a folder that is not there or a card that is damaged, naming it."""
+    if not folder.is_dir():
+        raise AgentError(f"{folder}: no such folder (allowed: a folder of agents lkbench agents export wrote)")
+    cards = (read_card(path) for path in sorted(folder.glob("*.json")))
+    return {card.name: card for card in cards}
+
+
 def shipped_agents() -> dict[str, AgentCard]:
     """The shipped agents by name, in name order."""
-    cards = (read_card(path) for path in sorted(AGENTS_DIR.glob("*.json")))
-    return {card.name: card for card in cards}
+    return agents_in(AGENTS_DIR)
 
 
 def is_agent_spec(spec: str) -> bool:

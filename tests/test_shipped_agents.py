@@ -255,3 +255,18 @@ def test_a_ddpg_agent_leaves_its_target_networks_out_and_rebuilds_them_from_the_
     # Another network's weights are refused, naming what does not fit.
     with pytest.raises(PolicyFileError, match=r"not this network's weights \(\d+ tensors missing: "):
         rebuild_policy(agent_card(f"agent:{out / 'tiny-ddpg.json'}").data["policy"], out / "tiny-ppo.pt")
+
+
+def test_the_agents_of_a_folder_are_listed_like_the_shipped_ones(tiny_runs, tmp_path, capsys):
+    out = tmp_path / "agents"
+    for method in ("ppo", "ddpg"):
+        assert main(["agents", "export", str(tiny_runs / method), "--name", f"tiny-{method}", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["agents", "--dir", str(out), "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert listed["folder"] == str(out) and [a["name"] for a in listed["agents"]] == ["tiny-ddpg", "tiny-ppo"]
+    assert main(["agents", "--dir", str(out)]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last.startswith("2 agents, ") and last.endswith(f"--policy agent:{out / 'NAME.json'} drives one")
+    assert main(["agents", "--dir", str(tmp_path / "none")]) == 2
+    _one_error_line(capsys, f"{tmp_path / 'none'}: no such folder")

@@ -1,4 +1,5 @@
-"""``lkbench agents`` (the shipped trained agents and their scores) and ``lkbench agents export``."""
+"""``lkbench agents`` (the shipped trained agents, or those of a folder, and their scores) and ``lkbench agents
+export``."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from lkbench.atomic import json_text
-from lkbench.shipped_agents import AGENTS_DIR, export_agent, shipped_agents
+from lkbench.shipped_agents import AGENTS_DIR, agents_in, export_agent
 
 __all__ = ["OPTIONS"]
 
@@ -16,9 +17,10 @@ def _size(size_bytes: int) -> str:
 
 
 def _cmd_agents(args) -> int:
-    agents = shipped_agents()
+    folder = Path(args.dir) if args.dir else AGENTS_DIR
+    agents = agents_in(folder)
     if args.json:
-        print(json_text({"folder": str(AGENTS_DIR), "agents": [card.summary() for card in agents.values()]}))
+        print(json_text({"folder": str(folder), "agents": [card.summary() for card in agents.values()]}))
         return 0
     for card in agents.values():
         steps = f"{card.steps:,} steps"
@@ -35,7 +37,8 @@ def _cmd_agents(args) -> int:
                 f"{metrics.get('failure_rate', float('nan')):.2f}  completion {metrics['completion']:.2f}"
             )
     total = sum(card.size_bytes for card in agents.values())
-    print(f"{len(agents)} agents, {_size(total)} in {AGENTS_DIR}; lkbench eval --policy agent:NAME drives one")
+    spec = "agent:NAME" if folder.resolve() == AGENTS_DIR.resolve() else f"agent:{folder / 'NAME.json'}"
+    print(f"{len(agents)} agents, {_size(total)} in {folder}; lkbench eval --policy {spec} drives one")
     return 0
 
 
@@ -52,6 +55,11 @@ def _cmd_agents_export(args) -> int:
 
 def _agents_options(agents: argparse.ArgumentParser) -> None:
     agents.add_argument("--json", action="store_true", help="print one JSON object: every agent's card summary")
+    agents.add_argument(
+        "--dir",
+        metavar="DIR",
+        help="list the agents exported into DIR instead of the shipped ones (agents export --out)",
+    )
     agents.set_defaults(func=_cmd_agents)
     agents_cmds = agents.add_subparsers(dest="agents_command", metavar="export")
     export = agents_cmds.add_parser("export", help="make an agent (weights + card) from a finished run folder")
