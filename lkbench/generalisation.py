@@ -30,7 +30,7 @@ from lkbench.aggregate import N_BOOT, Aggregate, Evaluation, PairedDifference, p
 from lkbench.metrics import metrics_by_group, percentile_interval
 from lkbench.plots import save_figure
 from lkbench.scenario import Lighting, Weather
-from lkbench.tables import TABLE_METRICS, interval_cell, markdown_table
+from lkbench.tables import TABLE_METRICS, interval_cell, markdown_table, signed
 
 __all__ = [
     "GAP_METRICS",
@@ -156,7 +156,7 @@ def gap_markdown(frame: pd.DataFrame) -> str:
         ]
         for key, (_, fmt) in GAP_METRICS.items():
             cells += [interval_cell(row, f"{key}_training", fmt), interval_cell(row, f"{key}_test", fmt)]
-            cells.append(interval_cell(row, f"{key}_gap", fmt.replace("{:", "{:+")))
+            cells.append(interval_cell(row, f"{key}_gap", signed(fmt)))
         rows.append(cells)
     return markdown_table(header, rows)
 
@@ -380,6 +380,6 @@ def family_against_one_markdown(frame: pd.DataFrame) -> str:
         cells = [str(row["method"]), driven_on, f"{row['seeds_family']} / {row['seeds_one']}", str(row["trials"])]
         for key, (_, fmt) in AGAINST_ONE_METRICS.items():
             cells += [interval_cell(row, f"{key}_one", fmt), interval_cell(row, f"{key}_family", fmt)]
-            cells += [interval_cell(row, f"{key}_difference", fmt.replace("{:", "{:+")), str(row[f"{key}_verdict"])]
+            cells += [interval_cell(row, f"{key}_difference", signed(fmt)), str(row[f"{key}_verdict"])]
         rows.append(cells)
     return markdown_table(header, rows)

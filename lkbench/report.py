@@ -32,7 +32,7 @@ from lkbench.compare import FIGURES, RECORD, RECORD_FORMAT
 from lkbench.errors import InputError
 from lkbench.levels import driven_on_note
 from lkbench.run_folder import RunInputError, read_json_file
-from lkbench.tables import DRIVING_QUALITY_METRICS, MATRIX_METRICS, TABLE_METRICS, interval_cell
+from lkbench.tables import DRIVING_QUALITY_METRICS, MATRIX_METRICS, TABLE_METRICS, interval_cell, signed
 from lkbench.termination import FAILURES, EndReason
 
 __all__ = ["PAGE", "ReportInputError", "read_record", "build_page", "write_report"]
@@ -52,17 +52,15 @@ _HEADINGS = {
     "seeds": "Seeds",
     "trials": "Trials",
     "steps_trained": "Training steps",
+    "train_levels": "Training levels",
+    "base_method": "Method (every count of levels)",
+    "gap_seeds": "Seeds (gap)",
+    "trials_training": "Trials (training levels)",
+    "trials_test": "Trials (test levels)",
+    "one_scenario": "Trained on instead",
+    "seeds_family": "Seeds (family)",
+    "seeds_one": "Seeds (one scenario)",
 }
-_HEADINGS.update(
-    train_levels="Training levels",
-    base_method="Method (every count of levels)",
-    gap_seeds="Seeds (gap)",
-    trials_training="Trials (training levels)",
-    trials_test="Trials (test levels)",
-    one_scenario="Trained on instead",
-    seeds_family="Seeds (family)",
-    seeds_one="Seeds (one scenario)",
-)
 _PARTS = {
     "training": "training levels",
     "test": "test levels",
@@ -350,7 +348,7 @@ def _cell(row: pd.Series, key: str, interval: bool) -> str:
     metric, part = _metric_part(key.removesuffix("_iqm"))
     fmt = _FORMATS.get(metric, "{:.3g}")
     if part in _SIGNED_PARTS:
-        fmt = fmt.replace("{:", "{:+")
+        fmt = signed(fmt)
     if number.is_integer() and metric not in _FORMATS and not key.endswith("_iqm"):
         text = str(int(number))  # counts (seeds, trials, steps) read back as floats where a row has none
     elif interval:

@@ -29,6 +29,7 @@ __all__ = [
     "to_latex",
     "markdown_table",
     "interval_cell",
+    "signed",
     "generalisation_frame",
     "generalisation_markdown",
     "end_reasons_frame",
@@ -107,6 +108,11 @@ def comparison_frame(
 def driving_quality_frame(aggregates: list[Aggregate]) -> pd.DataFrame:
     """The driving-quality table: :func:`comparison_frame` of :data:`DRIVING_QUALITY_METRICS`, no paper rows."""
     return comparison_frame(aggregates, with_paper=False, metrics=DRIVING_QUALITY_METRICS)
+
+
+def signed(fmt: str) -> str:
+    """A number format (``{:.3f}``) that shows the sign of positive numbers too (``{:+.3f}``): for differences."""
+    return fmt.replace("{:", "{:+")
 
 
 def interval_cell(row: pd.Series, key: str, fmt: str, suffix: str = "") -> str:
