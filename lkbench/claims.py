@@ -20,7 +20,7 @@ from typing import Literal
 import pandas as pd
 
 from lkbench.aggregate import Aggregate, shown_method
-from lkbench.metrics import percentile_interval
+from lkbench.metrics import percentile_interval, side_of_zero
 
 __all__ = [
     "Claim",
@@ -151,12 +151,11 @@ def _shown(difference: float, interval: tuple[float, float]) -> str:
     return f"{difference:+.3f} [{interval[0]:+.3f}, {interval[1]:+.3f}]"
 
 
+_VERDICTS: dict[int, Verdict] = {1: "holds", -1: "reversed", 0: "not separated"}  # by side_of_zero
+
+
 def _verdict(low: float, high: float) -> Verdict:
-    if low > 0:
-        return "holds"
-    if high < 0:
-        return "reversed"
-    return "not separated"
+    return _VERDICTS[side_of_zero(low, high)]
 
 
 def check_claims(home: list[Aggregate], claims: tuple[Claim, ...] = PAPER_CLAIMS) -> list[ClaimCheck]:

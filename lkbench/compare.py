@@ -458,7 +458,7 @@ def _write_family_against_one(aggs: list[Aggregate], out: Path, written: list[Pa
     instead, one file per family; summary lines, none without such a pair."""
     frame, mismatched = generalisation.family_against_one_frame(aggs)
     lines: list[str] = []
-    for family, rows in frame.groupby("family", sort=False) if not frame.empty else ():
+    for family, rows in frame.groupby("family", sort=False):
         stem = f"family_against_one_{family}"
         _write_csv(out / f"{stem}.csv", rows, written)
         tables = [

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from lkbench.aggregate import N_BOOT, Aggregate, Evaluation, PairedDifference, paired_difference
-from lkbench.metrics import metrics_by_group, percentile_interval
+from lkbench.metrics import metrics_by_group, percentile_interval, side_of_zero
 from lkbench.plots import save_figure
 from lkbench.scenario import Lighting, Weather
 from lkbench.tables import TABLE_METRICS, interval_cell, markdown_table, signed
@@ -312,9 +312,20 @@ def families(aggregates: list[Aggregate]) -> list[str]:
     return list(dict.fromkeys(a.group.trained_on for a in tests if a.group.scenario == a.group.trained_on))
 
 
-def _against_verdict(low: float, high: float) -> str:
-    # Every metric of the table is better lower: an interval below 0 is the family's gain.
-    return "better" if high < 0 else "worse" if low > 0 else "not separated"
+# Every metric of the table is better lower: a difference below 0 is the family's gain.
+_AGAINST_VERDICTS = {-1: "better", 1: "worse", 0: "not separated"}  # by side_of_zero
+
+
+_AGAINST_ONE_COLUMNS = [
+    "family", "one_scenario", "scenario", "method", "seeds_family", "seeds_one", "trials",
+    *(
+        f"{key}_{part}{end}"
+        for key in AGAINST_ONE_METRICS
+        for part in ("one", "family", "difference")
+        for end in ("", "_low", "_high")
+    ),
+    *(f"{key}_verdict" for key in AGAINST_ONE_METRICS),
+]  # fmt: skip
 
 
 def family_against_one_frame(aggregates: list[Aggregate]) -> tuple[pd.DataFrame, list[str]]:
@@ -362,9 +373,9 @@ def family_against_one_frame(aggregates: list[Aggregate]) -> tuple[pd.DataFrame,
                 low, high = percentile_interval(mine.mean_draws[key] - one.mean_draws[key])
                 row[f"{key}_difference"] = mine.mean[key] - one.mean[key]
                 row[f"{key}_difference_low"], row[f"{key}_difference_high"] = low, high
-                row[f"{key}_verdict"] = _against_verdict(low, high)
+                row[f"{key}_verdict"] = _AGAINST_VERDICTS[side_of_zero(low, high)]
             rows.append(row)
-    return pd.DataFrame(rows), left_out
+    return pd.DataFrame(rows, columns=_AGAINST_ONE_COLUMNS), left_out  # columns: also when no pair is found
 
 
 def family_against_one_markdown(frame: pd.DataFrame) -> str:

@@ -433,6 +433,12 @@ def percentile_interval(draws: np.ndarray, level: float = 0.95) -> tuple[float, 
     return float(low), float(high)
 
 
+def side_of_zero(low: float, high: float) -> int:
+    """Where an interval lies: 1 wholly above 0, -1 wholly below, 0 where it holds 0 (or is NaN): the one rule
+    by which a difference is told apart from none."""
+    return 1 if low > 0 else -1 if high < 0 else 0
+
+
 def bootstrap_ci(
     steps: pd.DataFrame | None,
     episodes: pd.DataFrame,

@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from lkbench import generalisation
 from lkbench.compare import compare
 from lkbench.report import write_report
 from tests.test_compare import _markdown_rows, fake_run
@@ -239,3 +240,7 @@ def test_without_a_family_and_a_scenario_trained_on_there_is_nothing_to_set_side
     report = compare([tmp_path / "runs"], tmp_path / "out")
     assert not list(report.out.glob("family_against_one_*"))
     assert "against trained on" not in (report.out / "summary.md").read_text()
+    # With no pair the frame still has its columns, so that its users group it as any other.
+    frame, left_out = generalisation.family_against_one_frame([])
+    assert frame.empty and left_out == []
+    assert list(frame.columns[:4]) == ["family", "one_scenario", "scenario", "method"]

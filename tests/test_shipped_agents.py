@@ -2,6 +2,7 @@
 runs they came from, refusals in one line, and `lkbench agents export` round-tripping a run's own model."""
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -270,3 +271,13 @@ def test_the_agents_of_a_folder_are_listed_like_the_shipped_ones(tiny_runs, tmp_
     assert last.startswith("2 agents, ") and last.endswith(f"--policy agent:{out / 'NAME.json'} drives one")
     assert main(["agents", "--dir", str(tmp_path / "none")]) == 2
     _one_error_line(capsys, f"{tmp_path / 'none'}: no such folder")
+
+
+def test_a_family_agents_own_evaluation_is_listed_as_its_test_levels(capsys):
+    folder = Path(__file__).resolve().parents[1] / "results" / "generalisation" / "agents"
+    assert main(["agents", "--dir", str(folder)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    first = lines.index(next(line for line in lines if line.startswith("procedural-ppo-seed0 ")))
+    driven_on = [re.match(r"\s+(.+?)\s+\d+ trials", line).group(1) for line in lines[first + 1 : first + 7]]
+    assert driven_on[0] == "procedural-family (test levels)"
+    assert "procedural-family (training levels)" in driven_on and "curved-traffic" in driven_on

@@ -7,13 +7,18 @@ import argparse
 from pathlib import Path
 
 from lkbench.atomic import json_text
-from lkbench.shipped_agents import AGENTS_DIR, agents_in, export_agent
+from lkbench.shipped_agents import AGENTS_DIR, AgentCard, agents_in, export_agent
 
 __all__ = ["OPTIONS"]
 
 
 def _size(size_bytes: int) -> str:
     return f"{size_bytes / 1e6:.1f} MB"
+
+
+def _driven_on(card: AgentCard, scenario: str) -> str:
+    # A family agent's own evaluation drove the family's test levels (its training levels are named so already).
+    return f"{scenario} (test levels)" if scenario == card.trained_on and "family" in card.scenario else scenario
 
 
 def _cmd_agents(args) -> int:
@@ -28,12 +33,14 @@ def _cmd_agents(args) -> int:
             f"{card.name:<26} {card.method}, trained on {card.trained_on} ({card.budget} budget, {steps}, "
             f"seed {card.seed}), {_size(card.size_bytes)}"
         )
+        driven_on = {scenario: _driven_on(card, scenario) for scenario in card.evaluations}
+        width = max([20, *map(len, driven_on.values())])
         for scenario, evaluation in card.evaluations.items():
             metrics, ci = evaluation["metrics"], evaluation["ci95"]
             low, high = ci.get("rmse_m", [float("nan")] * 2)
             print(
-                f"  {scenario:<20} {evaluation['trials']:>3} trials  RMSE {metrics['rmse_m']:.3f} m [{low:.3f}, "
-                f"{high:.3f}]  departures {metrics['departure_rate']:.2f}  failures "
+                f"  {driven_on[scenario]:<{width}} {evaluation['trials']:>3} trials  RMSE {metrics['rmse_m']:.3f} m "
+                f"[{low:.3f}, {high:.3f}]  departures {metrics['departure_rate']:.2f}  failures "
                 f"{metrics.get('failure_rate', float('nan')):.2f}  completion {metrics['completion']:.2f}"
             )
     total = sum(card.size_bytes for card in agents.values())
