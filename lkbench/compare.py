@@ -357,7 +357,8 @@ def _write_sample_efficiency(trained_on: str, learned: list[Group], out: Path, w
 
 def _write_generalisation(trained_on: str, aggs: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
     scenarios = [trained_on] + sorted({a.group.scenario for a in aggs} - {trained_on})
-    methods = sorted({a.group.method for a in aggs}, key=_method_order)
+    # A stable sort of the methods in the order read: variants (1, 10, 100 training levels) keep theirs.
+    methods = sorted(dict.fromkeys(a.group.method for a in aggs), key=_method_order)
     frame = tables.generalisation_frame(aggs)
     stem = f"generalisation_{trained_on}"
     _write_csv(out / f"{stem}.csv", frame, written)

@@ -130,6 +130,9 @@ def test_the_figure_against_training_levels_needs_two_counts(tmp_path):
         ("ppo", "all"),
         ("pid", "all"),
     ]
+    # The matrix of scenarios driven lists the counts in the same order (a set's order before).
+    matrix = [row[0] for row in _markdown_rows((two.out / f"generalisation_{FAMILY}.md").read_text())]
+    assert matrix.index("ppo (1 training level)") < matrix.index("ppo (10 training levels)")
 
 
 def test_logs_without_the_conditions_are_named_instead_of_broken_down(tmp_path):
