@@ -10,35 +10,56 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 LKBENCH=${LKBENCH:-.venv/bin/lkbench}
 HERE=results/driving-quality
-# Two lanes, one run each on one core; each lane's sweeps keep their own run folders (a sweep holds its folder),
-# and blip-fuseppo's runs, which the issue's goals are about, come first in both. A run's logs are compacted as
-# its lane goes on, so that each finished run can be committed as it finishes.
-lane() {  # SWEEP_FILE METHOD OUT: the method's seeds 0-2 one at a time into the run folders under OUT
-  local seed
-  for seed in 0 1 2; do
-    "$LKBENCH" sweep "$1" --methods "$2" --seeds "$seed" --workers 1 --out "$3"
-    "$LKBENCH" compact "$3"
+# Two lanes, one run each on one core, take the runs below in their order (blip-fuseppo's first: the issue's
+# goals are about it), each the next one free: not begun by the other lane, and in a folder the other lane is not
+# sweeping (a sweep holds its --out), so that neither lane waits while runs are left. Each method's CAPS runs have
+# their own folder, so that two of them can train at once. A finished run's logs are compacted at once, so that
+# it can be committed as it finishes.
+RUNS=(  # SWEEP_FILE METHOD SEED FOLDER
+  "sweep-caps.yaml blip-fuseppo 0 runs-caps" "sweep-headway.yaml blip-fuseppo 0 runs-headway"
+  "sweep-caps.yaml blip-fuseppo 1 runs-caps" "sweep-headway.yaml blip-fuseppo 1 runs-headway"
+  "sweep-caps.yaml blip-fuseppo 2 runs-caps" "sweep-headway.yaml blip-fuseppo 2 runs-headway"
+  "sweep-caps.yaml ddpg 0 runs-caps-ddpg" "sweep-caps.yaml vl-safe 0 runs-caps-vl-safe"
+  "sweep-caps.yaml ddpg 1 runs-caps-ddpg" "sweep-caps.yaml vl-safe 1 runs-caps-vl-safe"
+  "sweep-caps.yaml ddpg 2 runs-caps-ddpg" "sweep-caps.yaml vl-safe 2 runs-caps-vl-safe"
+)
+CLAIMS=$(mktemp -d)  # the lanes' marks: RUN.done once swept, FOLDER.lock held while a lane sweeps FOLDER
+trap 'rm -rf "$CLAIMS"' EXIT
+lane() {
+  local left item file method seed folder status
+  while :; do
+    left=0
+    for item in "${RUNS[@]}"; do
+      read -r file method seed folder <<< "$item"
+      [ -e "$CLAIMS/$folder-$method-$seed.done" ] && continue
+      left=1
+      status=0
+      (
+        flock -n 9 || exit 75  # the other lane is sweeping this folder: try the next run
+        "$LKBENCH" sweep "$HERE/$file" --methods "$method" --seeds "$seed" --workers 1 --out "$HERE/$folder" &&
+          "$LKBENCH" compact "$HERE/$folder"  # && : set -e does not reach into a list's subshell
+      ) 9> "$CLAIMS/$folder.lock" || status=$?
+      [ "$status" -eq 75 ] && continue
+      [ "$status" -eq 0 ] || return "$status"
+      touch "$CLAIMS/$folder-$method-$seed.done"
+      continue 2  # from the first run again: the order above is the order wanted
+    done
+    [ "$left" -eq 1 ] || return 0
+    sleep 60  # every run left is in the folder the other lane is sweeping
   done
 }
-caps_lane() {
-  lane "$HERE/sweep-caps.yaml" blip-fuseppo "$HERE/runs-caps"
-  lane "$HERE/sweep-caps.yaml" vl-safe "$HERE/runs-caps"
-}
-headway_then_ddpg_lane() {
-  lane "$HERE/sweep-headway.yaml" blip-fuseppo "$HERE/runs-headway"
-  lane "$HERE/sweep-caps.yaml" ddpg "$HERE/runs-caps-ddpg"
-}
-caps_lane &
-caps_pid=$!
-headway_then_ddpg_lane &
-other_pid=$!
+lane &
+first=$!
+sleep 5  # the first lane takes the first run
+lane &
+second=$!
 status=0
-wait "$caps_pid" || status=$?
-wait "$other_pid" || status=$?
+wait "$first" || status=$?
+wait "$second" || status=$?
 [ "$status" -eq 0 ] || exit "$status"
 without=()
 for method in blip-fuseppo vl-safe ddpg; do
   for seed in 0 1 2; do without+=("results/standard/runs/curved-traffic__${method}__seed$seed"); done
 done
-"$LKBENCH" compare "$HERE/runs-caps" "$HERE/runs-caps-ddpg" "$HERE/runs-headway" "${without[@]}" \
-  results/standard/runs/curved-traffic__pid__seed0 --out "$HERE"
+"$LKBENCH" compare "$HERE/runs-caps" "$HERE/runs-caps-ddpg" "$HERE/runs-caps-vl-safe" "$HERE/runs-headway" \
+  "${without[@]}" results/standard/runs/curved-traffic__pid__seed0 --out "$HERE"

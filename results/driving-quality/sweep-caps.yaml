@@ -3,8 +3,9 @@
 # results/standard's runs were (100 trials of curved-traffic, 20 each of night-rain, fog-worn-markings and
 # dense-traffic; two runs side by side, one torch thread each, fp32), so that its seeds 0-2 are the runs
 # without. compare shows these runs as "METHOD (CAPS temporal 0.1, spatial 0.1)".
-# Remade, resumably, by results/driving-quality/reproduce.sh (which runs them one at a time in two lanes, with
-# ddpg's runs under runs-caps-ddpg: a sweep holds its folder, and they train beside the others).
+# Remade, resumably, by results/driving-quality/reproduce.sh, which runs them one at a time in two lanes, each
+# method's in a folder of its own (runs-caps for blip-fuseppo, runs-caps-ddpg, runs-caps-vl-safe), so that two
+# can train at once: a sweep holds its folder.
 methods: [blip-fuseppo, vl-safe, ddpg]
 scenarios: [curved-traffic]
 seeds: [0, 1, 2]
