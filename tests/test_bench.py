@@ -1,12 +1,13 @@
 """`lkbench bench env --highway-env`: highway-env's own environment bare and under lkbench's sensor wrappers;
-`lkbench bench determinism`: whether fp32 updates repeat, here and under lesser kernels."""
+`lkbench bench determinism`: whether fp32 updates repeat, here and under lesser kernels; `lkbench bench caps`: training
+with the CAPS terms on beside off."""
 
 import json
 
 import pytest
 
 from baselines.precision import kernel_isa
-from lkbench.bench import KERNEL_CAPS, bench_determinism
+from lkbench.bench import BENCH_CAPS, KERNEL_CAPS, bench_caps, bench_determinism
 from lkbench.cli import main
 from lkbench.scenario import load_scenario
 
@@ -32,3 +33,13 @@ def test_bench_determinism_repeats_here_and_caps_the_kernels_of_each_lesser_inst
     for name, kind, _, _ in lesser:  # each side's process ran under its cap
         assert result[f"as_{kind}_kernels"] == name and result[f"as_{kind}_diff_last"] >= 0
     assert sum("fingerprint" in key for key in result) == 1 + len(lesser)
+
+
+@pytest.mark.parametrize("method", ["ppo", "ddpg"])
+def test_bench_caps_trains_with_the_terms_on_beside_off(method):
+    result = bench_caps(load_scenario("curved-traffic"), method, "smoke", repeats=1)
+    assert (result["caps_temporal"], result["caps_spatial"]) == tuple(BENCH_CAPS.values()) == (0.1, 0.1)
+    assert result["off_steps_per_s"] > 0 and result["on_steps_per_s"] > 0
+    assert result["on_over_off"] == pytest.approx(result["off_steps_per_s"] / result["on_steps_per_s"])
+    # The "on" side computed both terms: its last update logged their mean distances between actions.
+    assert result["caps_temporal_loss"] > 0 and result["caps_spatial_loss"] > 0

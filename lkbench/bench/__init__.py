@@ -4,8 +4,8 @@ These machines are noisy, so the sides being compared are timed in alternating b
 process and reported as ratios beside the absolute figures (:mod:`lkbench.bench.harness`, which every
 measurement uses). One module per measurement: :mod:`~lkbench.bench.env` (``env``, with ``--highway-env``
 too), :mod:`~lkbench.bench.lane_detector`, :mod:`~lkbench.bench.semantic` (``semantic``, ``captioner``),
-:mod:`~lkbench.bench.train`, :mod:`~lkbench.bench.evaluation` (``eval``), :mod:`~lkbench.bench.determinism`
-and :mod:`~lkbench.bench.sweep`.
+:mod:`~lkbench.bench.train` (``train``, ``caps``), :mod:`~lkbench.bench.evaluation` (``eval``),
+:mod:`~lkbench.bench.determinism` and :mod:`~lkbench.bench.sweep`.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from lkbench.bench.harness import BLOCK_STEPS
 from lkbench.bench.lane_detector import bench_lane_detector
 from lkbench.bench.semantic import CAPTIONER_FRAMES, bench_captioner, bench_semantic
 from lkbench.bench.sweep import BENCH_SWEEP_REPEATS, BENCH_SWEEP_TRIALS, bench_sweep
-from lkbench.bench.train import bench_train
+from lkbench.bench.train import BENCH_CAPS, bench_caps, bench_train
 from lkbench.protocol import EVAL_BATCH, TORCH_THREADS
 from lkbench.scenario import Scenario, SensorSettings
 
@@ -30,6 +30,8 @@ __all__ = [
     "bench_lane_detector",
     "bench_semantic",
     "bench_train",
+    "bench_caps",
+    "BENCH_CAPS",
     "bench_eval",
     "bench_sweep",
     "bench_captioner",
@@ -63,6 +65,8 @@ def run(
         return bench_env(scenario, seconds)
     if what == "train":
         return bench_train(scenario, method, threads=threads, device=device)
+    if what == "caps":
+        return bench_caps(scenario, method, threads=threads, device=device)
     if what == "eval":
         return bench_eval(scenario, method, trials=2 * EVAL_BATCH, workers=threads, run=run_folder)
     if what == "lane-detector":
@@ -77,5 +81,5 @@ def run(
         return bench_determinism(scenario, method)
     raise ValueError(
         f"bench: unknown measurement {what!r} "
-        "(allowed: env, lane-detector, train, eval, semantic, captioner, sweep, determinism)"
+        "(allowed: env, lane-detector, train, caps, eval, semantic, captioner, sweep, determinism)"
     )

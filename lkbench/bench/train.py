@@ -1,5 +1,6 @@
 """``lkbench bench train``: training steps/s in fp32 and on the fast path, the environment's share of them,
-the minibatch update's rate beside a large matrix multiply's, and one ``standard`` run's projected time."""
+the minibatch update's rate beside a large matrix multiply's, and one ``standard`` run's projected time;
+``lkbench bench caps``: training steps/s with the CAPS terms on beside off."""
 
 from __future__ import annotations
 
@@ -25,7 +26,10 @@ from lkbench.update_rate import (
     time_updates,
 )
 
-__all__ = ["bench_train"]
+__all__ = ["bench_train", "bench_caps", "BENCH_CAPS"]
+
+BENCH_CAPS = {"caps_temporal": 0.1, "caps_spatial": 0.1}
+"""The CAPS terms ``bench caps`` turns on: the documented example, which ``results/driving-quality`` trains with."""
 
 
 class _StandInEnv(gym.Env):
@@ -48,21 +52,23 @@ class _StandInEnv(gym.Env):
         return self.observation, 0.0, False, self.steps >= self.episode_steps, dict(self.info)
 
 
-def _fresh_model(plan: RunPlan, make_env: Callable[[], gym.Env], precision: str, steps: int):
-    """A fresh model of ``plan`` in ``precision`` on one copy of ``make_env``, and its vectorised env."""
-    settings = plan.settings.model_copy(update={"precision": precision})
+def _fresh_model(plan: RunPlan, make_env: Callable[[], gym.Env], precision: str, steps: int, **settings: Any):
+    """A fresh model of ``plan`` in ``precision`` (and with ``settings``) on one copy of ``make_env``, and its
+    vectorised env."""
+    resolved = plan.settings.model_copy(update={"precision": precision, **settings})
     vec_env = make_vec_env(make_env, n_envs=1, seed=0)
-    return plan.method.build_model(vec_env, settings, 0, plan.device, None, steps), vec_env
+    return plan.method.build_model(vec_env, resolved, 0, plan.device, None, steps), vec_env
 
 
-def _learn_seconds(plan: RunPlan, make_env: Callable[[], gym.Env], precision: str, steps: int) -> float:
-    """Wall seconds of ``model.learn(steps)`` of a fresh model of ``plan`` in ``precision`` on ``make_env``."""
-    model, vec_env = _fresh_model(plan, make_env, precision, steps)
+def _learn(plan: RunPlan, make_env: Callable[[], gym.Env], precision: str, steps: int, **settings: Any):
+    """Wall seconds of ``model.learn(steps)`` of a fresh model of ``plan`` in ``precision`` (and with
+    ``settings``) on ``make_env``, and what its logger holds at the end (the last update's losses)."""
+    model, vec_env = _fresh_model(plan, make_env, precision, steps, **settings)
     start = time.perf_counter()
     model.learn(steps)
     elapsed = time.perf_counter() - start
     vec_env.close()
-    return elapsed
+    return elapsed, dict(model.logger.name_to_value)
 
 
 def bench_train(
@@ -102,7 +108,7 @@ def bench_train(
     for repeat in range(repeats):
         for side in in_turn(list(sides), repeat):
             make_env, precision = sides[side]
-            elapsed[side] += _learn_seconds(plan, make_env, precision, steps)
+            elapsed[side] += _learn(plan, make_env, precision, steps)[0]
     rate = {side: repeats * steps / seconds for side, seconds in elapsed.items()}
     update = _update_rate(plan, real, threads)
     evaluation = bench_eval(scenario, method, 2 * EVAL_BATCH, threads, ("batched",), budget)
@@ -127,6 +133,57 @@ def bench_train(
         "standard_eval_minutes": eval_minutes,
         "standard_run_minutes": standard.steps / rate["fast"] / 60 + eval_minutes,
         **update,
+    }
+
+
+def bench_caps(
+    scenario: Scenario,
+    method: str = "blip-fuseppo",
+    budget: str = "standard",
+    rollouts: int = 1,
+    repeats: int = 2,
+    threads: int = TORCH_THREADS,
+    device: str = "cpu",
+) -> dict:
+    """Training steps/s of ``method`` with the CAPS terms off and on (:data:`BENCH_CAPS`), in fp32 (the
+    precision ``results/driving-quality`` trains in) on the real environment: two sides that build the same
+    model with the budget's settings and each learn ``rollouts`` rollouts (PPO family) or that many
+    2,048-step stretches, ``repeats`` times in turn. ``on_over_off`` is what a run's training time is
+    multiplied by; ``standard_train_minutes`` projects a ``standard`` run's training from each rate. The "on"
+    side's last update's CAPS terms (``caps_temporal_loss``, ``caps_spatial_loss``: mean distances between
+    actions) show that the terms were computed.
+    """
+    torch.set_num_threads(threads)
+    plan = plan_run(method, scenario, seed=0, budget=budget, device=device, threads=threads)
+    steps = rollouts * (plan.rollout_steps or 2048)
+    sides: dict[str, dict[str, float]] = {"off": dict.fromkeys(BENCH_CAPS, 0.0), "on": BENCH_CAPS}
+    elapsed = dict.fromkeys(sides, 0.0)
+    logged: dict[str, Any] = {}
+    for repeat in range(repeats):
+        for side in in_turn(list(sides), repeat):
+            seconds, logged[side] = _learn(
+                plan, lambda: method_env(plan.method, plan.scenario), "fp32", steps, **sides[side]
+            )
+            elapsed[side] += seconds
+    rate = {side: repeats * steps / seconds for side, seconds in elapsed.items()}
+    terms = {
+        name: logged["on"].get(f"train/{name}", float("nan")) for name in ("caps_temporal_loss", "caps_spatial_loss")
+    }
+    return {
+        "method": method,
+        "budget": budget,
+        "camera_px": plan.scenario.camera.width_px,
+        "device": plan.device,
+        "threads": threads,
+        "precision": "fp32",
+        **BENCH_CAPS,
+        "steps_per_side": repeats * steps,
+        "off_steps_per_s": rate["off"],
+        "on_steps_per_s": rate["on"],
+        "on_over_off": rate["off"] / rate["on"],
+        "off_standard_train_minutes": BUDGETS["standard"].steps / rate["off"] / 60,
+        "on_standard_train_minutes": BUDGETS["standard"].steps / rate["on"] / 60,
+        **terms,
     }
 
 

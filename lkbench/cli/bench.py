@@ -37,7 +37,7 @@ def _cmd_bench(args) -> int:
     check_cores("--threads", args.threads)
     if args.device not in ("cpu", "cuda"):
         raise UsageError(f"--device: {args.device!r} (allowed: cpu, cuda)")
-    if args.what in ("train", "eval", "sweep", "determinism") and not method.trains:
+    if args.what in ("train", "caps", "eval", "sweep", "determinism") and not method.trains:
         raise UsageError(f"--method: {method.name} does not train (allowed: a method that trains, e.g. blip-fuseppo)")
     try:
         resolve_device(args.device)
@@ -77,12 +77,13 @@ def _cmd_bench(args) -> int:
 
 def _bench_options(bench: argparse.ArgumentParser) -> None:
     bench.add_argument(
-        "what", choices=["env", "lane-detector", "train", "eval", "semantic", "captioner", "sweep", "determinism"]
+        "what",
+        choices=["env", "lane-detector", "train", "caps", "eval", "semantic", "captioner", "sweep", "determinism"],
     )
     bench.add_argument(
         "--method",
         default="blip-fuseppo",
-        help="the method `bench train`, `bench eval`, `bench sweep` and `bench determinism` use",
+        help="the method `bench train`, `bench caps`, `bench eval`, `bench sweep` and `bench determinism` use",
     )
     bench.add_argument("--scenario", default="curved-traffic", metavar="FILE")
     bench.add_argument("--seconds", type=float, default=5.0, help="time spent on each measured side")
@@ -90,9 +91,14 @@ def _bench_options(bench: argparse.ArgumentParser) -> None:
         "--repeats", type=int, default=3, help="`bench sweep`: pairs of sweeps (1, 2 workers) per backend"
     )
     bench.add_argument(
-        "--threads", type=int, default=1, help="`train`: torch threads and evaluation processes; `eval`: processes"
+        "--threads",
+        type=int,
+        default=1,
+        help="`train`: torch threads and evaluation processes; `caps`: torch threads; `eval`: processes",
     )
-    bench.add_argument("--device", default="cpu", metavar="cpu|cuda", help="`bench train`: where the networks run")
+    bench.add_argument(
+        "--device", default="cpu", metavar="cpu|cuda", help="`bench train`, `bench caps`: where the networks run"
+    )
     bench.add_argument("--run", metavar="DIR", help="`bench eval`: time this finished run's model (default: untrained)")
     bench.add_argument(
         "--highway-env",
