@@ -1,15 +1,17 @@
 #!/usr/bin/env bash
 # Remakes results/driving-quality (issue 41's experiments): sweep-caps.yaml (blip-fuseppo, vl-safe and ddpg with
 # both CAPS terms at 0.1) and sweep-headway.yaml (blip-fuseppo trained with the headway term), seeds 0-2 at the
-# standard budget, then `lkbench compare` of them beside results/standard's seeds 0-2 of the
-# same methods and pid (the runs without: nothing in their code path has changed since, and their committed logs
-# hold what the driving-quality metrics need). Many hours (a CAPS update forwards up to three times the
+# standard budget, then `lkbench compare` of them beside results/standard's seeds 0-2 of the same methods (the
+# runs without: nothing in their code path has changed since; their committed logs hold what the driving-quality
+# metrics need but the leader's gap, so their headway figures are `-`) and the classical references evaluated
+# here (sweep-references.yaml). Many hours (a CAPS update forwards up to three times the
 # minibatch); every step is resumable: finished runs are skipped, an interrupted one resumes from its last
 # checkpoint or the resume point saved at SIGTERM or Ctrl-C.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 LKBENCH=${LKBENCH:-.venv/bin/lkbench}
 HERE=results/driving-quality
+"$LKBENCH" sweep "$HERE/sweep-references.yaml"  # pid and pid-sensors: evaluations only, minutes
 # Two lanes, one run each on one core, take the runs below in their order (blip-fuseppo's first: the issue's
 # goals are about it), each the next one free: not begun by the other lane, and in a folder the other lane is not
 # sweeping (a sweep holds its --out), so that neither lane waits while runs are left. Each method's CAPS runs have
@@ -61,5 +63,5 @@ without=()
 for method in blip-fuseppo vl-safe ddpg; do
   for seed in 0 1 2; do without+=("results/standard/runs/curved-traffic__${method}__seed$seed"); done
 done
-"$LKBENCH" compare "$HERE/runs-caps" "$HERE/runs-caps-ddpg" "$HERE/runs-caps-vl-safe" "$HERE/runs-headway" \
-  "${without[@]}" results/standard/runs/curved-traffic__pid__seed0 --out "$HERE"
+"$LKBENCH" compare "$HERE/runs-references" "$HERE/runs-caps" "$HERE/runs-caps-ddpg" "$HERE/runs-caps-vl-safe" \
+  "$HERE/runs-headway" "${without[@]}" --out "$HERE"
