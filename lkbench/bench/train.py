@@ -60,7 +60,9 @@ def _fresh_model(plan: RunPlan, make_env: Callable[[], gym.Env], precision: str,
     return plan.method.build_model(vec_env, resolved, 0, plan.device, None, steps), vec_env
 
 
-def _learn(plan: RunPlan, make_env: Callable[[], gym.Env], precision: str, steps: int, **settings: Any):
+def _learn(
+    plan: RunPlan, make_env: Callable[[], gym.Env], precision: str, steps: int, **settings: Any
+) -> tuple[float, dict[str, Any]]:
     """Wall seconds of ``model.learn(steps)`` of a fresh model of ``plan`` in ``precision`` (and with
     ``settings``) on ``make_env``, and what its logger holds at the end (the last update's losses)."""
     model, vec_env = _fresh_model(plan, make_env, precision, steps, **settings)
@@ -149,7 +151,7 @@ def bench_caps(
     precision ``results/driving-quality`` trains in) on the real environment: two sides that build the same
     model with the budget's settings and each learn ``rollouts`` rollouts (PPO family) or that many
     2,048-step stretches, ``repeats`` times in turn. ``on_over_off`` is what a run's training time is
-    multiplied by; ``standard_train_minutes`` projects a ``standard`` run's training from each rate. The "on"
+    multiplied by; ``off_`` and ``on_standard_train_minutes`` project a ``standard`` run's training. The "on"
     side's last update's CAPS terms (``caps_temporal_loss``, ``caps_spatial_loss``: mean distances between
     actions) show that the terms were computed.
     """
