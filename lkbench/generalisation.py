@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from lkbench.aggregate import N_BOOT, Aggregate, Evaluation, PairedDifference, paired_difference
+from lkbench.levels import test_levels_label
 from lkbench.metrics import metrics_by_group, percentile_interval, side_of_zero
 from lkbench.plots import save_figure
 from lkbench.scenario import Lighting, Weather
@@ -387,7 +388,7 @@ def family_against_one_markdown(frame: pd.DataFrame) -> str:
     header += [f"{heading}, {part}" for heading, _ in AGAINST_ONE_METRICS.values() for part in parts]
     rows = []
     for _, row in frame.iterrows():
-        driven_on = f"{row['scenario']} (test levels)" if row["scenario"] == family else str(row["scenario"])
+        driven_on = test_levels_label(family) if row["scenario"] == family else str(row["scenario"])
         cells = [str(row["method"]), driven_on, f"{row['seeds_family']} / {row['seeds_one']}", str(row["trials"])]
         for key, (_, fmt) in AGAINST_ONE_METRICS.items():
             cells += [interval_cell(row, f"{key}_one", fmt), interval_cell(row, f"{key}_family", fmt)]

@@ -37,6 +37,7 @@ __all__ = [
     "training_trial_levels",
     "check_level",
     "evaluation_name",
+    "test_levels_label",
     "evaluated_on_label",
     "driven_on_note",
 ]
@@ -247,12 +248,17 @@ def evaluation_name(scenario_name: str, split: str = "test") -> str:
     return scenario_name if split == "test" else scenario_name + _TRAINING_LEVELS
 
 
+def test_levels_label(scenario_name: str) -> str:
+    """How a family's test levels are shown where its name alone could be read as the family trained on."""
+    return f"{scenario_name} (test levels)"
+
+
 def evaluated_on_label(scenario_name: str, trained_on: str, evaluated_on: list[str]) -> str:
     """A column heading of compare's train-on / evaluated-on tables: the scenario the methods trained on is
     marked ``(trained on)``, or ``(test levels)`` where it is a family (its training levels are a column too)."""
     if scenario_name != trained_on:
         return scenario_name
-    return f"{scenario_name} (test levels)" if _is_family(trained_on, evaluated_on) else f"{scenario_name} (trained on)"
+    return test_levels_label(scenario_name) if _is_family(trained_on, evaluated_on) else f"{scenario_name} (trained on)"
 
 
 def _is_family(trained_on: str, evaluated_on: list[str]) -> bool:

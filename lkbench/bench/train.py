@@ -73,6 +73,25 @@ def _learn(
     return elapsed, dict(model.logger.name_to_value)
 
 
+_Side = tuple[Callable[[], gym.Env], str, dict[str, Any]]
+"""One side of a training measurement: the env it learns on, its precision, the settings it changes."""
+
+
+def _learn_in_turn(
+    plan: RunPlan, sides: dict[str, _Side], steps: int, repeats: int
+) -> tuple[dict[str, float], dict[str, dict[str, Any]]]:
+    """Each side's training steps/s over ``repeats`` fresh models that learn ``steps`` each, the sides in turn
+    (:func:`~lkbench.bench.harness.in_turn`), and what each side's last model logged (:func:`_learn`)."""
+    elapsed = dict.fromkeys(sides, 0.0)
+    logged: dict[str, dict[str, Any]] = {}
+    for repeat in range(repeats):
+        for side in in_turn(list(sides), repeat):
+            make_env, precision, settings = sides[side]
+            seconds, logged[side] = _learn(plan, make_env, precision, steps, **settings)
+            elapsed[side] += seconds
+    return {side: repeats * steps / seconds for side, seconds in elapsed.items()}, logged
+
+
 def bench_train(
     scenario: Scenario,
     method: str = "blip-fuseppo",
@@ -101,17 +120,12 @@ def bench_train(
     steps = rollouts * (plan.rollout_steps or 2048)
     real = method_env(plan.method, plan.scenario)
     episode_steps = int(plan.scenario.episode.duration_s * plan.scenario.episode.policy_hz)
-    sides: dict[str, tuple[Callable[[], gym.Env], str]] = {
-        "fp32": (lambda: method_env(plan.method, plan.scenario), "fp32"),
-        "fast": (lambda: method_env(plan.method, plan.scenario), fast),
-        "floor": (lambda: _StandInEnv(real.observation_space, real.action_space, episode_steps), fast),
+    sides: dict[str, _Side] = {
+        "fp32": (lambda: method_env(plan.method, plan.scenario), "fp32", {}),
+        "fast": (lambda: method_env(plan.method, plan.scenario), fast, {}),
+        "floor": (lambda: _StandInEnv(real.observation_space, real.action_space, episode_steps), fast, {}),
     }
-    elapsed = dict.fromkeys(sides, 0.0)
-    for repeat in range(repeats):
-        for side in in_turn(list(sides), repeat):
-            make_env, precision = sides[side]
-            elapsed[side] += _learn(plan, make_env, precision, steps)[0]
-    rate = {side: repeats * steps / seconds for side, seconds in elapsed.items()}
+    rate, _ = _learn_in_turn(plan, sides, steps, repeats)
     update = _update_rate(plan, real, threads)
     evaluation = bench_eval(scenario, method, 2 * EVAL_BATCH, threads, ("batched",), budget)
     standard = BUDGETS["standard"]
@@ -158,16 +172,15 @@ def bench_caps(
     torch.set_num_threads(threads)
     plan = plan_run(method, scenario, seed=0, budget=budget, device=device, threads=threads)
     steps = rollouts * (plan.rollout_steps or 2048)
-    sides: dict[str, dict[str, float]] = {"off": dict.fromkeys(BENCH_CAPS, 0.0), "on": BENCH_CAPS}
-    elapsed = dict.fromkeys(sides, 0.0)
-    logged: dict[str, Any] = {}
-    for repeat in range(repeats):
-        for side in in_turn(list(sides), repeat):
-            seconds, logged[side] = _learn(
-                plan, lambda: method_env(plan.method, plan.scenario), "fp32", steps, **sides[side]
-            )
-            elapsed[side] += seconds
-    rate = {side: repeats * steps / seconds for side, seconds in elapsed.items()}
+
+    def real_env() -> gym.Env:
+        return method_env(plan.method, plan.scenario)
+
+    sides: dict[str, _Side] = {
+        "off": (real_env, "fp32", dict.fromkeys(BENCH_CAPS, 0.0)),
+        "on": (real_env, "fp32", BENCH_CAPS),
+    }
+    rate, logged = _learn_in_turn(plan, sides, steps, repeats)
     terms = {
         name: logged["on"].get(f"train/{name}", float("nan")) for name in ("caps_temporal_loss", "caps_spatial_loss")
     }

@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 
 from lkbench.atomic import json_text
+from lkbench.levels import test_levels_label
 from lkbench.shipped_agents import AGENTS_DIR, AgentCard, agents_in, export_agent
 
 __all__ = ["OPTIONS"]
@@ -18,7 +19,7 @@ def _size(size_bytes: int) -> str:
 
 def _driven_on(card: AgentCard, scenario: str) -> str:
     # A family agent's own evaluation drove the family's test levels (its training levels are named so already).
-    return f"{scenario} (test levels)" if scenario == card.trained_on and "family" in card.scenario else scenario
+    return test_levels_label(scenario) if scenario == card.trained_on and "family" in card.scenario else scenario
 
 
 def _cmd_agents(args) -> int:
