@@ -12,6 +12,7 @@ evaluation noise of each (with one seed it is that run's interval over trials).
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -42,6 +43,7 @@ __all__ = [
     "aggregate",
     "PairedDifference",
     "paired_difference",
+    "unpaired_difference",
     "N_BOOT",
     "IQM_MIN_SEEDS",
 ]
@@ -117,6 +119,8 @@ class Evaluation:
     base_method: str = ""
     """``method`` without its training-level count: the runs of every count of one method, as one line
     against the number of training levels."""
+    registered_method: str = ""
+    """The method's own name, without the settings that ``method`` shows (:func:`shown_method`)."""
 
     @property
     def label(self) -> str:
@@ -247,6 +251,7 @@ def read_evaluations(folders: Iterable[Path]) -> tuple[list[Evaluation], list[Le
                         train_levels=config.get("train_levels"),
                         levels=data.get("levels"),
                         base_method=shown_method(str(data["method"]), {**config, "train_levels": None}),
+                        registered_method=str(data["method"]),
                     )
                 )
             except RunInputError as exc:
@@ -481,6 +486,16 @@ def aggregate(group: Group, n_boot: int = N_BOOT, seed: int = 0) -> Aggregate:
     if not with_iqm:
         return Aggregate(group, mean, ci, per_seed, None, None, mean_draws, {}, end_shares, trial_draws)
     return Aggregate(group, mean, ci, per_seed, iqm, iqm_ci, mean_draws, iqm_draws, end_shares, trial_draws)
+
+
+def unpaired_difference(first: Aggregate, second: Aggregate, key: str) -> tuple[float, float, float]:
+    """``first``'s mean of ``key`` minus ``second``'s where the two are different runs: the difference of the means
+    and the percentile interval of the differences of the two groups' two-level bootstrap replicates (drawn apart,
+    as the runs were). NaN, NaN, NaN where either lacks ``key`` (logs that do not hold what it needs)."""
+    if key not in first.mean_draws or key not in second.mean_draws:
+        return math.nan, math.nan, math.nan
+    low, high = percentile_interval(first.mean_draws[key] - second.mean_draws[key])
+    return first.mean[key] - second.mean[key], low, high
 
 
 @dataclass(frozen=True)

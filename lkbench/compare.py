@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from baselines.registry import METHODS, REFERENCE_KINDS, method_label
-from lkbench import __version__, claims, generalisation, lanes, plots, tables
+from lkbench import __version__, claims, generalisation, lanes, plots, setting_effect, tables
 from lkbench.aggregate import (
     IQM_MIN_SEEDS,
     N_BOOT,
@@ -483,6 +483,28 @@ def _write_family_against_one(aggs: list[Aggregate], out: Path, written: list[Pa
     return lines
 
 
+def _write_setting_effect(trained_on: str, aggs: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
+    """Each method learned with a setting beside itself without it, on every scenario both were driven on
+    (:func:`~lkbench.setting_effect.setting_effect_frame`); summary lines, none without such a pair."""
+    frame = setting_effect.setting_effect_frame(aggs)
+    if frame.empty:
+        return []
+    stem = f"setting_effect_{trained_on}"
+    _write_csv(out / f"{stem}.csv", frame, written)
+    markdown = setting_effect.setting_effect_markdown(frame)
+    _write_text(out / f"{stem}.md", f"{setting_effect.EFFECT_INTERVAL}.\n\n{markdown}", written)
+    return [
+        f"## With a setting against without it: trained on `{trained_on}`",
+        "",
+        "What a setting of the learning (CAPS, the headway reward, a captioner) changes, method by method, on "
+        f"every scenario driven on with it and without; {setting_effect.EFFECT_INTERVAL}.",
+        "",
+        markdown,
+        f"Files: [{stem}.md]({stem}.md), [{stem}.csv]({stem}.csv).",
+        "",
+    ]
+
+
 def _write_end_reasons(trained_on: str, aggs: list[Aggregate], out: Path, written: list[Path]) -> list[str]:
     frame = tables.end_reasons_frame(aggs)
     stem = f"end_reasons_{trained_on}"
@@ -683,6 +705,7 @@ def compare(paths: Sequence[Path], out: Path, command: Sequence[str] = ()) -> Co
             lines += _write_generalisation(trained_on, mine, out, written)
         if generalisation.on_test_levels(home):
             lines += _write_family(trained_on, mine, out, written)
+        lines += _write_setting_effect(trained_on, mine, out, written)
         lines += _write_end_reasons(trained_on, mine, out, written)
     lines += _write_family_against_one(aggregates, out, written)
     lines += ["## Left out", ""]

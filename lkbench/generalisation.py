@@ -28,10 +28,18 @@ import pandas as pd
 
 from lkbench.aggregate import N_BOOT, Aggregate, Evaluation, PairedDifference, paired_difference
 from lkbench.levels import test_levels_label
-from lkbench.metrics import metrics_by_group, percentile_interval, side_of_zero
+from lkbench.metrics import metrics_by_group
 from lkbench.plots import save_figure
 from lkbench.scenario import Lighting, Weather
-from lkbench.tables import TABLE_METRICS, interval_cell, markdown_table, signed
+from lkbench.tables import (
+    TABLE_METRICS,
+    against_cells,
+    against_columns,
+    interval_cell,
+    markdown_table,
+    put_against,
+    signed,
+)
 
 __all__ = [
     "GAP_METRICS",
@@ -313,19 +321,10 @@ def families(aggregates: list[Aggregate]) -> list[str]:
     return list(dict.fromkeys(a.group.trained_on for a in tests if a.group.scenario == a.group.trained_on))
 
 
-# Every metric of the table is better lower: a difference below 0 is the family's gain.
-_AGAINST_VERDICTS = {-1: "better", 1: "worse", 0: "not separated"}  # by side_of_zero
-
-
+_AGAINST_ONE_SIDES = ("one", "family")
 _AGAINST_ONE_COLUMNS = [
     "family", "one_scenario", "scenario", "method", "seeds_family", "seeds_one", "trials",
-    *(
-        f"{key}_{part}{end}"
-        for key in AGAINST_ONE_METRICS
-        for part in ("one", "family", "difference")
-        for end in ("", "_low", "_high")
-    ),
-    *(f"{key}_verdict" for key in AGAINST_ONE_METRICS),
+    *against_columns(AGAINST_ONE_METRICS, _AGAINST_ONE_SIDES),
 ]  # fmt: skip
 
 
@@ -369,12 +368,7 @@ def family_against_one_frame(aggregates: list[Aggregate]) -> tuple[pd.DataFrame,
                 "trials": group.first.trials,
             }
             for key in AGAINST_ONE_METRICS:
-                _put(row, f"{key}_one", one, key)
-                _put(row, f"{key}_family", mine, key)
-                low, high = percentile_interval(mine.mean_draws[key] - one.mean_draws[key])
-                row[f"{key}_difference"] = mine.mean[key] - one.mean[key]
-                row[f"{key}_difference_low"], row[f"{key}_difference_high"] = low, high
-                row[f"{key}_verdict"] = _AGAINST_VERDICTS[side_of_zero(low, high)]
+                put_against(row, key, _AGAINST_ONE_SIDES, one, mine)
             rows.append(row)
     return pd.DataFrame(rows, columns=_AGAINST_ONE_COLUMNS), left_out  # columns: also when no pair is found
 
@@ -391,7 +385,6 @@ def family_against_one_markdown(frame: pd.DataFrame) -> str:
         driven_on = test_levels_label(family) if row["scenario"] == family else str(row["scenario"])
         cells = [str(row["method"]), driven_on, f"{row['seeds_family']} / {row['seeds_one']}", str(row["trials"])]
         for key, (_, fmt) in AGAINST_ONE_METRICS.items():
-            cells += [interval_cell(row, f"{key}_one", fmt), interval_cell(row, f"{key}_family", fmt)]
-            cells += [interval_cell(row, f"{key}_difference", signed(fmt)), str(row[f"{key}_verdict"])]
+            cells += against_cells(row, key, _AGAINST_ONE_SIDES, fmt)
         rows.append(cells)
     return markdown_table(header, rows)

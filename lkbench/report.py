@@ -32,6 +32,7 @@ from lkbench.compare import FIGURES, RECORD, RECORD_FORMAT
 from lkbench.errors import InputError
 from lkbench.levels import driven_on_note
 from lkbench.run_folder import RunInputError, read_json_file
+from lkbench.setting_effect import EFFECT_METRICS
 from lkbench.tables import DRIVING_QUALITY_METRICS, MATRIX_METRICS, TABLE_METRICS, interval_cell, signed
 from lkbench.termination import FAILURES, EndReason
 
@@ -40,13 +41,14 @@ __all__ = ["PAGE", "ReportInputError", "read_record", "build_page", "write_repor
 PAGE = "index.html"
 """The page's name in the comparison folder."""
 
+_METRICS = {**TABLE_METRICS, **DRIVING_QUALITY_METRICS, **EFFECT_METRICS}
 _FORMATS = {
-    **{key: fmt for key, (_, fmt) in {**TABLE_METRICS, **DRIVING_QUALITY_METRICS}.items()},
+    **{key: fmt for key, (_, fmt) in _METRICS.items()},
     **{str(reason): "{:.2f}" for reason in EndReason},  # the share of trials each ended
 }
 _HEADINGS = {
     **MATRIX_METRICS,
-    **{key: heading for key, (heading, _) in {**TABLE_METRICS, **DRIVING_QUALITY_METRICS}.items()},
+    **{key: heading for key, (heading, _) in _METRICS.items()},
     **{str(reason): f"{reason} (failure)" for reason in FAILURES},
     "method": "Method",
     "seeds": "Seeds",
@@ -60,6 +62,9 @@ _HEADINGS = {
     "one_scenario": "Trained on instead",
     "seeds_family": "Seeds (family)",
     "seeds_one": "Seeds (one scenario)",
+    "with_setting": "With the setting",
+    "seeds_without": "Seeds (without)",
+    "seeds_with": "Seeds (with)",
 }
 _PARTS = {
     "training": "training levels",
@@ -67,14 +72,16 @@ _PARTS = {
     "gap": "gap",
     "one": "trained on one scenario",
     "family": "trained on the family",
+    "without": "without the setting",
+    "with": "with it",
     "difference": "difference",
     "verdict": "verdict",
 }
 """The parts of a table that shows a metric several times (``rmse_m_test``, ``rmse_m_gap``): suffix -> heading."""
 _SIGNED_PARTS = ("gap", "difference")
-_HIDDEN_COLUMNS = ("source", "trained_on", "family")
-"""Columns the page does not show: a row's source is in its method's label, the training scenario (or family) in
-the section."""
+_HIDDEN_COLUMNS = ("source", "trained_on", "family", "levels")
+"""Columns the page does not show: a row's source is in its method's label, the training scenario (or family) and
+the levels driven in the section."""
 
 
 class ReportInputError(InputError):
@@ -160,6 +167,16 @@ _SECTIONS = (
         "scenarios both were driven on: mean over seeds [95 % interval], the difference (family minus one "
         "scenario) with its interval, and whether training on the family did better, worse or not separably.",
         ("family_against_one",),
+        by_scenario=True,
+    ),
+    _Section(
+        "setting-effect",
+        "settings",
+        "With a setting against without it",
+        "Each method learned with a setting (CAPS, the headway reward, a captioner) beside itself learned without "
+        "it, on the scenarios both were driven on: mean over seeds [95 % interval], the difference (with minus "
+        "without) with its interval, and whether the setting did better, worse or not separably.",
+        ("setting_effect",),
         by_scenario=True,
     ),
     _Section(

@@ -14,8 +14,9 @@ import math
 import numpy as np
 import pandas as pd
 
-from lkbench.aggregate import Aggregate
+from lkbench.aggregate import Aggregate, unpaired_difference
 from lkbench.levels import evaluated_on_label
+from lkbench.metrics import side_of_zero
 from lkbench.termination import FAILURES, EndReason
 
 __all__ = [
@@ -30,6 +31,10 @@ __all__ = [
     "markdown_table",
     "interval_cell",
     "signed",
+    "AGAINST_VERDICTS",
+    "against_columns",
+    "put_against",
+    "against_cells",
     "generalisation_frame",
     "generalisation_markdown",
     "end_reasons_frame",
@@ -126,6 +131,35 @@ def interval_cell(row: pd.Series, key: str, fmt: str, suffix: str = "") -> str:
     if low is not None and not pd.isna(low):
         text += f" [{fmt.format(low)}, {fmt.format(high)}]"
     return text
+
+
+AGAINST_VERDICTS = {-1: "better", 1: "worse", 0: "not separated"}
+"""A difference's verdict by :func:`~lkbench.metrics.side_of_zero`, for metrics that are better lower."""
+
+
+def against_columns(metrics: Metrics, sides: tuple[str, str]) -> list[str]:
+    """The columns :func:`put_against` fills for each of ``metrics``: ``KEY_SIDE`` for both ``sides``, then
+    ``KEY_difference``, each with ``_low`` and ``_high``; then ``KEY_verdict`` for every metric."""
+    parts = (*sides, "difference")
+    cells = [f"{key}_{part}{end}" for key in metrics for part in parts for end in ("", "_low", "_high")]
+    return cells + [f"{key}_verdict" for key in metrics]
+
+
+def put_against(row: dict, key: str, sides: tuple[str, str], base: Aggregate, other: Aggregate) -> None:
+    """``base``'s and ``other``'s mean of ``key`` with their intervals into ``row`` under ``sides``' names, then
+    ``other`` minus ``base`` (:func:`~lkbench.aggregate.unpaired_difference`) and its verdict (``-`` without one)."""
+    for side, of in zip(sides, (base, other)):
+        row[f"{key}_{side}"] = of.mean.get(key, math.nan)
+        row[f"{key}_{side}_low"], row[f"{key}_{side}_high"] = of.ci95.get(key, (math.nan, math.nan))
+    difference, low, high = unpaired_difference(other, base, key)
+    row[f"{key}_difference"], row[f"{key}_difference_low"], row[f"{key}_difference_high"] = difference, low, high
+    row[f"{key}_verdict"] = "-" if math.isnan(low) else AGAINST_VERDICTS[side_of_zero(low, high)]
+
+
+def against_cells(row: pd.Series, key: str, sides: tuple[str, str], fmt: str) -> list[str]:
+    """The Markdown cells :func:`put_against` wrote for ``key``: both sides, the signed difference, the verdict."""
+    cells = [interval_cell(row, f"{key}_{side}", fmt) for side in sides]
+    return cells + [interval_cell(row, f"{key}_difference", signed(fmt)), str(row[f"{key}_verdict"])]
 
 
 def _cells(frame: pd.DataFrame, metrics: Metrics) -> tuple[list[str], list[list[str]]]:

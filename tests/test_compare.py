@@ -48,13 +48,15 @@ def fake_run(
     train_levels=None,
     levels=None,
     conditions=None,
+    config=None,
 ):
     """A run folder (or one more evaluation in it) whose trial i drives at constant offset ``offsets[i]``
     and ends by ``ends[i]`` (default: ``lane_departure`` where it departed, else ``duration``); its logs
     are those of an lkbench before the leader columns, or with ``leader`` hold a car 10 m ahead at 4 m/s.
     On a scenario family: ``train_levels`` as the run's config records it, ``levels`` (``test`` or
     ``training``) as its evaluation does, and ``conditions`` the episode log's per-trial columns (lighting,
-    weather, marking_wear: a list each), which logs of an lkbench before them lack."""
+    weather, marking_wear: a list each), which logs of an lkbench before them lack. ``config``: more of
+    ``config.yaml`` (``method_settings``, ``scenario``: the settings a group's name shows)."""
     folder = root / name
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "status.json").write_text(json.dumps({"state": state, "wall_s": 12.0}))
@@ -66,6 +68,7 @@ def fake_run(
                 "budget": budget,
                 "command": ["lkbench", "run", "--method", method],
                 **({"train_levels": train_levels} if train_levels is not None else {}),
+                **(config or {}),
             }
         )
     )

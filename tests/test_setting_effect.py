@@ -1,0 +1,71 @@
+"""`lkbench compare`'s table of a setting's effect: a method learned with CAPS or the headway reward beside itself
+learned without, with known answers from constant offsets; nothing without a pair."""
+
+import pandas as pd
+import pytest
+
+from lkbench import setting_effect
+from lkbench.compare import compare
+from lkbench.report import write_report
+from tests.test_compare import _markdown_rows, fake_run
+
+CAPS = {"method_settings": {"caps_temporal": 0.1, "caps_spatial": 0.1}}
+HEADWAY = {"scenario": {"reward": {"headway": {"min_s": 1.5, "weight": 0.3}}}}
+
+
+def test_a_method_with_a_setting_is_set_beside_itself_without_it(tmp_path):
+    runs = tmp_path / "runs"
+    for seed in (0, 1):
+        fake_run(runs, f"ppo-{seed}", seed=seed, offsets=[0.2] * 4, departed=[True, False, False, False])
+        fake_run(runs, f"ppo-caps-{seed}", seed=seed, offsets=[0.1] * 4, config=CAPS, leader=True)
+        fake_run(runs, f"ppo-caps-{seed}", seed=seed, offsets=[0.3] * 4, config=CAPS, scenario="fog", suffix="-fog")
+    fake_run(runs, "ppo-headway-0", offsets=[0.2] * 4, config=HEADWAY)
+    # Another method without a plain run of its own, and a classical reference: no row for either.
+    fake_run(runs, "ddpg-caps-0", method="ddpg", offsets=[0.2] * 4, config=CAPS)
+    fake_run(runs, "pid", method="pid", offsets=[0.05] * 4)
+    report = compare([runs], tmp_path / "out")
+    frame = pd.read_csv(report.out / "setting_effect_curved-traffic.csv")
+    assert list(zip(frame.with_setting, frame.scenario)) == [
+        ("ppo (CAPS temporal 0.1, spatial 0.1)", "curved-traffic"),
+        ("ppo (headway reward 1.5 s)", "curved-traffic"),
+    ]
+    caps = frame.iloc[0]
+    assert (caps.method, caps.seeds_without, caps.seeds_with, caps.trials) == ("ppo", 2, 2, 4)
+    # Constant offsets: each side's RMSE is the same in every bootstrap replicate, and so is their difference.
+    assert (caps.rmse_m_without, caps.rmse_m_with, caps.rmse_m_difference) == pytest.approx((0.2, 0.1, -0.1))
+    assert (caps.rmse_m_difference_low, caps.rmse_m_difference_high) == pytest.approx((-0.1, -0.1))
+    assert caps.rmse_m_verdict == "better"
+    # A quarter of the trials without the setting fail, none with it: the interval holds 0 on 2 x 4 trials.
+    assert caps.failure_rate_difference == pytest.approx(-0.25) and caps.failure_rate_verdict == "not separated"
+    # The runs without the setting logged no leader: no headway figure to set against, said as `-`.
+    assert pd.isna(caps.headway_under_1s_share_without) and caps.headway_under_1s_share_verdict == "-"
+    headway = frame.iloc[1]
+    assert (headway.seeds_without, headway.seeds_with, headway.rmse_m_verdict) == (2, 1, "not separated")
+    assert headway.rmse_m_difference == pytest.approx(0.0)
+    rows = _markdown_rows((report.out / "setting_effect_curved-traffic.md").read_text())
+    assert rows[0][:7] == [
+        "ppo (CAPS temporal 0.1, spatial 0.1)",
+        "curved-traffic (trained on)",
+        "2 / 2",
+        "4",
+        "0.200 [0.200, 0.200]",
+        "0.100 [0.100, 0.100]",
+        "-0.100 [-0.100, -0.100]",
+    ]
+    summary = (report.out / "summary.md").read_text()
+    assert "## With a setting against without it: trained on `curved-traffic`" in summary
+    # Fog was driven only with CAPS: nothing to set it against, so no row for it.
+    assert "fog" not in set(frame.scenario)
+    page = write_report(report.out).read_text()
+    assert 'id="curved-traffic-setting-effect"' in page and "<th>RMSE (m), with it</th>" in page
+    assert ">-0.100 [-0.100, -0.100]</td>" in page
+
+
+def test_without_a_setting_there_is_nothing_to_set_side_by_side(tmp_path):
+    fake_run(tmp_path / "runs", "ppo", offsets=[0.1] * 2)
+    report = compare([tmp_path / "runs"], tmp_path / "out")
+    assert not list(report.out.glob("setting_effect_*"))
+    assert "With a setting against" not in (report.out / "summary.md").read_text()
+    frame = setting_effect.setting_effect_frame([])
+    assert frame.empty
+    assert list(frame.columns[:5]) == ["trained_on", "scenario", "levels", "method", "with_setting"]
