@@ -8,7 +8,7 @@ Layout::
                           machines: where its parts worked, each machine once, in the order first used
     model.zip             the trained model (written once training has ended); an outside policy's model file
     vecnormalize.pkl      an outside policy's VecNormalize statistics, when it was given them
-    train.csv             one row per training episode (TRAIN_LOG_COLUMNS)
+    train.csv             one row per training episode (TRAIN_LOG_COLUMNS): what it earned, how it ended
     diagnostics.csv       the learner's losses, KL, entropy per update; steering statistics (DIAGNOSTICS_COLUMNS)
     tb/                   TensorBoard
     checkpoints/          model_N_steps.zip (+ model_N_steps_vecnormalize.pkl with normalize_reward),
@@ -59,6 +59,7 @@ __all__ = [
     "RunInputError",
     "EvaluationFiles",
     "TRAIN_LOG_COLUMNS",
+    "TRAIN_LOG_TERMS",
     "DIAGNOSTICS_COLUMNS",
     "CONFIG_KEYS",
     "read_json_file",
@@ -67,8 +68,20 @@ __all__ = [
     "normalizer_beside",
 ]
 
-TRAIN_LOG_COLUMNS = ("timestep", "return", "length", "mean_abs_offset_m", "mean_speed_kmh")
-"""Columns of ``train.csv``: one row per finished training episode."""
+TRAIN_LOG_TERMS = ("lane", "center", "speed", "lidar", "headway")
+"""The reward terms whose per-step mean over the episode ``train.csv`` holds (``mean_TERM_term``, unweighted, as
+``info['rewards']`` reports them; ``headway`` empty where the scenario's reward has no such term)."""
+TRAIN_LOG_COLUMNS = (
+    "timestep",
+    "return",
+    "length",
+    "mean_abs_offset_m",
+    "mean_speed_kmh",
+    "end_reason",
+    *(f"mean_{term}_term" for term in TRAIN_LOG_TERMS),
+)
+"""Columns of ``train.csv``: one row per finished training episode. Runs of an lkbench before ``end_reason`` have
+only the first five (a run resumed since has them empty in its earlier rows)."""
 DIAGNOSTICS_COLUMNS = ("timestep", "name", "value")
 """Columns of ``diagnostics.csv``: one row per quantity the learner logged (``train/approx_kl``, ...)."""
 CONFIG_KEYS = ("method", "method_settings", "seed", "steps", "budget", "evaluation", "scenario", "device", "n_envs")

@@ -27,7 +27,14 @@ from baselines.registry import LearnerSettings
 from lkbench.atomic import write_with, write_yaml
 from lkbench.plan import RunPlan, machine_record, run_config
 from lkbench.protocol import evaluate, evaluate_checkpoints, load_policy, method_env, training_levels
-from lkbench.run_folder import DIAGNOSTICS_COLUMNS, TRAIN_LOG_COLUMNS, RunFolder, RunInputError, normalizer_beside
+from lkbench.run_folder import (
+    DIAGNOSTICS_COLUMNS,
+    TRAIN_LOG_COLUMNS,
+    TRAIN_LOG_TERMS,
+    RunFolder,
+    RunInputError,
+    normalizer_beside,
+)
 from lkbench.stopping import StopAtNextStep
 
 __all__ = ["execute_run", "resume_point"]
@@ -49,6 +56,8 @@ class _TrainLog:
         self.file.flush()
         self.offsets: list[list[float]] = [[] for _ in range(n_envs)]
         self.speeds: list[list[float]] = [[] for _ in range(n_envs)]
+        self.term_sums = np.zeros((n_envs, len(TRAIN_LOG_TERMS)))
+        self.has_term = np.zeros((n_envs, len(TRAIN_LOG_TERMS)), dtype=bool)
         self.returns = [0.0] * n_envs
         self.episodes = 0
         self.last_return = math.nan
@@ -63,14 +72,23 @@ class _TrainLog:
             self.offsets[i].append(abs(info["offset_m"]))
             self.speeds[i].append(info["speed_kmh"])
             # The environment's reward, also when the learner trains on normalised ones.
-            self.returns[i] += float(info["rewards"]["total"])
+            rewards = info["rewards"]
+            self.returns[i] += float(rewards["total"])
+            for k, term in enumerate(TRAIN_LOG_TERMS):
+                if term in rewards:
+                    self.term_sums[i, k] += rewards[term]
+                    self.has_term[i, k] = True
             if dones[i]:
+                length = len(self.offsets[i])
+                means = np.where(self.has_term[i], self.term_sums[i] / length, np.nan)
                 row = (
                     timestep,
                     self.returns[i],
-                    len(self.offsets[i]),
+                    length,
                     float(np.mean(self.offsets[i])),
                     float(np.mean(self.speeds[i])),
+                    info.get("end_reason") or "",
+                    *("" if np.isnan(mean) else float(mean) for mean in means),
                 )
                 self.writer.writerow(row)
                 self.file.flush()
@@ -80,6 +98,7 @@ class _TrainLog:
                 self.last_return = row[1]
                 self.episodes += 1
                 self.offsets[i], self.speeds[i], self.returns[i] = [], [], 0.0
+                self.term_sums[i], self.has_term[i] = 0.0, False
         if self.bar is not None:
             self.bar.update(len(infos))
             rate = (self.bar.n - self.resume_from) / max(time.perf_counter() - self.started, 1e-9)

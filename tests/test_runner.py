@@ -17,9 +17,10 @@ from baselines.registry import METHODS
 from lkbench.cli import main
 from lkbench.plan import plan_from_folder, plan_run
 from lkbench.protocol import EVAL_BATCH, EVAL_SEED_BASE, load_policy, method_env
-from lkbench.run_folder import RunFolder, RunInputError
-from lkbench.runner import execute_run, resume_point
+from lkbench.run_folder import TRAIN_LOG_COLUMNS, RunFolder, RunInputError
+from lkbench.runner import _TrainLog, execute_run, resume_point
 from lkbench.scenario import scenario_from_dict
+from lkbench.termination import EndReason
 
 TINY = scenario_from_dict(
     {
@@ -96,7 +97,10 @@ def test_every_method_runs_and_writes_the_run_folder(name, tmp_path):
     assert {"trial", "t", "offset_m", "speed_kmh", "steering", "reward", "lidar_min_m", "caption"} <= set(steps.columns)
     if METHODS[name].trains:
         train = pd.read_csv(out / "train.csv")
-        assert list(train.columns) == ["timestep", "return", "length", "mean_abs_offset_m", "mean_speed_kmh"]
+        assert list(train.columns) == list(TRAIN_LOG_COLUMNS)
+        assert set(train.end_reason) <= {str(reason) for reason in EndReason}
+        # The lane term is 1 at the lane centre and falls off it; no headway term in this scenario's reward.
+        assert (train.mean_lane_term <= 1).all() and train.mean_headway_term.isna().all()
         model = load_policy(METHODS[name], out / "model.zip")
         extractor = model.actor.features_extractor if name == "ddpg" else model.policy.features_extractor
         assert extractor.branches == METHODS[name].observation and extractor.features_dim == 128
@@ -445,3 +449,37 @@ def test_a_runs_machines_are_its_statuss_or_for_a_first_part_its_configs(tmp_pat
     os.utime(run.config_path, (900.0, 900.0))  # written by an earlier part: this one was resumed
     status(state="interrupted", started_unix=1000.0, stopped_unix=1060.0)
     assert run.machines() is None
+
+
+class _Logger:
+    def record(self, key, value):
+        pass
+
+
+def _info(lane, headway=None, end_reason=None):
+    rewards = {"lane": lane, "center": -0.1, "speed": 0.0, "lidar": 5.0, "total": 0.4}
+    if headway is not None:
+        rewards["headway"] = headway
+    return {"offset_m": 0.2, "speed_kmh": 18.0, "rewards": rewards, "end_reason": end_reason}
+
+
+def test_the_training_log_says_how_each_episode_ended_and_what_each_reward_term_paid(tmp_path):
+    path = tmp_path / "train.csv"
+    # A run of an lkbench before the end reason and the terms, resumed from step 100: its rows kept, the rest empty.
+    path.write_text(
+        "timestep,return,length,mean_abs_offset_m,mean_speed_kmh\n60,1.5,60,0.3,17.0\n120,2.0,60,0.2,18.0\n"
+    )
+    log = _TrainLog(path, total_steps=300, n_envs=2, show_progress=False, resume_from=100)
+    log.step(101, [False, False], [_info(1.0), _info(0.6, headway=-0.5)], _Logger())
+    log.step(102, [True, False], [_info(0.5, end_reason="lidar_proximity"), _info(0.4, headway=0.0)], _Logger())
+    log.step(103, [False, True], [_info(0.9), _info(0.2, headway=-1.0, end_reason="duration")], _Logger())
+    log.close()
+    logged = pd.read_csv(path)
+    assert list(logged.columns) == list(TRAIN_LOG_COLUMNS) and list(logged.timestep) == [60, 102, 103]
+    assert pd.isna(logged.end_reason[0]) and np.isnan(logged.mean_lane_term[0])
+    first, second = logged.iloc[1], logged.iloc[2]
+    assert (first.end_reason, first.length, first["return"]) == ("lidar_proximity", 2, pytest.approx(0.8))
+    assert first.mean_lane_term == pytest.approx(0.75) and first.mean_lidar_term == pytest.approx(5.0)
+    assert np.isnan(first.mean_headway_term)  # its reward has no headway term
+    assert (second.end_reason, second.length) == ("duration", 3)
+    assert second.mean_lane_term == pytest.approx(0.4) and second.mean_headway_term == pytest.approx(-0.5)
