@@ -221,6 +221,7 @@ def _write_home(
         plots.training_curves(_train_logs(chosen), chosen[0].first.steps_trained, path, f"{trained_on}: {what}")
         written.append(path)
         lines.append(f"![{name}]({path.name})")
+    lines += _write_reward_terms(trained_on, learned, out, written)
     lines += _write_sample_efficiency(trained_on, learned, out, written)
     path = out / f"steering_{trained_on}.png"
     plots.steering_boxes(
@@ -234,6 +235,29 @@ def _write_home(
     written.append(path_safety)
     lines += ["", f"![steering]({path.name})", "", f"![safety]({path_safety.name})", ""]
     return lines + _write_driving_quality(trained_on, home, out, written) + _write_lanes(trained_on, home, out, written)
+
+
+def _write_reward_terms(trained_on: str, learned: list[Group], out: Path, written: list[Path]) -> list[str]:
+    """The reward terms and failures during training (:func:`~lkbench.plots.reward_term_curves`), of the seeds
+    whose ``train.csv`` logged them (an lkbench's since); summary lines, none without such a seed."""
+    logs = {
+        method: with_terms
+        for method, seed_logs in _train_logs(learned).items()
+        if (with_terms := [log for log in seed_logs if "end_reason" in log.columns])
+    }
+    if not logs:
+        return []
+    path = out / f"reward_terms_{trained_on}.png"
+    steps = max(g.first.steps_trained for g in learned)
+    plots.reward_term_curves(logs, steps, path, f"{trained_on}: what the learners were paid for during training")
+    written.append(path)
+    return [
+        "What each learner was paid for while it trained, term by term, and how often its training episodes ended "
+        "in a failure (the seeds whose training log holds them):",
+        "",
+        f"![reward terms]({path.name})",
+        "",
+    ]
 
 
 def _write_driving_quality(trained_on: str, home: list[Aggregate], out: Path, written: list[Path]) -> list[str]:

@@ -20,11 +20,14 @@ import pandas as pd  # noqa: E402
 from lkbench.aggregate import Aggregate  # noqa: E402
 from lkbench.atomic import write_with  # noqa: E402
 from lkbench.levels import evaluated_on_label  # noqa: E402
+from lkbench.run_folder import TRAIN_LOG_TERMS  # noqa: E402
+from lkbench.termination import FAILURES  # noqa: E402
 
 __all__ = [
     "CURVE_PANELS",
     "smoothed_curve",
     "training_curves",
+    "reward_term_curves",
     "steering_boxes",
     "safety_bars",
     "driving_quality",
@@ -72,10 +75,39 @@ def training_curves(logs: dict[str, list[pd.DataFrame]], total_steps: int, path:
 
     Each seed's episodes are smoothed over :data:`SMOOTH_EPISODES` episodes (:func:`smoothed_curve`).
     """
-    fig, axes = plt.subplots(1, len(CURVE_PANELS), figsize=(5.2 * len(CURVE_PANELS), 4.2))
+    _curve_panels(logs, CURVE_PANELS, total_steps, path, title)
+
+
+def reward_term_curves(logs: dict[str, list[pd.DataFrame]], total_steps: int, path: Path, title: str) -> None:
+    """What the learners were paid for during training: a panel per reward term (its per-step mean over each
+    episode, unweighted, from ``train.csv``; the headway term only where a method's reward has it) and the share of
+    episodes that ended in a failure, against timesteps; a line per method, a band over its seeds.
+
+    :param logs: per method, its seeds' training logs, each with the end reason and the terms (an lkbench's since
+        they were logged); rows without them (an older part of a resumed run) are left out.
+    """
+    failures = {str(reason) for reason in FAILURES}
+
+    def with_failures(log: pd.DataFrame) -> pd.DataFrame:
+        return log.dropna(subset=["end_reason"]).assign(failed=lambda d: d.end_reason.isin(failures))
+
+    shown = {method: [with_failures(log) for log in seeds] for method, seeds in logs.items()}
+    panels = {f"mean_{term}_term": f"{term} term (per-step mean, unweighted)" for term in TRAIN_LOG_TERMS}
+    if all(log["mean_headway_term"].isna().all() for seeds in shown.values() for log in seeds):
+        del panels["mean_headway_term"]
+    _curve_panels(shown, {**panels, "failed": "share of episodes ending in a failure"}, total_steps, path, title)
+
+
+def _curve_panels(
+    logs: dict[str, list[pd.DataFrame]], panels: dict[str, str], total_steps: int, path: Path, title: str
+) -> None:
+    """A panel per train-log column of ``panels`` (column -> y label) against timesteps; a line per method (the
+    mean over its seeds of each seed's :func:`smoothed_curve`), a band over its seeds (their range)."""
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.2), squeeze=False)
+    axes = axes[0]
     x = np.linspace(0, total_steps, CURVE_POINTS)
     for method, seed_logs in logs.items():
-        for ax, column in zip(axes, CURVE_PANELS):
+        for ax, column in zip(axes, panels):
             curves = np.stack([smoothed_curve(log, column, x) for log in seed_logs])
             with warnings.catch_warnings():  # timesteps before any seed's first episode end are NaN
                 warnings.simplefilter("ignore", RuntimeWarning)
@@ -83,7 +115,7 @@ def training_curves(logs: dict[str, list[pd.DataFrame]], total_steps: int, path:
             (line,) = ax.plot(x, mean, label=f"{method} ({len(seed_logs)} seed{'s' * (len(seed_logs) > 1)})")
             if len(seed_logs) > 1:
                 ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
-    for ax, label in zip(axes, CURVE_PANELS.values()):
+    for ax, label in zip(axes, panels.values()):
         ax.set_xlabel(f"training timesteps (mean of the last {SMOOTH_EPISODES} episodes)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)

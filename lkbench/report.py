@@ -125,10 +125,18 @@ _SECTIONS = (
         "training",
         "training",
         "During training",
-        "Training curves (mean over seeds of the last 5 episodes, band: range over seeds) and each checkpoint's "
-        "deterministic policy on the first trials (mean over seeds, 95 % interval over seeds).",
+        "Training curves (mean over seeds of the last 5 episodes, band: range over seeds), what the learners were "
+        "paid for term by term, and each checkpoint's deterministic policy on the first trials (mean over seeds, 95 % "
+        "interval over seeds).",
         ("sample_efficiency",),
-        ("training_curves", "pid_ablation", "reward_ablation", "captioner_ablation", "sample_efficiency"),
+        (
+            "training_curves",
+            "pid_ablation",
+            "reward_ablation",
+            "captioner_ablation",
+            "reward_terms",
+            "sample_efficiency",
+        ),
         folded=True,
     ),
     _Section(
@@ -191,6 +199,7 @@ _SECTIONS = (
 _CAPTIONS = {
     **{name: what for name, (_, what) in FIGURES.items()},
     "sample_efficiency": "each checkpoint's deterministic policy against training steps",
+    "reward_terms": "each reward term (per-step mean, unweighted) and the failures during training",
     "safety": "collision, departure and failure rates and completion, with 95 % intervals",
     "steering": "the steering angle during the evaluation trials",
     "driving_quality": "steering smoothness and following the car ahead, beside pid",

@@ -80,22 +80,25 @@ class _TrainLog:
                     self.has_term[i, k] = True
             if dones[i]:
                 length = len(self.offsets[i])
+                episode_return = self.returns[i]
+                mean_abs_offset_m, mean_speed_kmh = float(np.mean(self.offsets[i])), float(np.mean(self.speeds[i]))
                 means = np.where(self.has_term[i], self.term_sums[i] / length, np.nan)
-                row = (
-                    timestep,
-                    self.returns[i],
-                    length,
-                    float(np.mean(self.offsets[i])),
-                    float(np.mean(self.speeds[i])),
-                    info.get("end_reason") or "",
-                    *("" if np.isnan(mean) else float(mean) for mean in means),
+                self.writer.writerow(
+                    (
+                        timestep,
+                        episode_return,
+                        length,
+                        mean_abs_offset_m,
+                        mean_speed_kmh,
+                        info.get("end_reason") or "",
+                        *("" if np.isnan(mean) else float(mean) for mean in means),
+                    )
                 )
-                self.writer.writerow(row)
                 self.file.flush()
-                logger.record("charts/episode_return", row[1])
-                logger.record("charts/mean_abs_offset_m", row[3])
-                logger.record("charts/mean_speed_kmh", row[4])
-                self.last_return = row[1]
+                logger.record("charts/episode_return", episode_return)
+                logger.record("charts/mean_abs_offset_m", mean_abs_offset_m)
+                logger.record("charts/mean_speed_kmh", mean_speed_kmh)
+                self.last_return = episode_return
                 self.episodes += 1
                 self.offsets[i], self.speeds[i], self.returns[i] = [], [], 0.0
                 self.term_sums[i], self.has_term[i] = 0.0, False

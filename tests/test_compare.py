@@ -529,3 +529,37 @@ def test_where_in_the_lane_each_method_drives_is_shown_by_start_lane_with_known_
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "| ppo | 0 | 2 | 2 | -0.150 [-0.200, -0.100] | 0.150 |" in summary
     assert "Not shown: `pid (reference: oracle)`, whose logs were written before the start lane was logged." in summary
+
+
+def _log_with_terms(folder, headway):
+    """Rewrite ``folder``'s train.csv as an lkbench that logs end reasons and reward terms writes it."""
+    log = pd.read_csv(folder / "train.csv")
+    log["end_reason"] = ["lidar_proximity", "duration"] * (len(log) // 2)
+    for term in ("lane", "center", "speed", "lidar"):
+        log[f"mean_{term}_term"] = 0.5
+    log["mean_headway_term"] = -0.1 if headway else np.nan
+    log.to_csv(folder / "train.csv", index=False)
+
+
+def test_the_reward_terms_during_training_are_drawn_from_the_logs_that_hold_them(tmp_path, monkeypatch):
+    from lkbench import plots
+
+    runs = tmp_path / "runs"
+    _log_with_terms(fake_run(runs, "ppo-0", seed=0), headway=False)
+    _log_with_terms(fake_run(runs, "ppo-1", seed=1), headway=False)
+    fake_run(runs, "ddpg-0", method="ddpg")  # an older log: left out of the figure
+    drawn = {}
+    real = plots._curve_panels
+
+    def capture(logs, panels, *args):
+        drawn.update(logs=logs, panels=panels)
+        real(logs, panels, *args)
+
+    monkeypatch.setattr(plots, "_curve_panels", capture)
+    report = compare([runs], tmp_path / "out")
+    assert (report.out / "reward_terms_curved-traffic.png").read_bytes()[:4] == b"\x89PNG"
+    assert "![reward terms](reward_terms_curved-traffic.png)" in (report.out / "summary.md").read_text()
+    assert list(drawn["logs"]) == ["ppo"] and len(drawn["logs"]["ppo"]) == 2
+    # No reward here has the headway term: no panel for it; half the episodes failed.
+    assert list(drawn["panels"]) == [f"mean_{t}_term" for t in ("lane", "center", "speed", "lidar")] + ["failed"]
+    assert drawn["logs"]["ppo"][0]["failed"].mean() == pytest.approx(0.5)
