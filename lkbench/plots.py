@@ -44,6 +44,7 @@ CURVE_PANELS = {
 }
 """train.csv column -> y label of the training-curve panels (the paper's comparison figure)."""
 CURVE_POINTS = 60
+_CURVE_COLUMNS = 3  # panels in a row of a training-curve figure
 SMOOTH_EPISODES = 5
 
 
@@ -103,8 +104,12 @@ def _curve_panels(
 ) -> None:
     """A panel per train-log column of ``panels`` (column -> y label) against timesteps; a line per method (the
     mean over its seeds of each seed's :func:`smoothed_curve`), a band over its seeds (their range)."""
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.2), squeeze=False)
-    axes = axes[0]
+    columns = min(len(panels), _CURVE_COLUMNS)
+    rows = -(-len(panels) // columns)
+    fig, grid = plt.subplots(rows, columns, figsize=(5.2 * columns, 4.2 * rows), squeeze=False)
+    axes = grid.ravel()
+    for ax in axes[len(panels) :]:
+        ax.axis("off")
     x = np.linspace(0, total_steps, CURVE_POINTS)
     for method, seed_logs in logs.items():
         for ax, column in zip(axes, panels):
