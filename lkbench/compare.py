@@ -252,6 +252,7 @@ def _write_reward_terms(trained_on: str, learned: list[Group], out: Path, writte
     plots.reward_term_curves(logs, steps, path, f"{trained_on}: what the learners were paid for during training")
     written.append(path)
     return [
+        "",  # after the list of figures not drawn
         "What each learner was paid for while it trained, term by term, and how often its training episodes ended "
         "in a failure (the seeds whose training log holds them):",
         "",
