@@ -212,16 +212,18 @@ def _write_home(
     lines += _write_claims(trained_on, checks, out, written)
     by_method = {a.group.method: a for a in home}
     learned = [a.group for a in home if a.group.first.steps_trained > 0]
+    train_logs = _train_logs(learned)
     for name, (methods, what) in FIGURES.items():
         chosen = [g for g in learned if g.method in methods]
         if len(chosen) < 2:
             lines.append(f"- `{name}` not drawn: needs two of {', '.join(methods)} (trained).")
             continue
         path = out / f"{name}_{trained_on}.png"
-        plots.training_curves(_train_logs(chosen), chosen[0].first.steps_trained, path, f"{trained_on}: {what}")
+        logs = {g.method: train_logs[g.method] for g in chosen}
+        plots.training_curves(logs, chosen[0].first.steps_trained, path, f"{trained_on}: {what}")
         written.append(path)
         lines.append(f"![{name}]({path.name})")
-    lines += _write_reward_terms(trained_on, learned, out, written)
+    lines += _write_reward_terms(trained_on, learned, train_logs, out, written)
     lines += _write_sample_efficiency(trained_on, learned, out, written)
     path = out / f"steering_{trained_on}.png"
     plots.steering_boxes(
@@ -237,12 +239,14 @@ def _write_home(
     return lines + _write_driving_quality(trained_on, home, out, written) + _write_lanes(trained_on, home, out, written)
 
 
-def _write_reward_terms(trained_on: str, learned: list[Group], out: Path, written: list[Path]) -> list[str]:
+def _write_reward_terms(
+    trained_on: str, learned: list[Group], train_logs: dict[str, list[pd.DataFrame]], out: Path, written: list[Path]
+) -> list[str]:
     """The reward terms and failures during training (:func:`~lkbench.plots.reward_term_curves`), of the seeds
     whose ``train.csv`` logged them (an lkbench's since); summary lines, none without such a seed."""
     logs = {
         method: with_terms
-        for method, seed_logs in _train_logs(learned).items()
+        for method, seed_logs in train_logs.items()
         if (with_terms := [log for log in seed_logs if "end_reason" in log.columns])
     }
     if not logs:

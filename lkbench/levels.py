@@ -39,6 +39,7 @@ __all__ = [
     "evaluation_name",
     "test_levels_label",
     "evaluated_on_label",
+    "driven_on_label",
     "driven_on_note",
 ]
 
@@ -256,9 +257,15 @@ def test_levels_label(scenario_name: str) -> str:
 def evaluated_on_label(scenario_name: str, trained_on: str, evaluated_on: list[str]) -> str:
     """A column heading of compare's train-on / evaluated-on tables: the scenario the methods trained on is
     marked ``(trained on)``, or ``(test levels)`` where it is a family (its training levels are a column too)."""
+    return driven_on_label(scenario_name, trained_on, _is_family(trained_on, evaluated_on))
+
+
+def driven_on_label(scenario_name: str, trained_on: str, on_test_levels: bool) -> str:
+    """A scenario driven on, as compare's tables name it: marked ``(trained on)`` where the methods trained on it,
+    ``(test levels)`` where that was a family and the evaluation drove its test levels."""
     if scenario_name != trained_on:
         return scenario_name
-    return test_levels_label(scenario_name) if _is_family(trained_on, evaluated_on) else f"{scenario_name} (trained on)"
+    return test_levels_label(scenario_name) if on_test_levels else f"{scenario_name} (trained on)"
 
 
 def _is_family(trained_on: str, evaluated_on: list[str]) -> bool:

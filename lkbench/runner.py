@@ -57,7 +57,6 @@ class _TrainLog:
         self.offsets: list[list[float]] = [[] for _ in range(n_envs)]
         self.speeds: list[list[float]] = [[] for _ in range(n_envs)]
         self.term_sums = np.zeros((n_envs, len(TRAIN_LOG_TERMS)))
-        self.has_term = np.zeros((n_envs, len(TRAIN_LOG_TERMS)), dtype=bool)
         self.returns = [0.0] * n_envs
         self.episodes = 0
         self.last_return = math.nan
@@ -74,15 +73,16 @@ class _TrainLog:
             # The environment's reward, also when the learner trains on normalised ones.
             rewards = info["rewards"]
             self.returns[i] += float(rewards["total"])
-            for k, term in enumerate(TRAIN_LOG_TERMS):
-                if term in rewards:
-                    self.term_sums[i, k] += rewards[term]
-                    self.has_term[i, k] = True
+            self.term_sums[i] += [rewards.get(term, 0.0) for term in TRAIN_LOG_TERMS]
             if dones[i]:
                 length = len(self.offsets[i])
                 episode_return = self.returns[i]
                 mean_abs_offset_m, mean_speed_kmh = float(np.mean(self.offsets[i])), float(np.mean(self.speeds[i]))
-                means = np.where(self.has_term[i], self.term_sums[i] / length, np.nan)
+                # An episode's reward has the same terms at every step: those of its last one.
+                means = [
+                    float(total) / length if term in rewards else ""
+                    for term, total in zip(TRAIN_LOG_TERMS, self.term_sums[i])
+                ]
                 self.writer.writerow(
                     (
                         timestep,
@@ -91,7 +91,7 @@ class _TrainLog:
                         mean_abs_offset_m,
                         mean_speed_kmh,
                         info.get("end_reason") or "",
-                        *("" if np.isnan(mean) else float(mean) for mean in means),
+                        *means,
                     )
                 )
                 self.file.flush()
@@ -101,7 +101,7 @@ class _TrainLog:
                 self.last_return = episode_return
                 self.episodes += 1
                 self.offsets[i], self.speeds[i], self.returns[i] = [], [], 0.0
-                self.term_sums[i], self.has_term[i] = 0.0, False
+                self.term_sums[i] = 0.0
         if self.bar is not None:
             self.bar.update(len(infos))
             rate = (self.bar.n - self.resume_from) / max(time.perf_counter() - self.started, 1e-9)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import pandas as pd
 
 from lkbench.aggregate import N_BOOT, Aggregate
-from lkbench.levels import test_levels_label
+from lkbench.levels import driven_on_label
 from lkbench.tables import (
     DRIVING_QUALITY_METRICS,
     TABLE_METRICS,
@@ -95,11 +95,7 @@ def setting_effect_markdown(frame: pd.DataFrame) -> str:
     header += [f"{heading}, {part}" for heading, _ in EFFECT_METRICS.values() for part in parts]
     rows = []
     for _, row in frame.iterrows():
-        scenario = str(row["scenario"])
-        if row["levels"] == "test":
-            driven_on = test_levels_label(scenario)
-        else:
-            driven_on = f"{scenario} (trained on)" if scenario == row["trained_on"] else scenario
+        driven_on = driven_on_label(str(row["scenario"]), str(row["trained_on"]), row["levels"] == "test")
         seeds = f"{row['seeds_without']} / {row['seeds_with']}"
         cells = [str(row["with_setting"]), driven_on, seeds, str(row["trials"])]
         for key, (_, fmt) in EFFECT_METRICS.items():
