@@ -19,7 +19,8 @@ no nearby caption). The noisy state is clipped to the observation space's bounds
 The PPO family's update is stable-baselines3's own ``train()``, not a copy: while it runs, a
 :class:`CAPSRolloutBuffer` hands out minibatches whose advantages carry the minibatch's CAPS loss in
 their backward (:func:`attach_loss`), so the PPO loss's ``backward()`` adds the CAPS gradient before the
-gradient is clipped and the step taken, exactly as if the term were added to the loss there.
+gradient is clipped and the step taken, exactly as if the term were added to the loss there; the PPO loss
+takes the features of the minibatch's states from the CAPS forward rather than extracting them again.
 """
 
 from __future__ import annotations
@@ -239,9 +240,14 @@ def next_rows(episode_starts: np.ndarray, segment_steps: int) -> np.ndarray:
     return np.where(continues, rows + 1, -1).T.reshape(-1)
 
 
-@dataclass(frozen=True)
+@dataclass
 class PolicyCAPSLoss:
     """The CAPS loss of an actor-critic policy on a minibatch, ``pi`` its deterministic action (the mean).
+
+    Its forward runs the feature extractor once over the minibatch's states and the states they are compared
+    with, and keeps the features of the minibatch's own states, which the PPO loss's forward then takes
+    (:meth:`features_for`) instead of running the extractor over them a second time: the same values and
+    gradients, a quarter fewer rows through the CNN.
 
     :param caps: the terms.
     :param policy: the policy being trained.
@@ -251,16 +257,35 @@ class PolicyCAPSLoss:
     caps: CAPS
     policy: ActorCriticPolicy
     log: CAPSLog
+    _kept: tuple[TensorDict, th.Tensor | tuple[th.Tensor, th.Tensor]] | None = field(
+        default=None, init=False, repr=False
+    )
+    """The last minibatch's observations (the very object) and their features, until taken."""
 
     def __call__(self, observations: TensorDict, next_observations: TensorDict | None, paired: th.Tensor) -> th.Tensor:
         """The weighted terms of one minibatch (as :meth:`CAPS.compared_states` and :meth:`CAPS.loss` take them)."""
         space = cast(spaces.Dict, self.policy.observation_space)  # a CAPSRolloutBuffer's
         compared = self.caps.compared_states(observations, next_observations, space)
         states = {key: th.cat([observations[key].float(), compared[key]]) for key in observations}
-        means = self.policy.get_distribution(states).mode()  # one forward for every state
-        loss = self.caps.loss(means[: len(paired)], paired, means[len(paired) :])
+        features = self.policy.extract_features(states)  # (actor's, critic's) when the extractor is not shared
+        own = len(paired)
+        if isinstance(features, tuple):
+            actor_features, self._kept = features[0], (observations, (features[0][:own], features[1][:own]))
+        else:
+            actor_features, self._kept = features, (observations, features[:own])
+        latent = self.policy.mlp_extractor.forward_actor(actor_features)
+        means = self.policy._get_action_dist_from_latent(latent).mode()
+        loss = self.caps.loss(means[:own], paired, means[own:])
         self.log.add(loss)
         return loss.total
+
+    def features_for(self, observations: TensorDict) -> th.Tensor | tuple[th.Tensor, th.Tensor] | None:
+        """The features of ``observations`` if they are the last minibatch's (the same object), once; else None.
+
+        :param observations: the states a loss is about to extract features from.
+        """
+        kept, self._kept = self._kept, None
+        return kept[1] if kept is not None and kept[0] is observations else None
 
 
 class CAPSRolloutBuffer(DictRolloutBuffer):
@@ -299,8 +324,10 @@ class CAPSRolloutBuffer(DictRolloutBuffer):
 
 @contextmanager
 def caps_minibatches(buffer: RolloutBuffer, policy: ActorCriticPolicy, caps: CAPS, logger: Logger) -> Iterator[None]:
-    """Within the block (one PPO update over ``buffer``), the minibatches carry ``caps``'s loss of ``policy``;
-    after it, the terms' means are logged. Nothing changes while both terms are off.
+    """Within the block (one PPO update over ``buffer``), the minibatches carry ``caps``'s loss of ``policy``,
+    and the policy's ``extract_features`` hands the PPO loss the features the CAPS forward extracted of the
+    same minibatch (:meth:`PolicyCAPSLoss.features_for`); after it, the terms' means are logged. Nothing
+    changes while both terms are off.
 
     :param buffer: the rollout buffer the update reads (a :class:`CAPSRolloutBuffer` when a term is on).
     :param policy: the policy the update trains.
@@ -313,9 +340,17 @@ def caps_minibatches(buffer: RolloutBuffer, policy: ActorCriticPolicy, caps: CAP
     if not isinstance(buffer, CAPSRolloutBuffer):
         raise ValueError(f"CAPS in a PPO update needs a CAPSRolloutBuffer, got a {type(buffer).__name__}")
     log = CAPSLog()
-    buffer.caps_loss = PolicyCAPSLoss(caps, policy, log)
+    caps_loss = buffer.caps_loss = PolicyCAPSLoss(caps, policy, log)
+    extract_features = policy.extract_features
+
+    def kept_or_extracted(obs: TensorDict, features_extractor: Any = None) -> Any:
+        kept = caps_loss.features_for(obs) if features_extractor is None else None
+        return kept if kept is not None else extract_features(obs, features_extractor)
+
+    policy.extract_features = kept_or_extracted  # type: ignore[method-assign,assignment]  # for this update only
     try:
         yield
     finally:
         buffer.caps_loss = None
+        del policy.extract_features  # the class's again
     log.record(logger)

@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from symmetric_env import SymmetricLaneEnv, observation_of
 from test_vl_safe import SafetyInfo
 
-from baselines.caps import CAPS, NO_CAPS, CAPSRolloutBuffer, action_distance, attach_loss, next_rows
+from baselines.caps import CAPS, NO_CAPS, CAPSRolloutBuffer, PolicyCAPSLoss, action_distance, attach_loss, next_rows
 from baselines.ddpg import CriticEncoderPolicy, NStepDictReplayBuffer, PixelDDPG
 from baselines.extractor import FusedExtractor
 from baselines.fuse_ppo import MirrorPPO, policy_kwargs
@@ -243,3 +243,27 @@ def test_a_bad_caps_setting_is_one_line_and_exit_2(tmp_path, capsys, pair, needl
     assert main(["run", "--method", "ppo-pid", "--seed", "0", "--set", pair, "--out", str(tmp_path / "run")]) == 2
     captured = capsys.readouterr()
     assert captured.err.strip() == needle and captured.out == ""
+
+
+@pytest.mark.parametrize("build", [_ppo, _vl_safe], ids=["ppo", "vl-safe"])
+def test_the_ppo_loss_takes_the_features_the_caps_forward_extracted(build, monkeypatch):
+    """An update runs the extractor over each minibatch once, not twice, and learns what it learned when the
+    PPO loss extracted the minibatch's features again (to float rounding: the rows are batched differently)."""
+
+    def updated(reuse: bool):
+        if not reuse:
+            monkeypatch.setattr(PolicyCAPSLoss, "features_for", lambda self, observations: None)
+        model = build(CAPS(temporal=0.5, spatial=0.5))
+        rows = []
+        model.policy.features_extractor.register_forward_hook(lambda module, args, out: rows.append(len(out)))
+        model.learn(total_timesteps=32)  # one rollout and its update
+        monkeypatch.undo()
+        return model, sum(rows)
+
+    (reused, reused_rows), (extracted, extracted_rows) = updated(reuse=True), updated(reuse=False)
+    # Every epoch's minibatches cover the buffer (MirrorPPO's: the rollout and its mirror twins) once.
+    buffer_rows = reused.rollout_buffer.buffer_size * reused.rollout_buffer.n_envs
+    assert extracted_rows - reused_rows == reused._n_updates * buffer_rows
+    extracted_weights = extracted.policy.state_dict()
+    for name, value in reused.policy.state_dict().items():
+        th.testing.assert_close(value, extracted_weights[name], rtol=0, atol=1e-6, msg=name)
