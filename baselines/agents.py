@@ -42,7 +42,7 @@ def sensors_for(scenario: Scenario, keys: Sequence[str]) -> list[Sensor]:
     makers: dict[str, Callable[[], list[Sensor]]] = {
         "image": lambda: [ImageSensor(scenario.camera.height_px, scenario.camera.width_px)],
         "lidar": lambda: [LidarSensor(scenario.lidar.beams)],
-        "pid": lambda: [PidSensor()],
+        "pid": lambda: [PidSensor(scenario.pid.speed_target_kmh)],
         "semantic": lambda: semantic_sensors(scenario),  # semantic and, with mirroring, semantic_mirror
     }
     unknown = [k for k in keys if k not in makers]

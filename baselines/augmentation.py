@@ -11,7 +11,8 @@ steering with the opposite sign. So every collected transition gives a second, e
                               reflection about the ego
 ``lidar`` (..., B)            beams reversed: beam ``i`` at angle ``a`` becomes beam ``B-1-i`` at
                               ``-a`` (beam 0 is the car's left, the layout is symmetric)
-``pid`` (..., 1)              negated: the correction steers the other way
+``pid`` (..., 1) or (..., 2)  the correction negated (it steers the other way), the speed
+                              offset (``pid.speed_target_kmh``) unchanged
 ``semantic``                  swapped with ``semantic_mirror`` (the tokens or embedding of the
 ``semantic_mirror``           mirrored frame, computed by the semantic channel), and back
 any other key                 unchanged (it must be invariant under the reflection)
@@ -43,7 +44,7 @@ SEMANTIC_KEY = "semantic"
 SEMANTIC_MIRROR_KEY = "semantic_mirror"
 """Observation key of the same channel computed on the left-right mirrored frame."""
 
-_SINGLE_SHAPES: dict[str, tuple[str, ...]] = {"image": ("C", "H", "W"), "lidar": ("B",), "pid": ("1",)}
+_SINGLE_SHAPES: dict[str, tuple[str, ...]] = {"image": ("C", "H", "W"), "lidar": ("B",), "pid": ("P",)}
 """Axes of one observation of the keys the mirror transforms (a batch adds a leading ``N``)."""
 
 
@@ -52,6 +53,13 @@ def _flip_last_axis(x: Array) -> Array:
     if isinstance(x, th.Tensor):
         return th.flip(x, dims=(-1,))
     return np.ascontiguousarray(np.flip(x, axis=-1))
+
+
+def _negate_first(x: Array) -> Array:
+    """A copy of ``x`` with its last axis' first entry negated, the rest as they are."""
+    if isinstance(x, th.Tensor):
+        return th.cat([-x[..., :1], x[..., 1:]], dim=-1)
+    return np.concatenate([-x[..., :1], x[..., 1:]], axis=-1)
 
 
 def _check_layout(obs: Mapping[str, np.ndarray | th.Tensor], batch: bool) -> None:
@@ -75,7 +83,7 @@ def mirror_observation(obs: Mapping[str, Array], batch: bool) -> dict[str, Array
     """The left-right mirror image of an observation dict (numpy arrays or torch tensors).
 
     :param obs: observation entries; ``image`` channel-first ``(C, H, W)``, ``lidar`` ``(B,)``,
-        ``pid`` ``(1,)``, each with a leading batch axis ``N`` when ``batch`` is true.
+        ``pid`` ``(1,)`` or ``(2,)``, each with a leading batch axis ``N`` when ``batch`` is true.
     :param batch: whether the arrays carry a leading batch axis (checked against the shapes above;
         the mirror itself acts on the trailing axes only).
     :return: a new dict with the same keys; transformed entries are new arrays, unchanged ones are
@@ -89,7 +97,7 @@ def mirror_observation(obs: Mapping[str, Array], batch: bool) -> dict[str, Array
     if "lidar" in obs:
         mirrored["lidar"] = _flip_last_axis(obs["lidar"])
     if "pid" in obs:
-        mirrored["pid"] = -obs["pid"]
+        mirrored["pid"] = _negate_first(obs["pid"])
     if SEMANTIC_KEY in obs:
         mirrored[SEMANTIC_KEY], mirrored[SEMANTIC_MIRROR_KEY] = obs[SEMANTIC_MIRROR_KEY], obs[SEMANTIC_KEY]
     return mirrored

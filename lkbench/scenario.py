@@ -269,6 +269,9 @@ class Pid(_Strict):
     i_max: float = Field(default=1.0, gt=0)
     u_max: float = Field(default=0.8, gt=0)
     source: Literal["estimated", "ground_truth"] = "estimated"
+    speed_target_kmh: float | None = Field(default=None, gt=0)
+    """Not the authors' code: with a target, the feature gains the paper's text's speed offset, the ego's speed
+    minus the target over the target, clipped to [-1, 1], as its second float (None: the correction alone)."""
 
 
 class Headway(_Strict):

@@ -327,7 +327,8 @@ class LidarObservation(_OneKeyObservation):
 
 
 class PidObservation(_OneKeyObservation):
-    """Adds ``pid``: the PID correction over its clip, float32 ``(1,)`` in [-1, 1].
+    """Adds ``pid``: the PID correction over its clip, float32 ``(1,)`` in [-1, 1] (``(2,)`` with the speed
+    offset, ``pid.speed_target_kmh``).
 
     Its error is the Hough lane estimate of the camera frame (``pid.source: estimated``, rendered
     for it) or, with ``ground_truth`` and until a marking is seen, the ego's offset from its lane's
@@ -336,7 +337,7 @@ class PidObservation(_OneKeyObservation):
 
     @staticmethod
     def _sensors(settings: SensorSettings) -> list[Sensor]:
-        return [PidSensor()]
+        return [PidSensor(settings.pid.speed_target_kmh)]
 
 
 class CaptionObservation(_OneKeyObservation):

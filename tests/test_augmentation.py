@@ -92,3 +92,14 @@ def test_a_wrong_layout_is_refused():
         mirror_observation({"lidar": np.zeros((2, 8), np.float32)}, batch=False)
     with pytest.raises(ValueError, match=r"shape \(\.\.\., 2\)"):
         mirror_action(np.zeros((4, 3), np.float32))
+
+
+@pytest.mark.parametrize("to_torch", [False, True])
+def test_the_pid_features_speed_offset_is_not_mirrored(to_torch):
+    pid = np.array([[0.4, -0.25], [-0.0, 0.5]], dtype=np.float32)  # correction, speed offset
+    obs = {"pid": th.as_tensor(pid) if to_torch else pid}
+    mirrored = np.asarray(mirror_observation(obs, batch=True)["pid"])
+    np.testing.assert_array_equal(mirrored[:, 0], -pid[:, 0])
+    np.testing.assert_array_equal(mirrored[:, 1], pid[:, 1])
+    twice = mirror_observation(mirror_observation(obs, batch=True), batch=True)["pid"]
+    assert np.asarray(twice).tobytes() == pid.tobytes()

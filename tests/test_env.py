@@ -245,6 +245,22 @@ def test_sensors_can_be_added_and_dropped():
         LaneKeepingEnv(scenario, sensors=[ImageSensor(96, 96), ImageSensor(96, 96)])
 
 
+def test_the_pid_feature_gains_the_speed_offset_with_a_target_speed():
+    plain = make()
+    assert plain.observation_space["pid"].shape == (1,)
+    env = make({"ego": {"speed_kmh": 15.0}, "pid": {"speed_target_kmh": 20.0}})
+    assert env.observation_space["pid"].shape == (2,)
+    obs, info = env.reset(seed=0)
+    assert obs["pid"][1] == pytest.approx((15.0 - 20.0) / 20.0)  # (speed - target) / target
+    assert obs["pid"][0] == plain.reset(seed=0)[0]["pid"][0]  # the correction as without the offset
+    *_, info = drive(env, [0.0, 1.0], 60)  # to the 30 km/h limit: +0.5, then clipped at 1 from 40 km/h
+    obs, *_ = env.step(np.array([0.0, 1.0], dtype=np.float32))
+    assert obs["pid"][1] == pytest.approx(min((env.vehicle.speed * 3.6 - 20.0) / 20.0, 1.0), abs=1e-6)
+    assert make({"pid": {"speed_target_kmh": 5.0}, "ego": {"speed_kmh": 15.0}}).reset(seed=0)[0]["pid"][1] == 1.0
+    with pytest.raises(ValueError, match="speed_target_kmh"):
+        make({"pid": {"speed_target_kmh": 0}})
+
+
 def test_reward_terms_are_in_info_and_match_the_offset():
     env = make()
     env.reset(seed=0)

@@ -126,16 +126,25 @@ class LidarSensor:
 
 
 class PidSensor:
-    """The PID correction divided by its clip, float32 in [-1, 1]."""
+    """The PID correction divided by its clip, float32 in [-1, 1]; with a target speed (``pid.speed_target_kmh``)
+    then the speed offset, ``(speed - target) / target`` clipped to [-1, 1].
+
+    :param speed_target_kmh: the target the speed offset is taken from (None: the correction alone, ``(1,)``).
+    """
 
     key = "pid"
 
+    def __init__(self, speed_target_kmh: float | None = None):
+        self.speed_target_kmh = speed_target_kmh
+
     def space(self) -> spaces.Box:
-        return spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+        return spaces.Box(-1.0, 1.0, (1 if self.speed_target_kmh is None else 2,), dtype=np.float32)
 
     def observe(self, ego: EgoState, measured: Measurements) -> np.ndarray:
-        value = np.clip(measured.pid_u / measured.pid_u_max, -1.0, 1.0)
-        return np.array([value], dtype=np.float32)
+        values = [measured.pid_u / measured.pid_u_max]
+        if self.speed_target_kmh is not None:
+            values.append((ego.speed_kmh - self.speed_target_kmh) / self.speed_target_kmh)
+        return np.clip(np.array(values, dtype=np.float32), -1.0, 1.0)
 
 
 def default_sensors(scenario: Scenario | SensorSettings) -> list[Sensor]:
@@ -143,7 +152,7 @@ def default_sensors(scenario: Scenario | SensorSettings) -> list[Sensor]:
     return [
         ImageSensor(scenario.camera.height_px, scenario.camera.width_px),
         LidarSensor(scenario.lidar.beams),
-        PidSensor(),
+        PidSensor(scenario.pid.speed_target_kmh),
     ]
 
 
