@@ -2,7 +2,7 @@
 # Remakes results/driving-quality (issue 41's experiments): sweep-caps.yaml (blip-fuseppo, vl-safe and ddpg with
 # both CAPS terms at 0.1) and sweep-headway.yaml (blip-fuseppo trained with the headway term), seeds 0-2 at the
 # standard budget, the headway term trained on dense-traffic with its control (sweep-headway-dense.yaml,
-# sweep-dense.yaml: seed 0 each), then `lkbench compare` of them beside results/standard's seeds 0-2 of the same
+# sweep-dense.yaml: seed 0 each) and with the PID feature's speed offset (sweep-headway-dense-speed.yaml), then `lkbench compare` of them beside results/standard's seeds 0-2 of the same
 # methods (the runs without: nothing in their code path has changed since; their committed logs hold what the
 # driving-quality metrics need but the leader's gap, so their headway figures are `-`) and the classical
 # references evaluated here (sweep-references.yaml). Many hours (a CAPS update forwards up to three times the
@@ -26,6 +26,7 @@ RUNS=(  # SWEEP_FILE METHOD SEED FOLDER
   "sweep-caps.yaml ddpg 1 runs-caps-ddpg" "sweep-caps.yaml vl-safe 1 runs-caps-vl-safe"
   "sweep-caps.yaml ddpg 2 runs-caps-ddpg" "sweep-caps.yaml vl-safe 2 runs-caps-vl-safe"
   "sweep-headway-dense.yaml blip-fuseppo 0 runs-headway-dense" "sweep-dense.yaml blip-fuseppo 0 runs-dense"
+  "sweep-headway-dense-speed.yaml blip-fuseppo 0 runs-headway-dense-speed"
 )
 CLAIMS=$(mktemp -d)  # the lanes' marks: RUN.done once swept, FOLDER.lock held while a lane sweeps FOLDER
 trap 'rm -rf "$CLAIMS"' EXIT
@@ -66,4 +67,5 @@ for method in blip-fuseppo vl-safe ddpg; do
   for seed in 0 1 2; do without+=("results/standard/runs/curved-traffic__${method}__seed$seed"); done
 done
 "$LKBENCH" compare "$HERE/runs-references" "$HERE/runs-caps" "$HERE/runs-caps-ddpg" "$HERE/runs-caps-vl-safe" \
-  "$HERE/runs-headway" "$HERE/runs-headway-dense" "$HERE/runs-dense" "${without[@]}" --out "$HERE"
+  "$HERE/runs-headway" "$HERE/runs-headway-dense" "$HERE/runs-dense" "$HERE/runs-headway-dense-speed" "${without[@]}" \
+  --out "$HERE"
