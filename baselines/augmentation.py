@@ -56,10 +56,11 @@ def _flip_last_axis(x: Array) -> Array:
 
 
 def _negate_first(x: Array) -> Array:
-    """A copy of ``x`` with its last axis' first entry negated, the rest as they are."""
-    if isinstance(x, th.Tensor):
-        return th.cat([-x[..., :1], x[..., 1:]], dim=-1)
-    return np.concatenate([-x[..., :1], x[..., 1:]], axis=-1)
+    """A copy of ``x`` with its last axis' first entry negated, the rest as they are (the action's steering,
+    the PID feature's correction)."""
+    negated = x.clone() if isinstance(x, th.Tensor) else x.copy()
+    negated[..., 0] = -x[..., 0]
+    return negated
 
 
 def _check_layout(obs: Mapping[str, np.ndarray | th.Tensor], batch: bool) -> None:
@@ -113,6 +114,4 @@ def mirror_action(actions: Array) -> Array:
         raise ValueError(
             f"mirror_action: expected actions of shape (..., 2) [steering, speed], got {tuple(actions.shape)}"
         )
-    mirrored = actions.clone() if isinstance(actions, th.Tensor) else actions.copy()
-    mirrored[..., 0] = -actions[..., 0]
-    return mirrored
+    return _negate_first(actions)

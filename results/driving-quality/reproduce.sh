@@ -2,11 +2,11 @@
 # Remakes results/driving-quality (issue 41's experiments): sweep-caps.yaml (blip-fuseppo, vl-safe and ddpg with
 # both CAPS terms at 0.1) and sweep-headway.yaml (blip-fuseppo trained with the headway term), seeds 0-2 at the
 # standard budget, the headway term trained on dense-traffic with its control (sweep-headway-dense.yaml,
-# sweep-dense.yaml: seed 0 each) and with the PID feature's speed offset (sweep-headway-dense-speed.yaml), then `lkbench compare` of them beside results/standard's seeds 0-2 of the same
-# methods (the runs without: nothing in their code path has changed since; their committed logs hold what the
-# driving-quality metrics need but the leader's gap, so their headway figures are `-`) and the classical
-# references evaluated here (sweep-references.yaml). Many hours (a CAPS update forwards up to three times the
-# minibatch); every step is resumable: finished runs are skipped, an interrupted one resumes from its last
+# sweep-dense.yaml: seed 0 each) and with the PID feature's speed offset (sweep-headway-dense-speed.yaml),
+# then `lkbench compare` of them beside results/standard's seeds 0-2 of the same methods (the runs without:
+# nothing in their code path has changed since; their committed logs hold what the driving-quality metrics need
+# but the leader's gap, so their headway figures are `-`) and the classical references evaluated here
+# (sweep-references.yaml). Many hours (a CAPS update forwards up to three times the minibatch); every step is resumable: finished runs are skipped, an interrupted one resumes from its last
 # checkpoint or the resume point saved at SIGTERM or Ctrl-C.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
