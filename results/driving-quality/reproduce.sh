@@ -6,8 +6,9 @@
 # then `lkbench compare` of them beside results/standard's seeds 0-2 of the same methods (the runs without:
 # nothing in their code path has changed since; their committed logs hold what the driving-quality metrics need
 # but the leader's gap, so their headway figures are `-`) and the classical references evaluated here
-# (sweep-references.yaml). Many hours (a CAPS update forwards up to three times the minibatch); every step is resumable: finished runs are skipped, an interrupted one resumes from its last
-# checkpoint or the resume point saved at SIGTERM or Ctrl-C.
+# (sweep-references.yaml). Many hours (a CAPS update forwards up to three times the minibatch); every step is
+# resumable: finished runs are skipped, an interrupted one resumes from its last checkpoint or the resume point
+# saved at SIGTERM or Ctrl-C.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 LKBENCH=${LKBENCH:-.venv/bin/lkbench}
