@@ -20,6 +20,8 @@ __all__ = [
     "trial_order",
     "step_period_s",
     "derivative_squares",
+    "WindowedSpectrum",
+    "windowed_spectrum",
     "caps_smoothness",
     "Following",
     "following",
@@ -72,6 +74,50 @@ def derivative_squares(
     return squares, np.bincount(owner[keep], minlength=n_trials).astype(float)
 
 
+class WindowedSpectrum(NamedTuple):
+    """The amplitude spectra of a signal cut into windows of one length, each window in one trial."""
+
+    amplitude: np.ndarray
+    """``(windows, n)``: 2 |FFT| / N of each window's N samples at its first n = N // 2 frequencies."""
+    frequency_hz: np.ndarray
+    """``(n,)``: i fs / N, i = 0 .. n - 1 (Nyquist left out)."""
+    trial: np.ndarray
+    """``(windows,)``: the trial of each window."""
+    step_s: float
+    """The step period (s): the sample rate fs is 1 / step_s."""
+
+    def caps_smoothness(self, frequencies: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """``(windows,)``: each window's CAPS Sm (see :func:`caps_smoothness`), or the part of it that the
+        ``frequencies`` (an index or mask into ``frequency_hz``) make up; the parts of a partition sum to Sm."""
+        n = len(self.frequency_hz)
+        return 2.0 / (n / self.step_s) * (self.amplitude[:, frequencies] @ self.frequency_hz[frequencies])
+
+
+def windowed_spectrum(
+    signal: np.ndarray, trial_row: np.ndarray, step_s: float, window_s: float = SMOOTHNESS_WINDOW_S
+) -> WindowedSpectrum:
+    """The spectra of ``signal`` over each trial's whole windows of ``window_s`` (a trial's first step,
+    then every N = round(window_s / step_s) steps; the steps after its last whole window are left out).
+
+    :param signal: one value per step, sorted by trial then time.
+    :param trial_row: each step's trial.
+    :param step_s: the step period (s); with it NaN, or under two steps a window, there are no windows.
+    """
+    width = int(round(window_s / step_s)) if np.isfinite(step_s) else 0
+    n = width // 2
+    if width < 2:
+        return WindowedSpectrum(np.zeros((0, n)), np.zeros(n), np.zeros(0, dtype=trial_row.dtype), step_s)
+    starts = np.flatnonzero(np.r_[True, trial_row[1:] != trial_row[:-1]])
+    windows = np.diff(np.r_[starts, len(trial_row)]) // width
+    # Where each trial's windows start: its first step, then every `width` steps.
+    before = np.repeat(np.cumsum(windows) - windows, windows)
+    first = np.repeat(starts, windows) + width * (np.arange(windows.sum()) - before)
+    cut = signal[first[:, None] + np.arange(width)]
+    amplitude = 2.0 / width * np.abs(np.fft.rfft(cut, axis=1)[:, :n])
+    trial = np.repeat(trial_row[starts], windows)
+    return WindowedSpectrum(amplitude, np.arange(n) / (width * step_s), trial, step_s)
+
+
 def caps_smoothness(
     steering_rad: np.ndarray,
     trial_row: np.ndarray,
@@ -90,31 +136,21 @@ def caps_smoothness(
     fraction of Nyquist (2 f_i / fs): lower is smoother, a constant steering scores 0, and the unit is
     the signal's, radians here (not Hz: the frequency is normalised). A steering of amplitude A at
     f0 = k fs / N scores A (2 f0 / fs) / n. Sm falls with N (see :data:`SMOOTHNESS_WINDOW_S`), so each
-    trial is cut into windows of ``window_s`` and its windows' Sm averaged; a trial shorter than one
-    window has none (NaN).
+    trial is cut into windows of ``window_s`` (:func:`windowed_spectrum`) and its windows' Sm averaged;
+    a trial shorter than one window has none (NaN).
 
     :param steering_rad: the steering angle of every step, sorted by trial then time.
     :param trial_row: each step's trial, ``0 .. n_trials - 1``.
     :param step_s: the step period (s): fs = 1 / step_s.
     :return: ``(n_trials,)``, NaN for trials shorter than one window.
     """
-    width = int(round(window_s / step_s)) if np.isfinite(step_s) else 0
-    if width < 2:
+    spectrum = windowed_spectrum(steering_rad, trial_row, step_s, window_s)
+    if len(spectrum.frequency_hz) < 1:
         return np.full(n_trials, np.nan)
-    starts = np.flatnonzero(np.r_[True, trial_row[1:] != trial_row[:-1]])
-    windows = np.diff(np.r_[starts, len(trial_row)]) // width
-    # Where each trial's windows start: its first step, then every `width` steps.
-    before = np.repeat(np.cumsum(windows) - windows, windows)
-    first = np.repeat(starts, windows) + width * (np.arange(windows.sum()) - before)
-    signal = steering_rad[first[:, None] + np.arange(width)]
-    n = width // 2
-    amplitude = 2.0 / width * np.abs(np.fft.rfft(signal, axis=1)[:, :n])
-    frequency_hz = np.arange(n) / (width * step_s)
-    sm = 2.0 / (n / step_s) * (amplitude @ frequency_hz)
-    owner = np.repeat(trial_row[starts], windows)
-    counts = np.bincount(owner, minlength=n_trials)
+    sm = spectrum.caps_smoothness()
+    counts = np.bincount(spectrum.trial, minlength=n_trials)
     with np.errstate(invalid="ignore"):
-        return np.bincount(owner, weights=sm, minlength=n_trials) / counts
+        return np.bincount(spectrum.trial, weights=sm, minlength=n_trials) / counts
 
 
 class Following(NamedTuple):

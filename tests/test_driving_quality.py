@@ -6,7 +6,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from lkbench.driving_quality import SMOOTHNESS_WINDOW_S, caps_smoothness, derivative_squares, following
+from lkbench.driving_quality import (
+    SMOOTHNESS_WINDOW_S,
+    caps_smoothness,
+    derivative_squares,
+    following,
+    windowed_spectrum,
+)
 from lkbench.metrics import LEADER_METRIC_KEYS, METRIC_KEYS, bootstrap_ci, compute_metrics
 
 STEP_S = 0.1
@@ -67,6 +73,24 @@ def test_caps_smoothness_grows_with_the_frequency_and_the_amplitude_and_skips_sh
     assert sm[0] < sm[1] and sm[2] == pytest.approx(2 * sm[1]) and np.isnan(sm[3])
     short = caps_smoothness(np.zeros(30), np.zeros(30, dtype=int), 1, STEP_S)  # 3 s: no 5 s window
     assert np.isnan(short[0])
+
+
+def test_the_windowed_spectrum_puts_a_tone_in_its_bin_and_its_windows_in_their_trials():
+    t = STEP_S * np.arange(120)  # trial 0: 2 whole 5 s windows and 20 steps left out; trial 1: 1 window
+    tone = 0.3 * np.cos(2 * np.pi * 1.2 * t)  # 1.2 Hz: bin 6 of 50 samples at 10 Hz
+    rows = np.r_[np.zeros(120, dtype=int), np.ones(60, dtype=int)]
+    spectrum = windowed_spectrum(np.r_[tone, np.full(60, 0.05)], rows, STEP_S)
+    assert spectrum.trial.tolist() == [0, 0, 1] and spectrum.amplitude.shape == (3, 25)
+    assert spectrum.frequency_hz[6] == pytest.approx(1.2) and spectrum.step_s == STEP_S
+    assert spectrum.amplitude[0, 6] == pytest.approx(0.3) and np.delete(spectrum.amplitude[0], 6).max() < 1e-12
+    assert spectrum.amplitude[2, 0] == pytest.approx(0.1)  # a constant: 2 |FFT| / N at 0 Hz is twice it
+    # A trial's Sm is the mean of its windows'; a window's is the sum of its frequencies' parts.
+    sm = caps_smoothness(np.r_[tone, np.full(60, 0.05)], rows, 2, STEP_S)
+    assert sm[0] == spectrum.caps_smoothness()[:2].mean()
+    low = spectrum.frequency_hz < 1.0
+    assert spectrum.caps_smoothness(low)[0] == pytest.approx(0.0, abs=1e-15)
+    assert spectrum.caps_smoothness(~low) == pytest.approx(spectrum.caps_smoothness())
+    assert sm[0] == pytest.approx(0.3 * (2 * 1.2 * STEP_S) / 25) and sm[1] == pytest.approx(0.0, abs=1e-15)
 
 
 def test_the_lateral_jerk_of_a_cubic_offset_and_differences_stay_within_a_trial():
