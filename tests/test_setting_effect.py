@@ -1,12 +1,17 @@
 """`lkbench compare`'s table of a setting's effect: a method learned with CAPS or the headway reward beside itself
 learned without, with known answers from constant offsets; nothing without a pair."""
 
+import math
+
+import numpy as np
 import pandas as pd
 import pytest
 
 from lkbench import setting_effect
+from lkbench.aggregate import Aggregate
 from lkbench.compare import compare
 from lkbench.report import write_report
+from lkbench.tables import put_against
 from tests.test_compare import _markdown_rows, fake_run
 
 CAPS = {"method_settings": {"caps_temporal": 0.1, "caps_spatial": 0.1}}
@@ -69,3 +74,35 @@ def test_without_a_setting_there_is_nothing_to_set_side_by_side(tmp_path):
     frame = setting_effect.setting_effect_frame([])
     assert frame.empty
     assert list(frame.columns[:5]) == ["trained_on", "scenario", "levels", "method", "with_setting"]
+
+
+def test_a_side_without_a_mean_gives_no_verdict_though_its_other_seeds_have_replicates():
+    # Seed 1 without the setting has no value (every trial too short for a smoothness window): the mean over
+    # seeds is NaN, while the replicates, from the seeds that have one, are not.
+    without = Aggregate(
+        None,
+        {"sm": math.nan},
+        {"sm": (0.02, 0.02)},
+        {"sm": [0.02, math.nan]},
+        mean_draws={"sm": np.full(100, 0.02)},
+    )
+    with_setting = Aggregate(
+        None,
+        {"sm": 0.01},
+        {"sm": (0.01, 0.01)},
+        {"sm": [0.01, 0.01]},
+        mean_draws={"sm": np.full(100, 0.01)},
+    )
+    row: dict = {}
+    put_against(row, "sm", ("without", "with"), without, with_setting)
+    assert math.isnan(row["sm_difference"]) and row["sm_difference_low"] == pytest.approx(-0.01)
+    assert row["sm_verdict"] == "-"
+    both = Aggregate(
+        None,
+        {"sm": 0.02},
+        {"sm": (0.02, 0.02)},
+        {"sm": [0.02, 0.02]},
+        mean_draws={"sm": np.full(100, 0.02)},
+    )
+    put_against(row, "sm", ("without", "with"), both, with_setting)
+    assert row["sm_verdict"] == "better"
