@@ -76,33 +76,25 @@ def test_without_a_setting_there_is_nothing_to_set_side_by_side(tmp_path):
     assert list(frame.columns[:5]) == ["trained_on", "scenario", "levels", "method", "with_setting"]
 
 
+def _smoothness(per_seed: list[float], draw: float) -> Aggregate:
+    """An aggregate of one metric whose replicates are all ``draw``; its mean is ``per_seed``'s, NaN with a NaN."""
+    mean = float(sum(per_seed) / len(per_seed))
+    return Aggregate(
+        group=None,  # type: ignore[arg-type]  # put_against reads only the means and the replicates
+        mean={"sm": mean},
+        ci95={"sm": (draw, draw)},
+        per_seed={"sm": per_seed},
+        mean_draws={"sm": np.full(100, draw)},
+    )
+
+
 def test_a_side_without_a_mean_gives_no_verdict_though_its_other_seeds_have_replicates():
     # Seed 1 without the setting has no value (every trial too short for a smoothness window): the mean over
     # seeds is NaN, while the replicates, from the seeds that have one, are not.
-    without = Aggregate(
-        None,
-        {"sm": math.nan},
-        {"sm": (0.02, 0.02)},
-        {"sm": [0.02, math.nan]},
-        mean_draws={"sm": np.full(100, 0.02)},
-    )
-    with_setting = Aggregate(
-        None,
-        {"sm": 0.01},
-        {"sm": (0.01, 0.01)},
-        {"sm": [0.01, 0.01]},
-        mean_draws={"sm": np.full(100, 0.01)},
-    )
+    with_setting = _smoothness([0.01, 0.01], draw=0.01)
     row: dict = {}
-    put_against(row, "sm", ("without", "with"), without, with_setting)
+    put_against(row, "sm", ("without", "with"), _smoothness([0.02, math.nan], draw=0.02), with_setting)
     assert math.isnan(row["sm_difference"]) and row["sm_difference_low"] == pytest.approx(-0.01)
     assert row["sm_verdict"] == "-"
-    both = Aggregate(
-        None,
-        {"sm": 0.02},
-        {"sm": (0.02, 0.02)},
-        {"sm": [0.02, 0.02]},
-        mean_draws={"sm": np.full(100, 0.02)},
-    )
-    put_against(row, "sm", ("without", "with"), both, with_setting)
+    put_against(row, "sm", ("without", "with"), _smoothness([0.02, 0.02], draw=0.02), with_setting)
     assert row["sm_verdict"] == "better"
