@@ -276,8 +276,9 @@ def shown_method(method: str, config: dict) -> str:
     """The name a run's evaluations are grouped and shown under: the method's, with ``(captioner C)``
     when it observes the captions and its scenario's captioner is not ``template`` (the default),
     ``(N training levels)`` when it trained on a scenario family's first N levels (not on every one), and
-    ``(CAPS temporal T, spatial S)`` when it learned with the smoothness terms on (those that are), and
-    ``(headway reward M s)`` when its scenario's reward has the headway term (not the paper's reward)."""
+    ``(CAPS temporal T, spatial S)`` when it learned with the smoothness terms on (those that are),
+    ``(headway reward M s)`` when its scenario's reward has the headway term (not the paper's reward), and
+    ``(PID speed offset at V km/h)`` when it observes the PID feature and its scenario gives that a speed target."""
     levels = config.get("train_levels")
     shown = f"{method} ({levels} training level{'s' * (levels != 1)})" if levels is not None else method
     settings, scenario = config.get("method_settings") or {}, config.get("scenario") or {}
@@ -287,12 +288,15 @@ def shown_method(method: str, config: dict) -> str:
     headway = (scenario.get("reward") or {}).get("headway")
     if headway:
         shown += f" (headway reward {headway['min_s']:g} s)"
-    captioner = (scenario.get("semantic") or {}).get("captioner", "template")
     try:
-        observes_captions = get_method(method).uses_semantic
+        observation = get_method(method).observation
     except UnknownMethod:  # an outside policy, named by its user, or a plugin not installed here
         return shown
-    return f"{shown} (captioner {captioner})" if observes_captions and captioner != "template" else shown
+    speed_target_kmh = (scenario.get("pid") or {}).get("speed_target_kmh")
+    if speed_target_kmh and "pid" in observation:
+        shown += f" (PID speed offset at {speed_target_kmh:g} km/h)"
+    captioner = (scenario.get("semantic") or {}).get("captioner", "template")
+    return f"{shown} (captioner {captioner})" if "semantic" in observation and captioner != "template" else shown
 
 
 def _readable_run(run: RunFolder) -> dict:

@@ -1,9 +1,9 @@
 """What a learning setting changes (``lkbench compare``): a method learned with a setting beside itself without it.
 
-The settings are those a group's name shows (:func:`~lkbench.aggregate.shown_method`): CAPS' smoothness terms,
-the headway reward, a captioner other than the template. Each group learned with one is set beside the group of
-the same method learned without any, where both trained on the same scenario (and the same training levels of a
-family) and were driven on the same scenario, which a comparison holds under one protocol
+The settings are those a group's name shows (:func:`~lkbench.aggregate.shown_method`): CAPS' smoothness terms, the
+headway reward, the PID feature's speed offset, a captioner other than the template. Each group learned with one is
+set beside the group of the same method learned without any, where both trained on the same scenario (and the same
+training levels of a family) and were driven on the same scenario, which a comparison holds under one protocol
 (:func:`~lkbench.aggregate.group_evaluations`): per scenario driven on, :data:`EFFECT_METRICS` of each, and the
 difference (with the setting minus without) with its interval and verdict (:data:`EFFECT_INTERVAL`). Training on
 fewer of a family's levels is the generalisation's question (:mod:`lkbench.generalisation`), not a setting here.

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from lkbench import setting_effect
-from lkbench.aggregate import Aggregate
+from lkbench.aggregate import Aggregate, shown_method
 from lkbench.compare import compare
 from lkbench.report import write_report
 from lkbench.tables import put_against
@@ -98,3 +98,29 @@ def test_a_side_without_a_mean_gives_no_verdict_though_its_other_seeds_have_repl
     assert row["sm_verdict"] == "-"
     put_against(row, "sm", ("without", "with"), _smoothness([0.02, 0.02], draw=0.02), with_setting)
     assert row["sm_verdict"] == "better"
+
+
+def test_the_pid_features_speed_offset_is_a_setting_of_its_own_for_the_methods_that_observe_it(tmp_path):
+    runs = tmp_path / "runs"
+    speed = {"scenario": {"pid": {"speed_target_kmh": 20}}}
+    fake_run(runs, "plain", method="ppo-pid", offsets=[0.2] * 4)
+    fake_run(runs, "headway", method="ppo-pid", offsets=[0.2] * 4, config=HEADWAY)
+    fake_run(
+        runs,
+        "headway-speed",
+        method="ppo-pid",
+        offsets=[0.1] * 4,
+        config={"scenario": {**HEADWAY["scenario"], **speed["scenario"]}},
+    )
+    report = compare([runs], tmp_path / "out")
+    assert report.left_out == []  # the two headway runs are two groups, not one seed 0 counted twice
+    frame = pd.read_csv(report.out / "setting_effect_curved-traffic.csv")
+    assert list(frame.with_setting) == [
+        "ppo-pid (headway reward 1.5 s)",
+        "ppo-pid (headway reward 1.5 s) (PID speed offset at 20 km/h)",
+    ]
+    assert list(frame.rmse_m_difference) == pytest.approx([0.0, -0.1])
+    # ppo does not observe the PID feature: the offset changes nothing it sees, and its name does not show it.
+    assert shown_method("ppo", speed) == "ppo" and shown_method("ppo-pid", speed).endswith(
+        "(PID speed offset at 20 km/h)"
+    )
