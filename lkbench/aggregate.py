@@ -289,14 +289,14 @@ def shown_method(method: str, config: dict) -> str:
     if headway:
         shown += f" (headway reward {headway['min_s']:g} s)"
     try:
-        observation = get_method(method).observation
+        chosen = get_method(method)
     except UnknownMethod:  # an outside policy, named by its user, or a plugin not installed here
         return shown
     speed_target_kmh = (scenario.get("pid") or {}).get("speed_target_kmh")
-    if speed_target_kmh and "pid" in observation:
+    if speed_target_kmh and "pid" in chosen.observation:
         shown += f" (PID speed offset at {speed_target_kmh:g} km/h)"
     captioner = (scenario.get("semantic") or {}).get("captioner", "template")
-    return f"{shown} (captioner {captioner})" if "semantic" in observation and captioner != "template" else shown
+    return f"{shown} (captioner {captioner})" if chosen.uses_semantic and captioner != "template" else shown
 
 
 def _readable_run(run: RunFolder) -> dict:
