@@ -495,11 +495,16 @@ def aggregate(group: Group, n_boot: int = N_BOOT, seed: int = 0) -> Aggregate:
 def unpaired_difference(first: Aggregate, second: Aggregate, key: str) -> tuple[float, float, float]:
     """``first``'s mean of ``key`` minus ``second``'s where the two are different runs: the difference of the means
     and the percentile interval of the differences of the two groups' two-level bootstrap replicates (drawn apart,
-    as the runs were). NaN, NaN, NaN where either lacks ``key`` (logs that do not hold what it needs)."""
+    as the runs were). NaN, NaN, NaN where either lacks ``key`` (logs that do not hold what it needs) or its mean
+    is NaN: a seed without a value (no trial long enough for a smoothness window) still leaves replicates, drawn
+    from the seeds that have one, but no difference of the means."""
     if key not in first.mean_draws or key not in second.mean_draws:
         return math.nan, math.nan, math.nan
+    difference = first.mean[key] - second.mean[key]
+    if math.isnan(difference):
+        return math.nan, math.nan, math.nan
     low, high = percentile_interval(first.mean_draws[key] - second.mean_draws[key])
-    return first.mean[key] - second.mean[key], low, high
+    return difference, low, high
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from typing import Literal
 
 import pandas as pd
 
-from lkbench.aggregate import Aggregate, shown_method
+from lkbench.aggregate import Aggregate, shown_method, unpaired_difference
 from lkbench.metrics import percentile_interval, side_of_zero
 
 __all__ = [
@@ -179,13 +179,13 @@ def check_claims(home: list[Aggregate], claims: tuple[Claim, ...] = PAPER_CLAIMS
         if unmeasured:  # logs written before the metric's columns were logged
             checks.append(ClaimCheck(claim, "not measured", missing=unmeasured))
             continue
-        low, high = percentile_interval(worse.mean_draws[claim.metric] - better.mean_draws[claim.metric])
+        difference, low, high = unpaired_difference(worse, better, claim.metric)
         check = ClaimCheck(
             claim,
             _verdict(low, high),
             better_mean=better.mean[claim.metric],
             worse_mean=worse.mean[claim.metric],
-            difference=worse.mean[claim.metric] - better.mean[claim.metric],
+            difference=difference,
             interval=(low, high),
             seeds=(len(better.group.evaluations), len(worse.group.evaluations)),
         )

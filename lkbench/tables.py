@@ -154,10 +154,7 @@ def put_against(row: dict, key: str, sides: tuple[str, str], base: Aggregate, ot
         row[f"{key}_{side}_low"], row[f"{key}_{side}_high"] = of.ci95.get(key, (math.nan, math.nan))
     difference, low, high = unpaired_difference(other, base, key)
     row[f"{key}_difference"], row[f"{key}_difference_low"], row[f"{key}_difference_high"] = difference, low, high
-    # A side whose mean is NaN (a seed without a value: no trial long enough for a smoothness window) still has
-    # replicates, drawn from the seeds that have one: no verdict where the difference itself is unknown.
-    unknown = math.isnan(difference) or math.isnan(low)
-    row[f"{key}_verdict"] = "-" if unknown else AGAINST_VERDICTS[side_of_zero(low, high)]
+    row[f"{key}_verdict"] = "-" if math.isnan(difference) else AGAINST_VERDICTS[side_of_zero(low, high)]
 
 
 def against_cells(row: pd.Series, key: str, sides: tuple[str, str], fmt: str) -> list[str]:

@@ -94,9 +94,10 @@ def test_a_side_without_a_mean_gives_no_verdict_though_its_other_seeds_have_repl
     with_setting = _smoothness([0.01, 0.01], draw=0.01)
     row: dict = {}
     put_against(row, "sm", ("without", "with"), _smoothness([0.02, math.nan], draw=0.02), with_setting)
-    assert math.isnan(row["sm_difference"]) and row["sm_difference_low"] == pytest.approx(-0.01)
+    assert all(math.isnan(row[f"sm_difference{end}"]) for end in ("", "_low", "_high"))
     assert row["sm_verdict"] == "-"
     put_against(row, "sm", ("without", "with"), _smoothness([0.02, 0.02], draw=0.02), with_setting)
+    assert row["sm_difference"] == pytest.approx(-0.01) and row["sm_difference_low"] == pytest.approx(-0.01)
     assert row["sm_verdict"] == "better"
 
 
