@@ -438,12 +438,26 @@ def _nanmean(values: np.ndarray) -> np.ndarray:
         return np.nanmean(values, axis=-1)
 
 
+def _harmonic_nanmean(values: np.ndarray) -> np.ndarray:
+    """The harmonic mean along the last axis of the values that are not NaN, an infinite one counting 0 in the
+    sum of reciprocals; infinite where all are, NaN where none is a value."""
+    with warnings.catch_warnings(), np.errstate(divide="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return 1.0 / np.nanmean(1.0 / values, axis=-1)
+
+
+# The shortest TTC is a harmonic mean over the trials (the closest calls weigh most, and a trial that never closes
+# in, an infinite TTC, counts for nothing): so is its mean over seeds, where one seed whose trials hardly closed in
+# would swamp an arithmetic mean (thousands of seconds beside seeds of 2-4 s).
+_SEED_MEANS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"ttc_min_s": _harmonic_nanmean}
+
+
 def _seed_level(
     stacked: dict[str, list[np.ndarray]], per_seed: dict[str, list[float]], keys: list[str], with_iqm: bool, rng
 ) -> tuple[dict, dict, dict, dict, dict]:
     """For ``keys``: the replicates of the mean over seeds and their intervals, then (empty without
     ``with_iqm``) the IQM, its intervals and its replicates."""
-    mean_draws = {k: _two_level(np.stack(stacked[k]), _nanmean, rng) for k in keys}
+    mean_draws = {k: _two_level(np.stack(stacked[k]), _SEED_MEANS.get(k, _nanmean), rng) for k in keys}
     ci = {k: percentile_interval(mean_draws[k]) for k in keys}
     if not with_iqm:
         return mean_draws, ci, {}, {}, {}
@@ -453,7 +467,8 @@ def _seed_level(
 
 
 def aggregate(group: Group, n_boot: int = N_BOOT, seed: int = 0) -> Aggregate:
-    """Mean over seeds with a 95 % two-level bootstrap interval; IQM (rliable) from IQM_MIN_SEEDS seeds.
+    """Mean over seeds (the shortest TTC's harmonic, as over its trials) with a 95 % two-level bootstrap interval;
+    IQM (rliable) from IQM_MIN_SEEDS seeds.
 
     A metric that the logs of some seed cannot give (the leader metrics of logs written before the
     leader was logged) is left out of the group's results.
@@ -471,7 +486,7 @@ def aggregate(group: Group, n_boot: int = N_BOOT, seed: int = 0) -> Aggregate:
             stacked[k].append(values)
     seeds = len(group.evaluations)
     per_seed = {k: v for k, v in per_seed.items() if len(v) == seeds}
-    mean = {k: float(np.mean(v)) for k, v in per_seed.items()}
+    mean = {k: float(_SEED_MEANS[k](np.asarray(v)) if k in _SEED_MEANS else np.mean(v)) for k, v in per_seed.items()}
     with_iqm = seeds >= IQM_MIN_SEEDS
     core = [k for k in INTERVAL_METRICS if k not in DRIVING_QUALITY_KEYS]
     quality = [k for k in DRIVING_QUALITY_KEYS if k in per_seed]

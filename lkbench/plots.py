@@ -224,6 +224,18 @@ def driving_quality(aggregates: list[Aggregate], path: Path, title: str, referen
             continue
         colours = ["0.6" if m == reference else ("C0" if smoothness else "C1") for m in methods]
         ax.bar(x[shown], mean[shown], 0.7, color=[c for c, s in zip(colours, shown) if s])
+        # An interval open upwards (a shortest TTC whose replicates drew trials that never closed in) leaves the
+        # panel's scale to the finite values and reaches its top.
+        open_upwards = np.isinf(high)
+        top = np.fmax(np.where(open_upwards, np.nan, high), mean)  # where a value's label goes: above its interval
+        # TTC on a log scale too: a seed that hardly closes in has a TTC of hours beside others' seconds.
+        log = (smoothness or key == "ttc_min_s") and (mean[shown] > 0).all()
+        if log:
+            ax.set_yscale("log")
+            ax.set_ylim(mean[shown].min() / 3, np.nanmax(top) * 8)
+        else:
+            ax.set_ylim(0, np.nanmax(top) * 1.25 if np.nanmax(top) > 0 else 1.0)
+        high = np.where(open_upwards, ax.get_ylim()[1], high)
         ax.errorbar(
             x[shown],
             mean[shown],
@@ -233,13 +245,6 @@ def driving_quality(aggregates: list[Aggregate], path: Path, title: str, referen
             capsize=3,
             linewidth=1,
         )
-        top = np.fmax(high, mean)  # where a value's label goes: above its interval
-        log = smoothness and (mean[shown] > 0).all()
-        if log:
-            ax.set_yscale("log")
-            ax.set_ylim(mean[shown].min() / 3, np.nanmax(top) * 8)
-        else:
-            ax.set_ylim(0, np.nanmax(top) * 1.25 if np.nanmax(top) > 0 else 1.0)
         for i, a in enumerate(aggregates):
             if shown[i]:
                 at = top[i] * 1.15 if log else top[i] + 0.02 * ax.get_ylim()[1]
@@ -262,7 +267,7 @@ def driving_quality(aggregates: list[Aggregate], path: Path, title: str, referen
         ax.set_ylabel(unit)
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle(
-        f"{title}\nlower is smoother (top, log scale); shorter headway and TTC follow closer (bottom); "
+        f"{title}\nlower is smoother (top, log scale); shorter headway and TTC (log scale) follow closer (bottom); "
         f"{reference} grey and dashed; 95 % intervals"
     )
     save_figure(fig, path)

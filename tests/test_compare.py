@@ -52,7 +52,8 @@ def fake_run(
 ):
     """A run folder (or one more evaluation in it) whose trial i drives at constant offset ``offsets[i]``
     and ends by ``ends[i]`` (default: ``lane_departure`` where it departed, else ``duration``); its logs
-    are those of an lkbench before the leader columns, or with ``leader`` hold a car 10 m ahead at 4 m/s.
+    are those of an lkbench before the leader columns, or with ``leader`` hold a car 10 m ahead at 4 m/s (at
+    ``leader`` m/s where it is a number; the ego drives 5.6).
     On a scenario family: ``train_levels`` as the run's config records it, ``levels`` (``test`` or
     ``training``) as its evaluation does, and ``conditions`` the episode log's per-trial columns (lighting,
     weather, marking_wear: a list each), which logs of an lkbench before them lack. ``config``: more of
@@ -94,7 +95,7 @@ def fake_run(
             "reward": 0.5,
             "lidar_min_m": 9.0,
             "caption": "",
-            **({"leader_gap_m": 10.0, "leader_speed_mps": 4.0} if leader else {}),
+            **({"leader_gap_m": 10.0, "leader_speed_mps": 4.0 if leader is True else leader} if leader else {}),
         }
     )
     episodes = pd.DataFrame(
@@ -375,6 +376,24 @@ def test_the_driving_quality_table_has_the_steering_of_every_log_and_the_headway
     (note,) = [line for line in summary.splitlines() if line.startswith("Headway and time to collision `-`")]
     assert note.startswith("Headway and time to collision `-` for `blip-fuseppo`, `ppo-pid`,") and "`pid" not in note
     assert "lateral jerk" in summary and "![driving quality](driving_quality_curved-traffic.png)" in summary
+
+
+def test_the_shortest_ttc_over_seeds_is_harmonic_and_one_that_never_closes_in_neither_swamps_it_nor_the_figure(
+    tmp_path,
+):
+    runs = tmp_path / "runs"
+    # Seed 0 closes in on its leader at 20 / 3.6 - 4 m/s from 10 m; seed 1's leader drives away: an infinite TTC.
+    for seed, leader_mps in ((0, 4.0), (1, 6.0)):
+        fake_run(runs, f"ppo-{seed}", seed=seed, offsets=[0.1] * 4, leader=leader_mps)
+    fake_run(runs, "pid-0", method="pid", offsets=[0.01] * 4, leader=True)
+    report = compare([runs], tmp_path / "out")
+    ppo = next(a for a in report.aggregates if a.group.method == "ppo")
+    closing_ttc_s = 10.0 / (20.0 / 3.6 - 4.0)
+    assert ppo.per_seed["ttc_min_s"] == [pytest.approx(closing_ttc_s), np.inf]
+    assert ppo.mean["ttc_min_s"] == pytest.approx(2 * closing_ttc_s)  # 2 / (1 / TTC + 0), not infinite
+    assert ppo.ci95["ttc_min_s"][1] == np.inf  # a quarter of the replicates draw seed 1 twice
+    data = (report.out / "driving_quality_curved-traffic.png").read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
 
 
 def test_every_figure_is_written_and_the_summary_links_them(tmp_path):
