@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Remakes results/driving-quality (issue 41's experiments): sweep-caps.yaml (blip-fuseppo, vl-safe and ddpg with
+# Remakes results/driving-quality (the driving-quality experiments): sweep-caps.yaml (blip-fuseppo, vl-safe and ddpg with
 # both CAPS terms at 0.1) and sweep-headway.yaml (blip-fuseppo trained with the headway term), seeds 0-2 at the
 # standard budget, the headway term trained on dense-traffic with its control (sweep-headway-dense.yaml,
 # sweep-dense.yaml: seed 0 each) and with the PID feature's speed offset (sweep-headway-dense-speed.yaml),

@@ -1,4 +1,4 @@
-# Issue 41's CAPS experiment: blip-fuseppo, vl-safe and ddpg on curved-traffic at the standard budget with both
+# The driving-quality CAPS experiment: blip-fuseppo, vl-safe and ddpg on curved-traffic at the standard budget with both
 # CAPS terms on (the same weights for all: CAPS is a setting of the learners), seeds 0-2, evaluated as
 # results/standard's runs were (100 trials of curved-traffic, 20 each of night-rain, fog-worn-markings and
 # dense-traffic; two runs side by side, one torch thread each, fp32), so that its seeds 0-2 are the runs

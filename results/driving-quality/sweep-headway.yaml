@@ -1,4 +1,4 @@
-# Issue 41's headway experiment: blip-fuseppo trained on curved-traffic with a safe gap as part of its reward
+# The driving-quality headway experiment: blip-fuseppo trained on curved-traffic with a safe gap as part of its reward
 # (the paper's reward plus a term for keeping 1.5 s to the car ahead: the values of the shipped
 # curved-traffic-headway) at the standard budget, seeds 0-2, evaluated as results/standard's runs were, whose
 # seeds 0-2 are the runs without the term. Trained on curved-traffic itself with the term set, so that compare
