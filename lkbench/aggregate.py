@@ -441,9 +441,8 @@ def _nanmean(values: np.ndarray) -> np.ndarray:
 def _harmonic_nanmean(values: np.ndarray) -> np.ndarray:
     """The harmonic mean along the last axis of the values that are not NaN, an infinite one counting 0 in the
     sum of reciprocals; infinite where all are, NaN where none is a value."""
-    with warnings.catch_warnings(), np.errstate(divide="ignore"):
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return 1.0 / np.nanmean(1.0 / values, axis=-1)
+    with np.errstate(divide="ignore"):  # a TTC of 0 (a crash) and a mean reciprocal of 0 (never closing in)
+        return 1.0 / _nanmean(1.0 / values)
 
 
 # The shortest TTC is a harmonic mean over the trials (the closest calls weigh most, and a trial that never closes
